@@ -1,0 +1,47 @@
+"""Where dbsope reads and writes: the repository root, ``data/`` (artifact cache), ``figures/`` and ``notebooks/``.
+
+``data/`` and ``figures/`` can be redirected with the environment variables ``DBSOPE_DATA_DIR`` and
+``DBSOPE_FIGURES_DIR`` (the tests point them at temporary directories); ``notebooks/`` with
+``DBSOPE_NOTEBOOKS_DIR``. Every function also takes an explicit override, which wins over the environment::
+
+    from dbsope import paths
+    out = paths.figures_dir(figures_dir)   # a notebook's ``figures_dir`` parameter ("" means the default)
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+DATA_DIR_ENV = "DBSOPE_DATA_DIR"
+FIGURES_DIR_ENV = "DBSOPE_FIGURES_DIR"
+NOTEBOOKS_DIR_ENV = "DBSOPE_NOTEBOOKS_DIR"
+
+
+def repo_root() -> Path:
+    """The repository checkout that holds the ``dbsope`` package (the package is installed editable)."""
+    return Path(__file__).resolve().parent.parent
+
+
+def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str) -> Path:
+    if override is not None and str(override) != "":
+        return Path(override).expanduser().resolve()
+    from_env = os.environ.get(env_var, "")
+    if from_env:
+        return Path(from_env).expanduser().resolve()
+    return repo_root() / default
+
+
+def data_dir(override: str | os.PathLike[str] | None = None) -> Path:
+    """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<repo>/data``."""
+    return _choose(override, DATA_DIR_ENV, "data")
+
+
+def figures_dir(override: str | os.PathLike[str] | None = None) -> Path:
+    """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else ``<repo>/figures``."""
+    return _choose(override, FIGURES_DIR_ENV, "figures")
+
+
+def notebooks_dir(override: str | os.PathLike[str] | None = None) -> Path:
+    """Source notebooks: ``override``, else ``$DBSOPE_NOTEBOOKS_DIR``, else ``<repo>/notebooks``."""
+    return _choose(override, NOTEBOOKS_DIR_ENV, "notebooks")
