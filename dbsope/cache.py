@@ -1,0 +1,405 @@
+"""Content-addressed artifact cache in ``data/`` with a sha256 MANIFEST (architecture.md §Data flow).
+
+An artifact is a directory ``data/<kind>/<key>/`` of files plus ``meta.json``. Its key is
+``dbsope.config.config_hash(config, code_version, kind)``: the sha256 of the canonical JSON of the artifact kind,
+the full config and the code version. ``meta.json`` records the kind, key, config, code version, every file's sha256
+and size, the creation time and the producer's stats (``wall_s`` is always measured). ``data/MANIFEST.json`` lists
+every artifact file with its sha256 and size, deterministically (sorted keys, no timestamps)::
+
+    from dbsope import cache
+
+    def simulate(out: Path) -> dict:                       # writes its files into a private staging directory
+        cache.save_arrays(out / "traces.npz", {"t_ms": t_ms, "v_mV": v_mV})
+        return {"n_spikes": 123}                           # optional producer stats, JSON-able
+
+    art = cache.get_or_compute("bgm_traces", cfg, simulate)   # cfg: a config dataclass or a mapping
+    arrays = art.arrays("traces.npz")                        # verified against meta.json, never unpickled
+
+Guarantees:
+
+- Atomic: ``compute`` writes into ``data/.tmp/``; only a complete, fsynced directory is renamed into place, so an
+  exception or an interruption leaves no partial artifact (a killed process leaves at most a stale ``data/.tmp/``
+  entry, which ``clean_tmp`` removes).
+- Concurrent: several processes (Dask workers) may compute artifacts at once. Each key has a file lock (``fcntl``)
+  so the same artifact is computed once and the others wait and load it; MANIFEST updates happen under one lock,
+  so no entry is lost.
+- Verified: ``load`` re-hashes every file and raises ``dbsope.io.ChecksumError`` naming the file on a mismatch;
+  ``verify`` re-checks every artifact, its key and the MANIFEST.
+- No pickles: arrays are deterministic ``.npz`` (``dbsope.io.npz_bytes``), read with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dbsope import paths
+from dbsope.config import config_hash, to_dict
+from dbsope.io import (
+    ChecksumError,
+    atomic_write_bytes,
+    atomic_write_json,
+    dumps_json,
+    load_npz_bytes,
+    npz_bytes,
+    read_verified,
+    sha256_file,
+)
+
+META_NAME = "meta.json"
+MANIFEST_NAME = "MANIFEST.json"
+TMP_NAME = ".tmp"
+FORMAT_VERSION = 1
+_KIND = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+Compute = Callable[[Path], "Mapping[str, Any] | None"]
+
+
+class CacheMiss(KeyError):
+    """No artifact of this kind and config is stored."""
+
+
+class CacheError(RuntimeError):
+    """An artifact is malformed (missing meta, missing or extra files, wrong key)."""
+
+
+class ArtifactChecksumError(ChecksumError, CacheError):
+    """A stored artifact file's sha256 does not match its ``meta.json`` (caught by both parents' handlers)."""
+
+
+def default_code_version() -> str:
+    """The default code version of an artifact: the dbsope package version."""
+    from dbsope import __version__
+
+    return __version__
+
+
+def save_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:
+    """Write plain arrays as a deterministic ``.npz`` (no pickles), atomically."""
+    atomic_write_bytes(path, npz_bytes(dict(arrays)))
+
+
+def save_json(path: str | os.PathLike[str], obj: Any) -> None:
+    """Write deterministic JSON (sorted keys), atomically."""
+    atomic_write_json(path, obj)
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A stored, verified artifact: ``path`` is ``data/<kind>/<key>/``, ``meta`` its parsed ``meta.json``."""
+
+    kind: str
+    key: str
+    path: Path
+    meta: dict[str, Any]
+
+    @property
+    def files(self) -> list[str]:
+        """Relative names of the artifact's files (without ``meta.json``), sorted."""
+        return sorted(self.meta["files"])
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.meta["config"]
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return self.meta["stats"]
+
+    def file(self, name: str) -> Path:
+        """Path of one of the artifact's files (``KeyError`` naming the files it has otherwise)."""
+        if name not in self.meta["files"]:
+            raise KeyError(f"artifact {self.kind}/{self.key[:12]} has no file {name!r}; it has {self.files}")
+        return self.path / name
+
+    def read_bytes(self, name: str) -> bytes:
+        """The bytes of a file, checked against its recorded sha256."""
+        return read_verified(self.file(name), self.meta["files"][name]["sha256"])
+
+    def arrays(self, name: str) -> dict[str, np.ndarray]:
+        """The arrays of an ``.npz`` file (verified, ``allow_pickle=False``)."""
+        return load_npz_bytes(self.read_bytes(name))
+
+    def json(self, name: str) -> Any:
+        """The parsed content of a JSON file (verified)."""
+        return json.loads(self.read_bytes(name))
+
+
+class Cache:
+    """The artifact store rooted at ``root`` (default ``dbsope.paths.data_dir()``)."""
+
+    def __init__(self, root: str | os.PathLike[str] | None = None) -> None:
+        self.root = paths.data_dir(root)
+
+    # ------------------------------------------------------------------ keys and places
+    def key(self, kind: str, config: Any, code_version: str | None = None) -> str:
+        _check_kind(kind)
+        return config_hash(config, _version(code_version), kind=kind)
+
+    def artifact_dir(self, kind: str, key: str) -> Path:
+        return self.root / kind / key
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / MANIFEST_NAME
+
+    @property
+    def tmp_dir(self) -> Path:
+        return self.root / TMP_NAME
+
+    def exists(self, kind: str, config: Any, code_version: str | None = None) -> bool:
+        return (self.artifact_dir(kind, self.key(kind, config, code_version)) / META_NAME).is_file()
+
+    # ------------------------------------------------------------------ read
+    def load(self, kind: str, config: Any, code_version: str | None = None) -> Artifact:
+        """The stored artifact, every file re-hashed (``CacheMiss`` if absent, ``ChecksumError`` on a mismatch)."""
+        key = self.key(kind, config, code_version)
+        if not (self.artifact_dir(kind, key) / META_NAME).is_file():
+            raise CacheMiss(f"no {kind!r} artifact with key {key[:12]}… in {self.root} (compute it with "
+                            "get_or_compute, or run with fresh=True)")
+        return self.load_key(kind, key)
+
+    def load_key(self, kind: str, key: str) -> Artifact:
+        """The artifact stored under ``data/<kind>/<key>/``, verified."""
+        directory = self.artifact_dir(kind, key)
+        meta = _read_meta(directory)
+        problems = _check_artifact(directory, meta, kind, key)
+        if problems:
+            checksum = [p for p in problems if "sha256" in p]
+            raise (ArtifactChecksumError if checksum else CacheError)("; ".join(problems))
+        return Artifact(kind, key, directory, meta)
+
+    def manifest(self) -> dict[str, Any]:
+        """The parsed MANIFEST (an empty one if none exists yet)."""
+        if not self.manifest_path.is_file():
+            return {"format": FORMAT_VERSION, "artifacts": {}}
+        return json.loads(self.manifest_path.read_text())
+
+    # ------------------------------------------------------------------ write
+    def get_or_compute(self, kind: str, config: Any, compute: Compute, fresh: bool = False,
+                       code_version: str | None = None) -> Artifact:
+        """The stored artifact, or ``compute(staging_dir)`` stored atomically and returned (``fresh``: always compute).
+
+        ``compute`` writes the artifact's files into the empty directory it is given and may return a mapping of
+        producer stats; an exception inside it leaves nothing behind. Concurrent callers for the same key wait for
+        the first one and load its result.
+        """
+        version = _version(code_version)
+        key = self.key(kind, config, version)
+        canonical_config = to_dict(config)
+        with self._lock(f"{kind}-{key}"):
+            final = self.artifact_dir(kind, key)
+            if not fresh and (final / META_NAME).is_file():
+                return self.load_key(kind, key)
+            self.tmp_dir.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(prefix=f"{kind}-{key}-", dir=self.tmp_dir))
+            try:
+                t0 = time.perf_counter()
+                stats = dict(compute(staging) or {})
+                stats["wall_s"] = round(time.perf_counter() - t0, 6)
+                meta = _seal(staging, kind, key, canonical_config, version, stats)
+                final.parent.mkdir(parents=True, exist_ok=True)
+                if final.exists():
+                    trash = Path(tempfile.mkdtemp(prefix=f"{kind}-{key}-old", dir=self.tmp_dir))
+                    os.replace(final, trash / "old")
+                    shutil.rmtree(trash)
+                os.replace(staging, final)
+                _fsync_dir(final.parent)
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise
+            self._record(kind, key, meta)
+            return Artifact(kind, key, final, meta)
+
+    def _record(self, kind: str, key: str, meta: Mapping[str, Any]) -> None:
+        entry = {"code_version": meta["code_version"],
+                 "files": {f"{kind}/{key}/{name}": info for name, info in meta["files"].items()}}
+        entry["files"][f"{kind}/{key}/{META_NAME}"] = _file_info(self.artifact_dir(kind, key) / META_NAME)
+        with self._lock("MANIFEST"):
+            manifest = self.manifest()
+            manifest["artifacts"][f"{kind}/{key}"] = entry
+            atomic_write_json(self.manifest_path, manifest)
+
+    def rebuild_manifest(self) -> dict[str, Any]:
+        """Rewrite the MANIFEST from the artifact directories on disk (after copying data/ around)."""
+        with self._lock("MANIFEST"):
+            artifacts: dict[str, Any] = {}
+            for kind, key in self._stored():
+                directory = self.artifact_dir(kind, key)
+                meta = _read_meta(directory)
+                files = {f"{kind}/{key}/{name}": info for name, info in meta["files"].items()}
+                files[f"{kind}/{key}/{META_NAME}"] = _file_info(directory / META_NAME)
+                artifacts[f"{kind}/{key}"] = {"code_version": meta["code_version"], "files": files}
+            manifest = {"format": FORMAT_VERSION, "artifacts": artifacts}
+            atomic_write_json(self.manifest_path, manifest)
+            return manifest
+
+    def clean_tmp(self) -> list[Path]:
+        """Remove staging directories left by killed processes (those whose key lock nobody holds); returns them."""
+        removed = []
+        if self.tmp_dir.is_dir():
+            for entry in sorted(self.tmp_dir.iterdir()):
+                if entry.name == "locks" or not entry.is_dir():
+                    continue
+                with self._lock(entry.name.rsplit("-", 1)[0], blocking=False) as acquired:
+                    if acquired:
+                        shutil.rmtree(entry, ignore_errors=True)
+                        removed.append(entry)
+        return removed
+
+    # ------------------------------------------------------------------ check
+    def verify(self) -> list[str]:
+        """Re-check every artifact (files, sizes, sha256, key) and the MANIFEST; returns the problems found."""
+        problems: list[str] = []
+        stored = self._stored()
+        for kind, key in stored:
+            directory = self.artifact_dir(kind, key)
+            try:
+                problems.extend(_check_artifact(directory, _read_meta(directory), kind, key))
+            except CacheError as e:
+                problems.append(str(e))
+        listed = self.manifest()["artifacts"]
+        on_disk = {f"{kind}/{key}" for kind, key in stored}
+        problems.extend(f"MANIFEST lists {name}, which is not in {self.root}" for name in sorted(set(listed) - on_disk))
+        problems.extend(f"{name} is not in the MANIFEST" for name in sorted(on_disk - set(listed)))
+        for name in sorted(on_disk & set(listed)):
+            for rel, info in sorted(listed[name]["files"].items()):
+                path = self.root / rel
+                if not path.is_file():
+                    problems.append(f"MANIFEST lists {rel}, which does not exist")
+                elif sha256_file(path) != info["sha256"]:
+                    problems.append(f"{rel}: sha256 does not match the MANIFEST")
+        return problems
+
+    def _stored(self) -> list[tuple[str, str]]:
+        if not self.root.is_dir():
+            return []
+        return sorted((meta.parent.parent.name, meta.parent.name) for meta in self.root.glob(f"*/*/{META_NAME}")
+                      if not meta.parent.parent.name.startswith("."))
+
+    @contextlib.contextmanager
+    def _lock(self, name: str, blocking: bool = True) -> Iterator[bool]:
+        """Hold the exclusive ``fcntl`` lock ``data/.tmp/locks/<name>.lock``; yields False if ``blocking`` is
+        False and another process holds it. The kernel releases it when a holder dies."""
+        lock_dir = self.tmp_dir / "locks"
+        lock_dir.mkdir(parents=True, exist_ok=True)
+        with open(lock_dir / f"{name}.lock", "a") as handle:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+            except BlockingIOError:
+                yield False
+                return
+            try:
+                yield True
+            finally:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+# ---------------------------------------------------------------------------------------------------- shortcuts
+def get_or_compute(kind: str, config: Any, compute: Compute, fresh: bool = False,
+                   data_dir: str | os.PathLike[str] | None = None, code_version: str | None = None) -> Artifact:
+    """``Cache(data_dir).get_or_compute(...)``: the notebooks' entry point (``data_dir`` "" means the default)."""
+    return Cache(data_dir).get_or_compute(kind, config, compute, fresh=fresh, code_version=code_version)
+
+
+def load(kind: str, config: Any, data_dir: str | os.PathLike[str] | None = None,
+         code_version: str | None = None) -> Artifact:
+    return Cache(data_dir).load(kind, config, code_version)
+
+
+def verify(data_dir: str | os.PathLike[str] | None = None) -> list[str]:
+    return Cache(data_dir).verify()
+
+
+# ---------------------------------------------------------------------------------------------------- internals
+def _version(code_version: str | None) -> str:
+    return default_code_version() if code_version is None else code_version
+
+
+def _check_kind(kind: str) -> None:
+    if not isinstance(kind, str) or not _KIND.match(kind):
+        raise ValueError(f"artifact kind must be letters, digits, '_', '.', '-' (no '/'), got {kind!r}")
+
+
+def _file_info(path: Path) -> dict[str, Any]:
+    return {"sha256": sha256_file(path), "size": path.stat().st_size}
+
+
+def _relative_files(directory: Path) -> list[str]:
+    return sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*") if not p.is_dir())
+
+
+def _seal(staging: Path, kind: str, key: str, config: dict[str, Any], version: str,
+          stats: dict[str, Any]) -> dict[str, Any]:
+    """fsync the computed files, hash them and write ``meta.json``; returns the meta."""
+    names = _relative_files(staging)
+    bad = [n for n in names if (staging / n).is_symlink() or not (staging / n).is_file()]
+    if bad:
+        raise CacheError(f"compute for {kind!r} wrote non-regular files {bad}; write plain files only")
+    if META_NAME in names:
+        raise CacheError(f"compute for {kind!r} wrote {META_NAME}, a name the cache reserves")
+    if not names:
+        raise CacheError(f"compute for {kind!r} wrote no files into {staging}")
+    files = {}
+    for name in names:
+        with open(staging / name, "rb") as f:
+            os.fsync(f.fileno())
+        files[name] = _file_info(staging / name)
+    meta = {
+        "format": FORMAT_VERSION, "kind": kind, "key": key, "config": config, "code_version": version,
+        "files": files, "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "stats": json.loads(dumps_json(stats)),
+    }
+    atomic_write_json(staging / META_NAME, meta)
+    _fsync_dir(staging)
+    return meta
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _read_meta(directory: Path) -> dict[str, Any]:
+    try:
+        return json.loads((directory / META_NAME).read_text())
+    except FileNotFoundError:
+        raise CacheError(f"{directory}: no {META_NAME}") from None
+    except json.JSONDecodeError as e:
+        raise CacheError(f"{directory / META_NAME}: not valid JSON ({e})") from None
+
+
+def _check_artifact(directory: Path, meta: Mapping[str, Any], kind: str, key: str) -> list[str]:
+    problems = []
+    if (meta.get("kind"), meta.get("key")) != (kind, key):
+        problems.append(f"{directory}: meta says {meta.get('kind')}/{meta.get('key')}, stored as {kind}/{key}")
+    elif config_hash(meta["config"], meta["code_version"], kind=kind) != key:
+        problems.append(f"{directory}: key does not match the hash of the recorded config and code version")
+    on_disk = set(_relative_files(directory)) - {META_NAME}
+    recorded = set(meta.get("files", {}))
+    problems.extend(f"{directory / n}: recorded in meta but missing" for n in sorted(recorded - on_disk))
+    problems.extend(f"{directory / n}: present but not recorded in meta" for n in sorted(on_disk - recorded))
+    for name in sorted(recorded & on_disk):
+        info = meta["files"][name]
+        got = sha256_file(directory / name)
+        if got != info["sha256"]:
+            problems.append(f"{directory / name}: sha256 {got} does not match the recorded {info['sha256']}")
+        elif (directory / name).stat().st_size != info["size"]:
+            problems.append(f"{directory / name}: size does not match the recorded {info['size']}")
+    return problems
