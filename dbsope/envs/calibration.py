@@ -1,0 +1,134 @@
+"""Calibration of the beta threshold ξ_β (mdp.md §4), stored as a cached artifact with its data.
+
+ξ_β = midpoint of the mean window β̄ of healthy brains and of PD brains without DBS, over ``n_brains × n_windows``
+windows each (≥ 20; windows after the warm-up window). The artifact lives in ``<data>/calibration/`` as an .npz of
+the per-window ē and β̄ of both groups plus a JSON sidecar (ξ_β, the group means, the config, the simulator
+fingerprint, the payload's sha256). Its key hashes the config and the source of the simulator and biomarkers, so a
+changed simulator is recalibrated automatically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from dbsope import paths
+from dbsope.envs.core import EnvConfig
+from dbsope.envs.openloop_runs import run_open_loop
+from dbsope.io import atomic_write_bytes, atomic_write_json, dumps_json, load_npz_bytes, npz_bytes, read_verified, sha256_bytes
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    n_brains: int = 10
+    n_windows: int = 3
+    """Windows per brain after the warm-up: 10 × 3 = 30 windows per condition (mdp.md §4 asks ≥ 20)."""
+    seed: int = 20220
+    window_ms: float = 2000.0
+    state_period_ms: float = 100.0
+    simulator: Literal["bgm", "synthetic"] = "bgm"
+    impl: Literal["kernel", "reference"] = "kernel"
+
+    def __post_init__(self) -> None:
+        if self.n_brains * self.n_windows < 20:
+            raise ValueError(f"calibration needs >= 20 windows per condition, got {self.n_brains} × {self.n_windows}")
+
+    @staticmethod
+    def for_env(config: EnvConfig, **overrides: Any) -> "CalibrationConfig":
+        base = dict(window_ms=config.window_ms, state_period_ms=config.state_period_ms,
+                    simulator=config.simulator, impl=config.impl)  # fmt: skip
+        return CalibrationConfig(**{**base, **overrides})
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(window_ms=self.window_ms, state_period_ms=self.state_period_ms,
+                         simulator=self.simulator, impl=self.impl)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Calibration:
+    xi_beta_mv2: float
+    healthy_beta_bar: np.ndarray
+    pd_beta_bar: np.ndarray
+    healthy_e_bar: np.ndarray
+    pd_e_bar: np.ndarray
+    config: CalibrationConfig
+    fingerprint: str
+
+    def summary(self) -> dict[str, Any]:
+        """What a figure sidecar records about the threshold in force."""
+        return {
+            "xi_beta_mv2": self.xi_beta_mv2,
+            "healthy_beta_bar_mean_mv2": float(self.healthy_beta_bar.mean()),
+            "pd_beta_bar_mean_mv2": float(self.pd_beta_bar.mean()),
+            "healthy_e_bar_mean": float(self.healthy_e_bar.mean()),
+            "pd_e_bar_mean": float(self.pd_e_bar.mean()),
+            "n_windows_per_condition": int(self.healthy_beta_bar.size),
+            "config": dataclasses.asdict(self.config),
+            "simulator_fingerprint": self.fingerprint,
+        }
+
+
+def simulator_fingerprint(simulator: str) -> str:
+    """sha256 over the source files that determine the calibration (simulator and biomarkers)."""
+    pkg = paths.repo_root() / "dbsope"
+    if simulator == "synthetic":
+        files = [pkg / "envs" / "synthetic.py"]
+    else:
+        files = sorted(p for p in (pkg / "bgm").iterdir() if p.suffix in (".py", ".c") and p.name != "__init__.py")
+    files += [pkg / "bgm" / "biomarkers.py", pkg / "envs" / "state.py"]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def calibrate(cfg: CalibrationConfig) -> Calibration:
+    """Run both groups (no DBS) and take the midpoint of their mean window β̄ (mdp.md §4)."""
+    env_cfg = cfg.env_config()
+    h = run_open_loop(env_cfg, "healthy", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
+    p = run_open_loop(env_cfg, "pd", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
+    xi = 0.5 * (float(h.beta_bar.mean()) + float(p.beta_bar.mean()))
+    return Calibration(xi, h.beta_bar, p.beta_bar, h.e_bar, p.e_bar, cfg, simulator_fingerprint(cfg.simulator))
+
+
+def artifact_path(cfg: CalibrationConfig, data_dir: str | Path | None = None) -> Path:
+    key = sha256_bytes(dumps_json({"config": dataclasses.asdict(cfg), "fp": simulator_fingerprint(cfg.simulator)}).encode())
+    return paths.data_dir(data_dir) / "calibration" / f"xi_beta_{key[:16]}.npz"
+
+
+_MEMO: dict[Path, Calibration] = {}
+
+
+def load_or_calibrate(
+    cfg: CalibrationConfig | None = None, data_dir: str | Path | None = None, fresh: bool = False
+) -> Calibration:
+    """The calibration for ``cfg``: from the artifact when it exists (sha256-checked), else computed and saved."""
+    cfg = cfg or CalibrationConfig()
+    path = artifact_path(cfg, data_dir)
+    if not fresh and path in _MEMO:
+        return _MEMO[path]
+    side = path.with_name(path.name + ".json")
+    if not fresh and path.exists() and side.exists():
+        meta = json.loads(side.read_text())
+        arrays = load_npz_bytes(read_verified(path, meta["sha256"]))
+        cal = Calibration(meta["xi_beta_mv2"], arrays["healthy_beta_bar"], arrays["pd_beta_bar"],
+                          arrays["healthy_e_bar"], arrays["pd_e_bar"], cfg, meta["simulator_fingerprint"])  # fmt: skip
+    else:
+        cal = calibrate(cfg)
+        payload = npz_bytes({"healthy_beta_bar": cal.healthy_beta_bar, "pd_beta_bar": cal.pd_beta_bar,
+                             "healthy_e_bar": cal.healthy_e_bar, "pd_e_bar": cal.pd_e_bar})  # fmt: skip
+        atomic_write_bytes(path, payload)
+        atomic_write_json(side, {**cal.summary(), "sha256": sha256_bytes(payload), "units": {"beta": "mV^2"}})
+    _MEMO[path] = cal
+    return cal
+
+
+def calibrated_xi_beta(config: EnvConfig, data_dir: str | Path | None = None) -> float:
+    """ξ_β (mV²) for an environment config: the default calibration for its window, simulator and implementation."""
+    return load_or_calibrate(CalibrationConfig.for_env(config), data_dir).xi_beta_mv2

@@ -1,0 +1,83 @@
+"""Gymnasium environments over one brain: ``dbsope/Pattern-v0`` and ``dbsope/Frequency-v0`` (paper §3.1, §3.2).
+
+Each wraps the batched environment with B = 1. ``reset(seed=...)`` draws the brain seed from the env's
+``np_random`` (or takes ``options={"brain_seed": n}``); episodes end by truncation after ``horizon`` steps.
+Pattern actions are score vectors in [0, 1]^n_slots, executed as their top-n_pulses projection (mdp.md §5).
+Keyword arguments are fields of the config (``PatternEnvConfig`` / ``FrequencyEnvConfig``), or pass ``config``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig
+from dbsope.envs.rewards import RewardConfig
+from dbsope.policy import project_scores
+
+
+def _config(cls: type, config: Any, fields: dict[str, Any]) -> Any:
+    if config is not None and fields:
+        raise ValueError("give either config or config fields as keyword arguments, not both")
+    if config is not None:
+        return config
+    if isinstance(fields.get("reward"), dict):
+        fields = {**fields, "reward": RewardConfig(**fields["reward"])}
+    return cls(**fields)
+
+
+class _DBSGymEnv(gym.Env):
+    metadata: dict[str, Any] = {"render_modes": []}
+    _env: DBSEnv
+
+    def _init_spaces(self) -> None:
+        self.observation_space = spaces.Box(0.0, np.inf, shape=self._env.state_shape, dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        options = options or {}
+        brain_seed = int(options["brain_seed"]) if "brain_seed" in options else int(self.np_random.integers(2**62))
+        obs = self._env.reset([brain_seed])[0]
+        return obs, {"brain_seed": brain_seed}
+
+    def _finish(self, executed: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        res = self._env.step(executed)
+        info = {k: v[0] for k, v in res.info.items()}
+        return res.states[0], float(res.rewards[0]), False, bool(res.done), info
+
+
+class PatternGymEnv(_DBSGymEnv):
+    """Pattern control on one brain; action: slot scores in [0, 1]^n_slots."""
+
+    def __init__(self, config: PatternEnvConfig | None = None, **fields: Any) -> None:
+        self._env = PatternEnv(_config(PatternEnvConfig, config, fields))
+        self._init_spaces()
+        self.action_space = spaces.Box(0.0, 1.0, shape=(self._env.config.n_slots,), dtype=np.float32)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must be a score vector of shape {self.action_space.shape}, got {a.shape}")
+        return self._finish(project_scores(a[None, :], self._env.config.n_pulses))
+
+
+class FrequencyGymEnv(_DBSGymEnv):
+    """Frequency control on one brain; action: index into ``config.freqs_hz``."""
+
+    def __init__(self, config: FrequencyEnvConfig | None = None, **fields: Any) -> None:
+        self._env = FrequencyEnv(_config(FrequencyEnvConfig, config, fields))
+        self._init_spaces()
+        self.action_space = spaces.Discrete(self._env.n_actions)
+
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return self._finish(np.asarray([action], dtype=np.int64).reshape(1))
+
+
+def register() -> None:
+    """Register the two ids with gymnasium (idempotent)."""
+    for env_id, entry in (("dbsope/Pattern-v0", "PatternGymEnv"), ("dbsope/Frequency-v0", "FrequencyGymEnv")):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=f"dbsope.envs.gym_envs:{entry}")

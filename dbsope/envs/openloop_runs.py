@@ -1,0 +1,105 @@
+"""Open-loop runs measured window by window with the MDP's biomarkers (mdp.md §2): the data behind Figs. 5-6, the
+biomarker table and the ξ_β calibration. Periodic DBS at any frequency (e.g. 130 Hz, not one of the 13 actions)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dbsope.envs.core import EnvConfig, make_simulator
+from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
+from dbsope.envs.seeding import episode_seeds
+from dbsope.envs.state import StateTracker
+
+
+@dataclass(frozen=True)
+class WindowSeries:
+    """States of consecutive windows of B brains under one open-loop stimulation."""
+
+    condition: str
+    dbs_hz: float
+    seeds: np.ndarray
+    """(B,) brain seeds."""
+    states: np.ndarray
+    """(B, W, 2, l) float32: e(t) and β(t) of windows 1..W after the warm-up window (window 0)."""
+    warmup_states: np.ndarray
+    """(B, 2, l): the warm-up window (no stimulation), s_0 of an episode."""
+    window_ms: float
+    state_period_ms: float
+
+    @property
+    def e_bar(self) -> np.ndarray:
+        return window_means(self.states)[0]
+
+    @property
+    def beta_bar(self) -> np.ndarray:
+        return window_means(self.states)[1]
+
+    @property
+    def t_ms(self) -> np.ndarray:
+        """(W·l,) absolute sample times of the flattened series (the warm-up window takes 0..window_ms)."""
+        n = self.states.shape[1] * self.states.shape[3]
+        return self.window_ms + self.state_period_ms * np.arange(1, n + 1)
+
+    def series(self) -> tuple[np.ndarray, np.ndarray]:
+        """(e, β), each (B, W·l): the biomarkers over time after the warm-up."""
+        B, W, _, l = self.states.shape
+        return self.states[:, :, 0, :].reshape(B, W * l), self.states[:, :, 1, :].reshape(B, W * l)
+
+    def rewards(self, reward: RewardConfig) -> np.ndarray:
+        """(B, W) eq.-(4) reward of every window."""
+        return qoc_reward(self.e_bar, self.beta_bar, reward)
+
+
+def run_open_loop(
+    config: EnvConfig, condition: str, dbs_hz: float, n_brains: int, n_windows: int, seed: int
+) -> WindowSeries:
+    """Warm-up window without DBS, then ``n_windows`` windows of periodic ``dbs_hz`` (0 = none) for brains
+    ``episode_seeds(seed, n_brains)`` of ``condition``. Windows, state period and simulator come from ``config``."""
+    if n_windows < 1 or n_brains < 1:
+        raise ValueError(f"n_windows and n_brains must be >= 1, got {n_windows}, {n_brains}")
+    seeds = episode_seeds(seed, n_brains)
+    sim = make_simulator(config, seeds, condition=condition)
+    tracker = StateTracker(n_brains, state_period_ms=config.state_period_ms)
+    warm = tracker.update(sim.run(config.window_ms, dbs_hz=0.0))
+    states = np.stack([tracker.update(sim.run(config.window_ms, dbs_hz=float(dbs_hz))) for _ in range(n_windows)], 1)
+    return WindowSeries(condition, float(dbs_hz), seeds, states, warm, config.window_ms, config.state_period_ms)
+
+
+def biomarker_table(series: list[WindowSeries], reward: RewardConfig) -> list[dict[str, float | str | int]]:
+    """Per run: mean ± std over all brain-windows of ē and β̄, and the eq.-(4) rewards earned (mean, fractions)."""
+    rows = []
+    for s in series:
+        r = s.rewards(reward)
+        rows.append(
+            {
+                "condition": s.condition if s.dbs_hz == 0 else f"{s.condition} + {s.dbs_hz:g} Hz",
+                "dbs_hz": s.dbs_hz,
+                "n_windows": int(r.size),
+                "e_bar_mean": float(s.e_bar.mean()),
+                "e_bar_std": float(s.e_bar.std()),
+                "beta_bar_mean_mv2": float(s.beta_bar.mean()),
+                "beta_bar_std_mv2": float(s.beta_bar.std()),
+                "reward_mean": float(r.mean()),
+                "frac_r_a": float(np.mean(r == reward.r_a)),
+                "frac_r_b": float(np.mean(r == reward.r_b)),
+                "frac_r_c": float(np.mean(r == reward.r_c)),
+            }
+        )
+    return rows
+
+
+def format_table(rows: list[dict[str, float | str | int]]) -> str:
+    """The biomarker table as Markdown."""
+    lines = [
+        "| run | windows | ē (mean ± std) | β̄ mV² (mean ± std) | mean reward (eq. 4) | r_a / r_b / r_c |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['condition']} | {r['n_windows']} | {r['e_bar_mean']:.3f} ± {r['e_bar_std']:.3f} | "
+            f"{r['beta_bar_mean_mv2']:.2f} ± {r['beta_bar_std_mv2']:.2f} | {r['reward_mean']:.2f} | "
+            f"{r['frac_r_a']:.0%} / {r['frac_r_b']:.0%} / {r['frac_r_c']:.0%} |"
+        )
+    return "\n".join(lines)
