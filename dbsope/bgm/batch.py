@@ -313,7 +313,7 @@ class BrainBatch:
             duration_ms=n_steps * DT_MS,
             dt_ms=DT_MS,
             spike_steps=[k0 + spk_step[b, : spk_count[b]].astype(np.int64) for b in range(B)],
-            spike_cells=[spk_cell[b, : spk_count[b]].astype(np.int64) for b in range(B)],
+            spike_cells=[spk_cell[b, : spk_count[b]].astype(np.int8) for b in range(B)],
             gpi_v_1khz=gpi_out,
             t_1khz_ms=(first_block + np.arange(n_blocks)) * GPI_BLOCK_STEPS * DT_MS,
             smc_onsets_ms=[on[on < k1] * DT_MS for on in smc],
