@@ -1,27 +1,25 @@
 """Calibration of the beta threshold ξ_β (mdp.md §4), stored as a cached artifact with its data.
 
 ξ_β = midpoint of the mean window β̄ of healthy brains and of PD brains without DBS, over ``n_brains × n_windows``
-windows each (≥ 20; windows after the warm-up window). The artifact lives in ``<data>/calibration/`` as an .npz of
-the per-window ē and β̄ of both groups plus a JSON sidecar (ξ_β, the group means, the config, the simulator
-fingerprint, the payload's sha256). Its key hashes the config and the source of the simulator and biomarkers, so a
-changed simulator is recalibrated automatically.
+windows each (≥ 20; windows after the warm-up window). The artifact is a ``dbsope.cache`` entry of kind
+``xi_beta_calibration``: the per-window ē and β̄ of both groups (``windows.npz``) and ξ_β with its summary
+(``calibration.json``). Its code version carries a hash of the simulator and biomarker sources, so a changed
+simulator is recalibrated automatically.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from dbsope import paths
+from dbsope import cache, paths
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.openloop_runs import run_open_loop
-from dbsope.io import atomic_write_bytes, atomic_write_json, dumps_json, load_npz_bytes, npz_bytes, read_verified, sha256_bytes
 
 
 @dataclass(frozen=True)
@@ -97,35 +95,42 @@ def calibrate(cfg: CalibrationConfig) -> Calibration:
     return Calibration(xi, h.beta_bar, p.beta_bar, h.e_bar, p.e_bar, cfg, simulator_fingerprint(cfg.simulator))
 
 
-def artifact_path(cfg: CalibrationConfig, data_dir: str | Path | None = None) -> Path:
-    key = sha256_bytes(dumps_json({"config": dataclasses.asdict(cfg), "fp": simulator_fingerprint(cfg.simulator)}).encode())
-    return paths.data_dir(data_dir) / "calibration" / f"xi_beta_{key[:16]}.npz"
+ARTIFACT_KIND = "xi_beta_calibration"
 
 
-_MEMO: dict[Path, Calibration] = {}
+def code_version(cfg: CalibrationConfig) -> str:
+    """The package version plus the simulator fingerprint: a changed simulator is a new artifact."""
+    from dbsope import __version__
+
+    return f"{__version__}+sim.{simulator_fingerprint(cfg.simulator)[:16]}"
+
+
+_MEMO: dict[tuple[str, str], Calibration] = {}
 
 
 def load_or_calibrate(
     cfg: CalibrationConfig | None = None, data_dir: str | Path | None = None, fresh: bool = False
 ) -> Calibration:
-    """The calibration for ``cfg``: from the artifact when it exists (sha256-checked), else computed and saved."""
+    """The calibration for ``cfg``: the ``dbsope.cache`` artifact (sha256-verified) if stored, else computed and
+    stored (``windows.npz``: per-window ē and β̄ of both groups; ``calibration.json``: ξ_β and its summary)."""
     cfg = cfg or CalibrationConfig()
-    path = artifact_path(cfg, data_dir)
-    if not fresh and path in _MEMO:
-        return _MEMO[path]
-    side = path.with_name(path.name + ".json")
-    if not fresh and path.exists() and side.exists():
-        meta = json.loads(side.read_text())
-        arrays = load_npz_bytes(read_verified(path, meta["sha256"]))
-        cal = Calibration(meta["xi_beta_mv2"], arrays["healthy_beta_bar"], arrays["pd_beta_bar"],
-                          arrays["healthy_e_bar"], arrays["pd_e_bar"], cfg, meta["simulator_fingerprint"])  # fmt: skip
-    else:
+    memo_key = (str(paths.data_dir(data_dir)), cache.Cache(data_dir).key(ARTIFACT_KIND, cfg, code_version(cfg)))
+    if not fresh and memo_key in _MEMO:
+        return _MEMO[memo_key]
+
+    def compute(out: Path) -> dict[str, Any]:
         cal = calibrate(cfg)
-        payload = npz_bytes({"healthy_beta_bar": cal.healthy_beta_bar, "pd_beta_bar": cal.pd_beta_bar,
-                             "healthy_e_bar": cal.healthy_e_bar, "pd_e_bar": cal.pd_e_bar})  # fmt: skip
-        atomic_write_bytes(path, payload)
-        atomic_write_json(side, {**cal.summary(), "sha256": sha256_bytes(payload), "units": {"beta": "mV^2"}})
-    _MEMO[path] = cal
+        cache.save_arrays(out / "windows.npz", {"healthy_beta_bar": cal.healthy_beta_bar, "pd_beta_bar": cal.pd_beta_bar,
+                                                "healthy_e_bar": cal.healthy_e_bar, "pd_e_bar": cal.pd_e_bar})  # fmt: skip
+        cache.save_json(out / "calibration.json", {**cal.summary(), "units": {"beta": "mV^2", "ei": "1"}})
+        return {"xi_beta_mv2": cal.xi_beta_mv2}
+
+    art = cache.get_or_compute(ARTIFACT_KIND, cfg, compute, fresh=fresh, data_dir=data_dir,
+                               code_version=code_version(cfg))  # fmt: skip
+    a, meta = art.arrays("windows.npz"), art.json("calibration.json")
+    cal = Calibration(float(meta["xi_beta_mv2"]), a["healthy_beta_bar"], a["pd_beta_bar"], a["healthy_e_bar"],
+                      a["pd_e_bar"], cfg, meta["simulator_fingerprint"])  # fmt: skip
+    _MEMO[memo_key] = cal
     return cal
 
 
