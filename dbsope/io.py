@@ -19,6 +19,10 @@ from typing import Any
 import numpy as np
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 class ChecksumError(RuntimeError):
     """A file's sha256 does not match the one recorded for it."""
 
@@ -45,6 +49,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600; artifacts and figures are for readers too
         os.replace(tmp, path)
     except BaseException:
         try:
