@@ -13,6 +13,8 @@ Windowed forms (mdp.md §2), the MDP state: ``running_error_index`` (e(t), one b
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 N_TH_CELLS = 10
@@ -109,32 +111,51 @@ def error_index(
     return float(errors) / (len(p) * n_cells)
 
 
+@functools.lru_cache(maxsize=32)
+def _band_dft(n: int, fs_hz: float, band_hz: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Hann-windowed, mean-removing DFT basis for the bins inside the band: (freqs (K,), basis (n, 2K) with the
+    cos then the sin columns, one-sided density scale (K,))."""
+    lo, hi = band_hz
+    freqs = np.fft.rfftfreq(n, d=1.0 / fs_hz)
+    k = np.flatnonzero((freqs >= lo) & (freqs <= hi))
+    if k.size < 2:
+        raise ValueError(
+            f"{n} samples at {fs_hz} Hz (resolution {fs_hz / n:.3g} Hz) leave fewer than 2 bins in {band_hz} Hz"
+        )
+    window = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)  # periodic Hann, as scipy's get_window
+    phase = 2.0 * np.pi * np.outer(np.arange(n), k) / n
+    basis = np.concatenate([window[:, None] * np.cos(phase), window[:, None] * np.sin(phase)], axis=1)
+    basis -= basis.mean(axis=0)  # x @ (basis - mean rows) = DFT of (x - mean x): the mean removal, for free
+    one_sided = np.where((k == 0) | (2 * k == n), 1.0, 2.0)
+    basis.setflags(write=False)
+    return freqs[k], basis, one_sided / (fs_hz * np.sum(window**2))
+
+
 def band_power(
     x: np.ndarray, fs_hz: float, band_hz: tuple[float, float] = BETA_BAND_HZ, axis: int = -1
 ) -> np.ndarray:
     """∫_band PSD(f) df of each signal along ``axis`` (mdp.md §2): mean removed, Hann-window periodogram,
     one-sided density (scipy.signal.periodogram conventions: periodic Hann, density scaling), trapezoid over the
-    frequency bins inside ``band_hz`` (edges inclusive). Unit: (unit of x)²."""
+    frequency bins inside ``band_hz`` (edges inclusive). Unit: (unit of x)².
+
+    Only the in-band bins are computed (a DFT against a cached basis), which is what makes the per-window state
+    cheap next to the simulation.
+    """
     lo, hi = band_hz
     if not 0 <= lo < hi:
         raise ValueError(f"band_hz must be (lo, hi) with 0 <= lo < hi, got {band_hz}")
     if fs_hz <= 0:
         raise ValueError(f"fs_hz must be > 0, got {fs_hz}")
-    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
-    n = x.shape[-1]
+    x = np.asarray(x)
+    axis = axis % max(x.ndim, 1)
+    n = x.shape[axis] if x.ndim else 0
     if n < 2:
         raise ValueError(f"band_power needs at least 2 samples along axis {axis}, got {n}")
-    window = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)
-    spec = np.fft.rfft((x - x.mean(axis=-1, keepdims=True)) * window, axis=-1)
-    psd = (spec.real**2 + spec.imag**2) / (fs_hz * np.sum(window**2))
-    psd[..., 1 : (n + 1) // 2] *= 2.0  # one-sided: double all bins but DC and (even n) Nyquist
-    freqs = np.fft.rfftfreq(n, d=1.0 / fs_hz)
-    in_band = (freqs >= lo) & (freqs <= hi)
-    if in_band.sum() < 2:
-        raise ValueError(
-            f"{n} samples at {fs_hz} Hz (resolution {fs_hz / n:.3g} Hz) leave fewer than 2 bins in {band_hz} Hz"
-        )
-    return np.trapezoid(psd[..., in_band], freqs[in_band], axis=-1)
+    freqs, basis, scale = _band_dft(n, float(fs_hz), (float(lo), float(hi)))
+    spec = np.tensordot(x, basis, axes=([axis], [0]))  # the signal axis replaced by 2K trailing coefficients
+    K = freqs.size
+    psd = (spec[..., :K] ** 2 + spec[..., K:] ** 2) * scale
+    return np.trapezoid(psd, freqs, axis=-1)
 
 
 def beta_power(gpi_v_mv: np.ndarray, *, fs_hz: float = GPI_FS_HZ, band_hz: tuple[float, float] = BETA_BAND_HZ):
