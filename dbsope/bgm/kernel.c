@@ -101,7 +101,7 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
         const double ismc = pulse_at(inew, smc_on, n_smc, &smc_ptr, smc_last, smc_width, smc_amp);
         const double idbs = pulse_at(inew, dbs_on, n_dbs, &dbs_ptr, dbs_last, dbs_width, dbs_amp);
 
-#pragma omp simd aligned(thV, thH, thR, gpiS_old : 64)
+#pragma omp simd aligned(thV, thH, thR, gpiS_old : 32)
         for (int j = 0; j < NP; ++j) { /* TH, bgm.md §1.1 */
             const double V = thV[j], h = thH[j], r = thR[j];
             const double Em = exp(-(V + 37.0) / 7.0), Ep = exp(-(V + 60.0) / 6.2);
@@ -120,7 +120,7 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
             thH[j] = h + dt * (hinf - h) * (ah + bh);
             thR[j] = r + dt * (rinf - r) * itaur;
         }
-#pragma omp simd aligned(snV, snN, snH, snR, snC, snCa, gpe2stn, iSTN : 64)
+#pragma omp simd aligned(snV, snN, snH, snR, snC, snCa, gpe2stn, iSTN : 32)
         for (int j = 0; j < NP; ++j) { /* STN, bgm.md §1.2 */
             const double V = snV[j], n = snN[j], h = snH[j], r = snR[j], c = snC[j], ca = snCa[j];
             const double Em = exp(-(V + 30.0) / 15.0), Ea = exp(-(V + 63.0) / 7.8), Eb = exp(-(r - 0.4) / 0.1);
@@ -171,11 +171,11 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
         CAp[j] = ca + dt * 1e-4 * (-ICa - IT - 15.0 * ca);                                                       \
         SYNp                                                                                                     \
     }
-#pragma omp simd aligned(geV, geN, geH, geR, geCa, geS, stn2gp, gpe2gp, iGPE : 64)
+#pragma omp simd aligned(geV, geN, geH, geR, geCa, geS, stn2gp, gpe2gp, iGPE : 32)
         for (int j = 0; j < NP; ++j) /* GPe, bgm.md §1.3; s from the old V: σ((V−20+57)/2) = 1/(1 + e^10·Ea) */
             GP_STEP(geV, geN, geH, geR, geCa, iGPE,
                     geS[j] += dt * (2.0 * (1.0 - geS[j]) / (1.0 + c_gp_syn * Ea) - 0.04 * geS[j]);)
-#pragma omp simd aligned(giV, giN, giH, giR, giCa, stn2gp, gpe2gp, iGPI : 64)
+#pragma omp simd aligned(giV, giN, giH, giR, giCa, stn2gp, gpe2gp, iGPI : 32)
         for (int j = 0; j < NP; ++j) /* GPi, bgm.md §1.4: GPe intrinsics, the same synaptic drive formula */
             GP_STEP(giV, giN, giH, giR, giCa, iGPI, ;)
 #undef GP_STEP
