@@ -47,12 +47,6 @@ def test_runs_with_a_parameter_and_writes_outputs(fixture_nb: Path, tmp_path: Pa
     assert not list(figures.glob(".*running*")), "no temporary notebook left behind"
 
 
-def test_profile_sizes_and_defaults_from_env(fixture_nb: Path) -> None:
-    run = run_notebook(fixture_nb, timeout_s=120)  # figures_dir from $DBSOPE_FIGURES_DIR (conftest tmp dir)
-    assert run.executed.parent == paths.figures_dir()
-    assert json.loads(run.figures[2].read_text())["config"] == {"n_points": 5, "scale": 1.0}  # smoke profile
-
-
 def test_rejects_unknown_parameter_before_running(fixture_nb: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError) as info:
         run_notebook(fixture_nb, parameters={"n_point": 3}, figures_dir=tmp_path)
@@ -98,8 +92,10 @@ def test_unparseable_parameters_are_reported(fixture_nb: Path, tmp_path: Path) -
         notebook_parameters(path)
 
 
-def test_hygiene_check_and_strip_outputs(fixture_nb: Path, tmp_path: Path) -> None:
-    run = run_notebook(fixture_nb, figures_dir=tmp_path, timeout_s=120)
+def test_defaults_from_env_then_hygiene_of_the_executed_copy(fixture_nb: Path, tmp_path: Path) -> None:
+    run = run_notebook(fixture_nb, timeout_s=120)  # figures_dir from $DBSOPE_FIGURES_DIR (conftest tmp dir)
+    assert run.executed.parent == paths.figures_dir()
+    assert json.loads(run.figures[2].read_text())["config"] == {"n_points": 5, "scale": 1.0}  # smoke profile
     dirty = tmp_path / "dirty.ipynb"
     shutil.copy(run.executed, dirty)
     problems = check_source_notebook(dirty)
@@ -123,3 +119,74 @@ def test_find_and_list(fixture_nb: Path, tmp_path: Path, monkeypatch: pytest.Mon
     assert find_notebook("fig99_square") == find_notebook("fig99_square.ipynb") == tmp_path / "fig99_square.ipynb"
     with pytest.raises(FileNotFoundError, match=r"no notebook 'fig98'.*\['fig99_square'\]"):
         find_notebook("fig98")
+
+
+# ---------------------------------------------------------------------------------------------- the CLI on the runner
+def test_cli_parse_assignment() -> None:
+    from dbsope.cli import parse_assignment
+
+    assert parse_assignment("n=3") == ("n", 3)
+    assert parse_assignment("x=2.5") == ("x", 2.5)
+    assert parse_assignment("flag=True") == ("flag", True)
+    assert parse_assignment("v=None") == ("v", None)
+    assert parse_assignment("mode=pattern") == ("mode", "pattern")
+    assert parse_assignment("s='3'") == ("s", "3")
+    assert parse_assignment("l=[1, 2]") == ("l", [1, 2])
+    with pytest.raises(Exception, match="key=value"):
+        parse_assignment("novalue")
+
+
+def test_cli_notebook_and_figures(fixture_nb: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from dbsope.cli import main
+
+    assert main(["notebook", str(fixture_nb), "-p", "n_points=3", "--figures-dir", str(tmp_path / "a")]) == 0
+    assert json.loads((tmp_path / "a" / "fixture_square.json").read_text())["config"]["n_points"] == 3
+    assert main(["notebook", str(fixture_nb), "-p", "n_pts=3"]) == 2
+    assert "no parameter 'n_pts'" in capsys.readouterr().err
+    assert main(["notebook", str(fixture_nb), "-p", "fail=True", "--figures-dir", str(tmp_path / "b")]) == 1
+    assert "the fixture was asked to fail" in capsys.readouterr().err
+
+    monkeypatch.setenv("DBSOPE_NOTEBOOKS_DIR", str(tmp_path / "nbs"))
+    assert main(["figures"]) == 0 and "nothing to run" in capsys.readouterr().out
+    (tmp_path / "nbs").mkdir()
+    nb = nbformat.read(fixture_nb, as_version=4)
+    nb.metadata["dbsope"] = {"figures": ["fixture_square"]}
+    nbformat.write(nb, tmp_path / "nbs" / "fig99_square.ipynb")
+    assert main(["figures", "--only", "fig98"]) == 2
+    assert main(["figures", "--only", "fig99", "--profile", "paper", "--figures-dir", str(tmp_path / "c")]) == 0
+    assert "1/1 notebooks ok" in capsys.readouterr().out
+    assert json.loads((tmp_path / "c" / "fixture_square.json").read_text())["config"]["n_points"] == 50
+    assert (tmp_path / "c" / "fig99_square.ipynb").is_file()
+    assert main(["check-notebooks"]) == 0
+
+
+def test_cli_registers_simulate_when_available(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+    import types
+
+    from dbsope.cli import build_parser, main
+
+    fake = types.ModuleType("dbsope.bgm.cli")
+
+    def register(subparsers) -> None:
+        p = subparsers.add_parser("simulate")
+        p.add_argument("--seconds", type=float, default=1.0)
+        p.set_defaults(func=lambda args: 7 if args.seconds == 2.0 else 0)
+
+    fake.register = register  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "dbsope.bgm.cli", fake)
+    assert main(["simulate", "--seconds", "2"]) == 7
+    monkeypatch.setitem(sys.modules, "dbsope.bgm.cli", None)  # importing it now fails like a missing module
+    assert "simulate" not in build_parser().format_help()
+
+
+def test_cli_cache_verify(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from dbsope import cache
+    from dbsope.cli import main
+
+    art = cache.get_or_compute("toy", {"n": 1}, lambda out: cache.save_json(out / "a.json", [1]), data_dir=tmp_path)
+    assert main(["cache", "verify", "--data-dir", str(tmp_path)]) == 0
+    (art.path / "a.json").write_text("[2]\n")
+    assert main(["cache", "verify", "--data-dir", str(tmp_path)]) == 1
+    assert "a.json: sha256" in capsys.readouterr().out

@@ -1,0 +1,44 @@
+# dbsope: `make figures` regenerates every paper figure, `make test` runs the test suite (README §Quick start).
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.dbsope-env-stamp
+# The environment is rebuilt only when environment.lock or pyproject.toml change (content, not timestamps).
+ENV_KEY = $(shell cat environment.lock pyproject.toml | (sha256sum 2>/dev/null || shasum -a 256) | cut -c1-64)
+PROFILE ?= paper
+ONLY ?=
+TIMEOUT_S ?=
+PYTEST_ARGS ?=
+
+.PHONY: help env figures test check-notebooks verify-cache
+
+help:
+	@echo "make env              create/update $(VENV) from environment.lock (no-op when up to date)"
+	@echo "make figures          run every notebooks/fig*.ipynb at PROFILE=$(PROFILE) (ONLY='fig02 fig05' to pick)"
+	@echo "make test             the test suite, smoke notebooks included (PYTEST_ARGS='-k cache' to pick)"
+	@echo "make check-notebooks  source-notebook hygiene (no outputs, one parameters cell)"
+	@echo "make verify-cache     re-hash every artifact in data/ against meta.json and MANIFEST.json"
+
+env:
+	@if [ -x "$(BIN)/python" ] && [ "$$(cat '$(STAMP)' 2>/dev/null)" = "$(ENV_KEY)" ]; then \
+	  echo "$(VENV) is up to date (environment.lock and pyproject.toml unchanged)"; \
+	else \
+	  set -e; \
+	  [ -x "$(BIN)/python" ] || $(PYTHON) -m venv "$(VENV)"; \
+	  "$(BIN)/python" -m pip install -r environment.lock; \
+	  "$(BIN)/python" -m pip install --no-deps -e .; \
+	  echo "$(ENV_KEY)" > "$(STAMP)"; \
+	fi
+
+figures: env
+	"$(BIN)/dbsope" figures --profile $(PROFILE) $(if $(ONLY),--only $(ONLY)) $(if $(TIMEOUT_S),--timeout-s $(TIMEOUT_S))
+
+test: env
+	DBSOPE_QUIET=1 TQDM_DISABLE=1 MPLBACKEND=Agg "$(BIN)/python" -m pytest $(PYTEST_ARGS)
+
+check-notebooks: env
+	"$(BIN)/dbsope" check-notebooks
+
+verify-cache: env
+	"$(BIN)/dbsope" cache verify
