@@ -147,3 +147,16 @@ def test_quiet_switch(monkeypatch: pytest.MonkeyPatch) -> None:
         assert progress(range(3)).disable is expected
     monkeypatch.delenv("DBSOPE_QUIET")
     assert quiet() is False
+
+
+def test_paths_follow_overrides_then_env_then_repo(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from dbsope import paths
+
+    root = paths.repo_root()
+    assert (root / "dbsope" / "paths.py").is_file()
+    assert paths.data_dir() == (tmp_path / "data").resolve()  # conftest points the tests at tmp dirs
+    assert paths.figures_dir(tmp_path / "x") == (tmp_path / "x").resolve()
+    assert paths.figures_dir("") == (tmp_path / "figures").resolve()  # "" (a notebook default) means "not given"
+    monkeypatch.delenv("DBSOPE_DATA_DIR")
+    monkeypatch.delenv("DBSOPE_NOTEBOOKS_DIR", raising=False)
+    assert paths.data_dir() == root / "data" and paths.notebooks_dir() == root / "notebooks"
