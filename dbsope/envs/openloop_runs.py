@@ -4,9 +4,12 @@ biomarker table and the ξ_β calibration. Periodic DBS at any frequency (e.g. 1
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
+from dbsope import __version__, cache
 from dbsope.envs.core import EnvConfig, make_simulator
 from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
 from dbsope.envs.seeding import episode_seeds
@@ -103,3 +106,71 @@ def format_table(rows: list[dict[str, float | str | int]]) -> str:
             f"{r['frac_r_a']:.0%} / {r['frac_r_b']:.0%} / {r['frac_r_c']:.0%} |"
         )
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------- Figs. 5-6
+RUNS: tuple[tuple[str, str, float], ...] = (
+    ("healthy", "healthy", 0.0),
+    ("pd", "pd", 0.0),
+    ("pd_45hz", "pd", 45.0),
+    ("pd_90hz", "pd", 90.0),
+    ("pd_130hz", "pd", 130.0),
+    ("pd_180hz", "pd", 180.0),
+)
+"""(key, condition, periodic DBS Hz) of the open-loop runs behind Figs. 5-6 and the biomarker table."""
+PLOTTED: tuple[str, ...] = ("healthy", "pd", "pd_45hz", "pd_180hz")
+"""The curves of Figs. 5-6 (the paper's RL controllers are added by the controller notebooks)."""
+
+
+@dataclass(frozen=True)
+class OpenLoopFigConfig:
+    n_brains: int
+    n_windows: int
+    """2-s windows per brain after the warm-up window."""
+    seed: int = 2022
+    window_ms: float = 2000.0
+    state_period_ms: float = 100.0
+    impl: Literal["kernel", "reference"] = "kernel"
+
+
+FIG_PROFILES = {
+    "smoke": {"n_brains": 2, "n_windows": 2},
+    "paper": {"n_brains": 8, "n_windows": 10},
+}
+"""Paper profile: 8 brains × 20 s per run (issue: ≥ 8 brains × 20 s)."""
+
+
+def open_loop_figure_runs(cfg: OpenLoopFigConfig, data_dir: str | Path | None = None,
+                          fresh: bool = False) -> dict[str, WindowSeries]:
+    """The six runs of ``RUNS`` (same brains in each), from the ``dbsope.cache`` artifact or simulated and stored."""
+    from dbsope.envs.calibration import simulator_fingerprint
+
+    env_cfg = EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
+
+    def compute(out: Path) -> dict[str, float]:
+        arrays = {}
+        for key, cond, f in RUNS:
+            s = run_open_loop(env_cfg, cond, f, cfg.n_brains, cfg.n_windows, cfg.seed)
+            arrays[f"{key}.states"], arrays[f"{key}.warmup_states"] = s.states, s.warmup_states
+            arrays[f"{key}.seeds"] = s.seeds
+        cache.save_arrays(out / "runs.npz", arrays)
+        return {"simulated_brain_s": len(RUNS) * cfg.n_brains * (cfg.n_windows + 1) * cfg.window_ms / 1000.0}
+
+    version = f"{__version__}+sim.{simulator_fingerprint('bgm')[:16]}"
+    art = cache.get_or_compute("open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir,
+                               code_version=version)  # fmt: skip
+    a = art.arrays("runs.npz")
+    return {
+        key: WindowSeries(cond, f, a[f"{key}.seeds"], a[f"{key}.states"], a[f"{key}.warmup_states"],
+                          cfg.window_ms, cfg.state_period_ms)  # fmt: skip
+        for key, cond, f in RUNS
+    }
+
+
+def with_warmup_series(s: WindowSeries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s, e, β) including the warm-up window: t from state_period to (W+1)·window, e and β (B, n)."""
+    e, b = s.series()
+    e = np.concatenate([s.warmup_states[:, 0], e], axis=1)
+    b = np.concatenate([s.warmup_states[:, 1], b], axis=1)
+    t_s = s.state_period_ms * np.arange(1, e.shape[1] + 1) / 1000.0
+    return t_s, e, b
