@@ -31,11 +31,11 @@ from dbsope.bgm.params import (
     StimulusParams,
     bias_currents_uA_cm2,
 )
+from dbsope.bgm.stimulus import NEVER, PeriodicDBS, SMCTrain, as_csr, pattern_onsets
 
 Impl = Literal["kernel", "reference"]
 IMPLS: tuple[str, ...] = ("kernel", "reference")
 MAX_DBS_HZ = 1000.0
-_NEVER = np.iinfo(np.int64).min // 4
 
 
 class SimulationError(RuntimeError):
@@ -166,20 +166,19 @@ class BrainBatch:
         bias = bias_currents_uA_cm2(pd)
         self.state = np.empty((B, len(STATE_VARS), N_CELLS))
         self.iapp = np.empty((B, 3, N_CELLS))
-        self._smc_rng: list[np.random.Generator] = []
+        self._smc: list[SMCTrain] = []
         for b, seq in enumerate(seqs):
             init_seq, offset_seq, smc_seq = seq.spawn(3)
             v0 = INITIAL_V_MEAN_MV + INITIAL_V_SD_MV * np.random.default_rng(init_seq).standard_normal((4, N_CELLS))
             self.state[b] = initial_state(v0)
             offsets = GPE_OFFSET_SD_UA_CM2 * np.random.default_rng(offset_seq).standard_normal(N_CELLS)
             self.iapp[b] = [np.full(N_CELLS, bias["stn"]), bias["gpe"] + offsets, np.full(N_CELLS, bias["gpi"])]
-            self._smc_rng.append(np.random.default_rng(smc_seq))
+            self._smc.append(SMCTrain(np.random.default_rng(smc_seq), stimulus.smc_rate_shape,
+                                      stimulus.smc_rate_scale_hz))  # fmt: skip
         self.step = 0
-        self._smc_pending: list[list[int]] = [[] for _ in range(B)]
-        self._smc_next = np.array([self._smc_interval(b) for b in range(B)], dtype=np.int64)
-        self._smc_last = np.full(B, _NEVER, dtype=np.int64)
-        self._dbs_last = np.full(B, _NEVER, dtype=np.int64)
-        self._dbs_last_onset = np.full(B, _NEVER, dtype=np.int64)
+        self._periodic = [PeriodicDBS() for _ in range(B)]
+        self._smc_last = np.full(B, NEVER, dtype=np.int64)  # the kernel's latest consumed onset, per brain
+        self._dbs_last = np.full(B, NEVER, dtype=np.int64)
         self._gpi_acc = np.zeros((B, N_CELLS))
 
     @classmethod
@@ -193,48 +192,6 @@ class BrainBatch:
     @property
     def t_ms(self) -> float:
         return self.step * DT_MS
-
-    def _smc_interval(self, b: int) -> int:
-        rate_hz = self._smc_rng[b].gamma(self.stimulus.smc_rate_shape, self.stimulus.smc_rate_scale_hz)
-        return int(round(1000.0 / rate_hz / DT_MS))
-
-    def _smc_onsets(self, k1: int) -> list[np.ndarray]:
-        """Per brain, the SMC onsets in [k0, k1] (the first pulse one interval after t = 0; bgm.md §5)."""
-        out = []
-        for b in range(self.n_brains):
-            while self._smc_next[b] <= k1:
-                self._smc_pending[b].append(int(self._smc_next[b]))
-                self._smc_next[b] += self._smc_interval(b)
-            out.append(np.array([o for o in self._smc_pending[b] if o >= self.step], dtype=np.int64))
-            self._smc_pending[b] = [o for o in self._smc_pending[b] if o >= k1]
-        return out
-
-    def _periodic_onsets(self, freq_hz: np.ndarray, k1: int) -> list[np.ndarray]:
-        """Periodic DBS onsets in [k0, k1]: next pulse = last pulse + period (first at the window start if none)."""
-        out = []
-        for b, f in enumerate(freq_hz):
-            if f == 0:
-                out.append(np.zeros(0, dtype=np.int64))
-                continue
-            period = int(round(1000.0 / f / DT_MS))
-            first = max(self._dbs_last_onset[b] + period, self.step)
-            out.append(np.arange(first, k1 + 1, period, dtype=np.int64))
-        return out
-
-    def _pattern_onsets(self, pulse_onsets_ms: Sequence[np.ndarray], duration_ms: float, k1: int) -> list[np.ndarray]:
-        if len(pulse_onsets_ms) != self.n_brains:
-            raise ValueError(f"pulse_onsets_ms needs one array per brain ({self.n_brains}), got {len(pulse_onsets_ms)}")
-        out = []
-        for b, on in enumerate(pulse_onsets_ms):
-            on = np.asarray(on, dtype=np.float64)
-            if on.ndim != 1 or (on.size and (on.min() < 0 or on.max() >= duration_ms or not np.isfinite(on).all())):
-                raise ValueError(
-                    f"pulse_onsets_ms[{b}]: onsets must be a 1-D array of times in [0, duration_ms={duration_ms}) ms"
-                )
-            steps = np.unique(self.step + np.round(on / DT_MS).astype(np.int64))
-            # an onset at k1 never exists here; keep the previous window's pulse that may straddle the edge
-            out.append(steps[steps <= k1])
-        return out
 
     def run(
         self,
@@ -257,13 +214,17 @@ class BrainBatch:
             raise ValueError("give dbs_hz (periodic) or pulse_onsets_ms (pattern), not both")
         k0, k1 = self.step, self.step + n_steps
         if pulse_onsets_ms is not None:
-            dbs = self._pattern_onsets(pulse_onsets_ms, duration_ms, k1)
+            if len(pulse_onsets_ms) != self.n_brains:
+                raise ValueError(
+                    f"pulse_onsets_ms needs one array per brain ({self.n_brains}), got {len(pulse_onsets_ms)}"
+                )
+            dbs = [pattern_onsets(on, duration_ms, k0, b) for b, on in enumerate(pulse_onsets_ms)]
         else:
             freq = np.broadcast_to(np.asarray(0.0 if dbs_hz is None else dbs_hz, dtype=np.float64), (self.n_brains,))
             if not (np.isfinite(freq).all() and (freq >= 0).all() and (freq < MAX_DBS_HZ).all()):
                 raise ValueError(f"dbs_hz must be in [0, {MAX_DBS_HZ:g}) Hz for every brain, got {dbs_hz}")
-            dbs = self._periodic_onsets(freq, k1)
-        smc = self._smc_onsets(k1)
+            dbs = [train.onsets(f, k0, k1) for train, f in zip(self._periodic, freq)]
+        smc = [train.onsets(k0, k1) for train in self._smc]
         rec_idx = parse_cells(record_voltages) if record_voltages else np.zeros(0, dtype=np.int32)
 
         n_blocks = k1 // GPI_BLOCK_STEPS - k0 // GPI_BLOCK_STEPS
@@ -276,14 +237,8 @@ class BrainBatch:
         rec_out = np.zeros((B, n_steps, rec_idx.size) if rec_idx.size else (1,), dtype=np.float32)
         err = np.full(B, kernel.ERR_OK, dtype=np.int64)
 
-        def csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-            ptr = np.zeros(B + 1, dtype=np.int64)
-            ptr[1:] = np.cumsum([len(a) for a in lists])
-            flat = np.concatenate(lists) if ptr[-1] else np.zeros(1, dtype=np.int64)
-            return np.ascontiguousarray(flat, dtype=np.int64), ptr
-
-        smc_on, smc_ptr = csr(smc)
-        dbs_on, dbs_ptr = csr(dbs)
+        smc_on, smc_ptr = as_csr(smc)
+        dbs_on, dbs_ptr = as_csr(dbs)
         impl = kernel if self.impl == "kernel" else reference
         impl.run(
             n_steps=n_steps, k0=k0, dt=DT_MS, state=self.state, iapp=self.iapp,
@@ -302,10 +257,8 @@ class BrainBatch:
                 f"brain {b}: state became non-finite by t = {err[b] * DT_MS:.2f} ms (step {err[b]}); "
                 f"condition {self.condition}, impl {self.impl}"
             )
-        for b, on in enumerate(dbs):
-            owned = on[on < k1]  # an onset at k1 is passed to both windows and owned by the next
-            if owned.size:
-                self._dbs_last_onset[b] = max(self._dbs_last_onset[b], owned[-1])
+        for train, on in zip(self._periodic, dbs):
+            train.own(on, k1)
         self.step = k1
         first_block = k0 // GPI_BLOCK_STEPS + 1
         return Recording(
