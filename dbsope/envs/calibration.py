@@ -72,17 +72,21 @@ class Calibration:
         }
 
 
+SIMULATOR_SOURCES: tuple[str, ...] = (
+    "bgm/params.py", "bgm/stimulus.py", "bgm/batch.py", "bgm/kernel.py", "bgm/kernel.c", "bgm/reference.py",
+)
+STATE_SOURCES: tuple[str, ...] = ("bgm/biomarkers.py", "envs/state.py")
+
+
 def simulator_fingerprint(simulator: str) -> str:
     """sha256 over the source files that determine the calibration (simulator and biomarkers)."""
     pkg = paths.repo_root() / "dbsope"
-    if simulator == "synthetic":
-        files = [pkg / "envs" / "synthetic.py"]
-    else:
-        files = sorted(p for p in (pkg / "bgm").iterdir() if p.suffix in (".py", ".c") and p.name != "__init__.py")
-    files += [pkg / "bgm" / "biomarkers.py", pkg / "envs" / "state.py"]
+    names = ("envs/synthetic.py",) if simulator == "synthetic" else SIMULATOR_SOURCES
     h = hashlib.sha256()
-    for f in files:
-        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    for name in (*names, *STATE_SOURCES):
+        f = pkg / name
+        if f.is_file():
+            h.update(name.encode() + b"\0" + f.read_bytes())
     return h.hexdigest()
 
 
