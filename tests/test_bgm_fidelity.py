@@ -8,32 +8,19 @@ Beta power, which the original code does not compute, is checked for its orderin
 
 from __future__ import annotations
 
-import json
 from functools import lru_cache
-from pathlib import Path
 
-import numpy as np
 import pytest
 
-from dbsope.bgm import BrainBatch, NUCLEI
-from dbsope.bgm.biomarkers import beta_power, error_index
+from dbsope.bgm import NUCLEI
+from dbsope.bgm.fidelity import reference, simulate_condition
 
-REFERENCE = Path(__file__).resolve().parents[1] / "dbsope" / "bgm" / "bgm_original.json"
-N_BRAINS, SEED, DURATION_MS, SKIP_MS = 8, 2026, 1000.0, 200.0
-CONDITIONS = json.loads(REFERENCE.read_text())["conditions"]
+CONDITIONS = reference()
 
 
 @lru_cache(maxsize=None)
 def simulate(name: str) -> dict[str, float]:
-    c = CONDITIONS[name]
-    sim = BrainBatch.from_seed(c["condition"], seed=SEED, n_brains=N_BRAINS)
-    rec = sim.run(DURATION_MS, dbs_hz=float(c["dbs_hz"]))
-    out = {"ei": float(np.mean([error_index(*rec.spike_times("th", b), rec.smc_onsets_ms[b], DURATION_MS) for b in range(N_BRAINS)]))}
-    for nuc in NUCLEI:
-        counts = [(rec.spike_times(nuc, b)[0] >= SKIP_MS).sum() for b in range(N_BRAINS)]
-        out[nuc] = float(np.mean(counts)) / 10 / ((DURATION_MS - SKIP_MS) / 1000.0)
-    out["beta"] = float(np.mean([beta_power(rec.gpi_v_1khz[b, int(SKIP_MS) :]) for b in range(N_BRAINS)]))
-    return out
+    return simulate_condition(name, seed=2026, n_brains=8, duration_ms=1000.0)
 
 
 @pytest.mark.parametrize("name", sorted(CONDITIONS))
