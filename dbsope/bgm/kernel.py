@@ -7,9 +7,9 @@ loop that reads like bgm.md; ctypes needs no build-time Python headers.
 
 The shared library is built with gcc on first use (``make env`` triggers it at install time) into ``_build/`` beside
 this file, or the user cache when the package directory is read-only. Its name carries the sha256 of the source and
-flags, so an edited kernel.c is rebuilt, never silently stale. The default target is x86-64-v3 (AVX2), so every
-AVX2 machine calls the same libmvec routine and gets bit-identical results; set ``DBSOPE_KERNEL_MARCH`` (e.g.
-``native``) to trade that for speed.
+flags, so an edited kernel.c is rebuilt, never silently stale. The default target is x86-64-v3 (AVX2) wherever the
+CPU has it, so every such machine calls the same libmvec routine and gets bit-identical results (``native``, i.e.
+AVX-512 here, measured no faster); other CPUs build for ``native``. ``DBSOPE_KERNEL_MARCH`` overrides the choice.
 """
 
 from __future__ import annotations
@@ -35,7 +35,22 @@ def _march() -> str:
     env = os.environ.get("DBSOPE_KERNEL_MARCH")
     if env:
         return env
-    return "x86-64-v3" if platform.machine() in ("x86_64", "AMD64") else "native"
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return "native"
+    return "x86-64-v3" if _X86_64_V3_FLAGS <= _cpu_flags() else "native"
+
+
+_X86_64_V3_FLAGS = {"avx", "avx2", "fma", "bmi1", "bmi2", "f16c", "movbe"}
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
 
 
 def compile_flags() -> list[str]:
