@@ -93,6 +93,9 @@ def build(force: bool = False) -> Path:
             os.unlink(tmp)
             raise RuntimeError(f"building the simulator kernel failed:\n{' '.join(cmd)}\n{proc.stderr}")
         os.replace(tmp, d / name)
+        for stale in d.glob("bgm_kernel_*.so"):  # builds of older sources (a loaded library survives unlinking)
+            if stale.name != name:
+                stale.unlink(missing_ok=True)
         return d / name
     raise RuntimeError("no writable directory to build the simulator kernel in: " + "; ".join(errors))
 
