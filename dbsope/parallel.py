@@ -1,0 +1,586 @@
+"""One executor interface for the simulation-heavy stages: in-process, local processes or a Dask cluster
+(architecture.md §Performance rules).
+
+Controller training runs, behaviour data, ground-truth rollouts and Algorithm-1 seeds are lists of independent
+tasks: a picklable top-level function applied to picklable task values (frozen config dataclasses)::
+
+    from dbsope import parallel
+
+    with parallel.make_executor("processes", workers=2) as ex:      # or "inprocess", or "dask"
+        results = ex.map(simulate, configs)                         # in task order
+
+    with parallel.make_executor("dask", scheduler="tcp://host:8786") as ex:   # an existing cluster
+        artifacts = parallel.map_cached(ex, "ground_truth", produce, configs)  # dbsope.cache artifacts
+
+Backends:
+
+- ``"inprocess"``: tasks run one after the other in the caller (the reference; no pickling).
+- ``"processes"``: a ``concurrent.futures.ProcessPoolExecutor`` of ``workers`` processes started with ``spawn``
+  (or ``forkserver``). A worker that dies (killed, out of memory) breaks the pool: the unfinished tasks are
+  resubmitted to a fresh pool, at most ``retries`` times.
+- ``"dask"``: a ``distributed.Client`` on ``scheduler`` (an address), or on a ``LocalCluster`` of ``workers``
+  processes × 1 thread started for the run and shut down on exit. The scheduler reschedules the tasks of a lost
+  worker (up to ``retries`` losses per task on a local cluster, the cluster's ``allowed-failures`` otherwise);
+  ``retries`` is also passed to ``Client.map``, so a task that raised is run again up to ``retries`` times.
+
+Threads: every task on a pool backend runs with ``DBSOPE_THREADS`` (the simulator kernel's OpenMP threads) and the
+BLAS/OpenMP variables set to ``n_threads`` (default 1), so workers × threads = cores.
+
+No duplicated or lost results: ``map_cached`` runs each task as a ``dbsope.cache`` artifact keyed by its
+(kind, config). A stored artifact that verifies is loaded instead of recomputed; otherwise it is computed into a
+staging directory and renamed into place atomically under the key's file lock, so a retried task, or two workers
+racing on one key, leave exactly one artifact, and an interrupted run resumes from the artifacts already saved.
+On a cluster the data directory must be on a file system every worker shares.
+
+The worked example (``RolloutChunk``, ``parallel_rollout``) rolls out an open-loop policy in chunks of episodes
+[lo, hi). Episode i depends only on (seed, i) (``dbsope.envs.seeding``), so the concatenated result is bit-identical
+whatever the chunking, the backend or the number of workers.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+import math
+import multiprocessing
+import os
+import pickle
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
+
+from dbsope import cache, paths
+
+if TYPE_CHECKING:
+    from dbsope.data import Trajectories
+    from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig
+    from dbsope.policy import Policy
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+Backend = Literal["inprocess", "processes", "dask"]
+BACKENDS: tuple[str, ...] = ("inprocess", "processes", "dask")
+START_METHODS: tuple[str, ...] = ("spawn", "forkserver")
+THREAD_ENV_VARS: tuple[str, ...] = ("DBSOPE_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""The variables a worker sets to ``n_threads``: the simulator kernel's (read at every kernel call) and BLAS's."""
+
+
+class LostTaskError(RuntimeError):
+    """Tasks were lost (their worker died) more often than ``retries`` allows."""
+
+
+def thread_env(n_threads: int | None) -> dict[str, str]:
+    """The environment that makes a task use ``n_threads`` threads (empty for ``None``: leave the caller's)."""
+    return {} if n_threads is None else {name: str(n_threads) for name in THREAD_ENV_VARS}
+
+
+def run_task(fn: Callable[[T], R], task: T, env: Mapping[str, str]) -> R:
+    """``fn(task)`` with ``env`` set in ``os.environ`` (what every backend runs, in the worker)."""
+    os.environ.update(env)
+    return fn(task)
+
+
+def _init_worker(env: Mapping[str, str]) -> None:
+    os.environ.update(env)
+
+
+class Executor(abc.ABC):
+    """Runs independent tasks and returns their results in task order; a context manager (``close`` on exit)."""
+
+    backend: str = ""
+
+    def __init__(self, workers: int, n_threads: int | None, retries: int) -> None:
+        self.workers = workers
+        self.n_threads = n_threads
+        self.retries = retries
+        self.env = thread_env(n_threads)
+        self.lost_tasks = 0
+        """How many task runs were lost to dead workers and retried (processes backend; 0 elsewhere)."""
+
+    def map(self, fn: Callable[[T], R], tasks: Iterable[T], *, desc: str | None = None) -> list[R]:
+        """``[fn(t) for t in tasks]``, computed on this backend; the first exception a task raises is raised here."""
+        if not callable(fn):
+            raise TypeError(f"fn must be callable, got {type(fn).__name__}")
+        items = list(tasks)
+        if not items:
+            return []
+        return self._map(fn, items, desc)
+
+    @abc.abstractmethod
+    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]: ...
+
+    def close(self) -> None:
+        """Release the workers (idempotent)."""
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(workers={self.workers}, n_threads={self.n_threads}, retries={self.retries})"
+
+
+def _progress(total: int, desc: str | None) -> Any:
+    from dbsope.config import progress
+
+    return progress(total=total, desc=desc or "tasks", unit="task")
+
+
+def _check_picklable(fn: Callable[..., Any], tasks: Sequence[Any]) -> None:
+    try:
+        pickle.dumps(fn)
+    except Exception as e:
+        raise TypeError(f"fn must be picklable (a top-level function or a callable dataclass), got {fn!r}: {e}") from e
+    for i, task in enumerate(tasks):
+        try:
+            pickle.dumps(task)
+        except Exception as e:
+            raise TypeError(f"task {i} must be picklable (e.g. a frozen config dataclass), got {task!r}: {e}") from e
+
+
+class InProcessExecutor(Executor):
+    """Tasks one after the other in the calling process (``n_threads`` set around each call if given)."""
+
+    backend = "inprocess"
+
+    def __init__(self, n_threads: int | None = None) -> None:
+        super().__init__(1, n_threads, 0)
+
+    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+        results = []
+        with _progress(len(tasks), desc) as bar, _environ(self.env):
+            for task in tasks:
+                results.append(fn(task))
+                bar.update(1)
+        return results
+
+
+@contextlib.contextmanager
+def _environ(env: Mapping[str, str]) -> Iterator[None]:
+    saved = {name: os.environ.get(name) for name in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+class ProcessExecutor(Executor):
+    """A pool of ``workers`` local processes (``spawn``/``forkserver``); a broken pool is replaced and the
+    unfinished tasks resubmitted, at most ``retries`` times per ``map``."""
+
+    backend = "processes"
+
+    def __init__(self, workers: int, n_threads: int | None = 1, retries: int = 2, start_method: str = "spawn") -> None:
+        if start_method not in START_METHODS:
+            raise ValueError(f"start_method must be one of {list(START_METHODS)}, got {start_method!r}")
+        super().__init__(workers, n_threads, retries)
+        self.start_method = start_method
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                             mp_context=multiprocessing.get_context(self.start_method),
+                                             initializer=_init_worker, initargs=(self.env,))  # fmt: skip
+        return self._pool
+
+    def _discard_pool(self, terminate: bool) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if terminate:  # stop tasks still running (a failed or interrupted map); artifacts in progress are atomic
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                if proc.is_alive():
+                    proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+        _check_picklable(fn, tasks)
+        results: dict[int, R] = {}
+        pending = list(range(len(tasks)))
+        losses = 0
+        with _progress(len(tasks), desc) as bar:
+            while pending:
+                pool = self._get_pool()
+                try:
+                    futures: dict[Future[R], int] = {pool.submit(run_task, fn, tasks[i], self.env): i for i in pending}
+                except BrokenProcessPool:
+                    futures = {}
+                lost = [] if futures else list(pending)
+                try:
+                    not_done = set(futures)
+                    while not_done:
+                        done, not_done = wait(not_done, return_when=FIRST_EXCEPTION)
+                        for fut in done:
+                            exc = fut.exception()
+                            if isinstance(exc, BrokenProcessPool):
+                                lost.append(futures[fut])
+                            elif exc is not None:
+                                raise exc
+                            else:
+                                results[futures[fut]] = fut.result()
+                                bar.update(1)
+                except BaseException:
+                    self._discard_pool(terminate=True)
+                    raise
+                if lost:
+                    self._discard_pool(terminate=True)
+                    losses += 1
+                    self.lost_tasks += len(lost)
+                    if losses > self.retries:
+                        raise LostTaskError(f"{len(lost)} task(s) (indices {sorted(lost)[:10]}) were lost to dead "
+                                            f"workers {losses} times; retries={self.retries}")  # fmt: skip
+                    warnings.warn(f"a worker died; resubmitting {len(lost)} task(s) to a fresh pool "
+                                  f"(retry {losses} of {self.retries})", RuntimeWarning, stacklevel=3)  # fmt: skip
+                pending = sorted(lost)
+        return [results[i] for i in range(len(tasks))]
+
+    def close(self) -> None:
+        self._discard_pool(terminate=False)
+
+
+class DaskExecutor(Executor):
+    """A ``distributed.Client`` on ``scheduler``, or on a ``LocalCluster`` (``workers`` processes × 1 thread)
+    started here and closed by ``close``."""
+
+    backend = "dask"
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, n_threads: int | None = 1,
+                 retries: int = 2) -> None:  # fmt: skip
+        import dask
+        from distributed import Client, LocalCluster
+
+        self._cluster: Any = None
+        if scheduler is not None:
+            self._client = Client(scheduler)
+            n = len(self._client.scheduler_info().get("workers", {}))
+        else:
+            assert workers is not None
+            with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, env=thread_env(n_threads))  # fmt: skip
+            self._client = Client(self._cluster)
+            n = workers
+        super().__init__(n, n_threads, retries)
+        self.scheduler = scheduler
+
+    @property
+    def client(self) -> Any:
+        """The ``distributed.Client`` (e.g. to watch or restart workers)."""
+        return self._client
+
+    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+        from distributed import as_completed
+
+        _check_picklable(fn, tasks)
+        futures = self._client.map(run_task, [fn] * len(tasks), tasks, [self.env] * len(tasks), pure=False,
+                                   retries=self.retries)  # fmt: skip
+        try:
+            with _progress(len(tasks), desc) as bar:
+                for fut in as_completed(futures):
+                    if fut.status == "error":
+                        fut.result()  # raises the task's exception (or KilledWorker)
+                    bar.update(1)
+            return self._client.gather(futures)
+        except BaseException:
+            self._client.cancel(futures)
+            raise
+
+    def close(self) -> None:
+        client, self._client = getattr(self, "_client", None), None
+        if client is not None:
+            client.close()
+        cluster, self._cluster = self._cluster, None
+        if cluster is not None:
+            cluster.close()
+
+
+def _check_count(name: str, value: Any, allow_zero: bool = False) -> int:
+    low = 0 if allow_zero else 1
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return value
+
+
+def default_workers() -> int:
+    """The cores this process may use (``os.sched_getaffinity``)."""
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+def make_executor(
+    backend: str = "inprocess",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    *,
+    n_threads: int | None = 1,
+    retries: int = 2,
+    start_method: str = "spawn",
+) -> Executor:
+    """The executor for ``backend`` (one of ``BACKENDS``).
+
+    ``workers``: pool size for "processes" and for the LocalCluster of "dask" (default: the cores available);
+    must be 1 or ``None`` for "inprocess". ``scheduler``: a Dask scheduler address (only for "dask"; then
+    ``workers`` must be ``None``, the cluster has its own). ``n_threads``: threads per task (``DBSOPE_THREADS``);
+    ``None`` keeps the environment's (in-process: the caller's). ``retries``: how often a lost task is run again.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
+    if workers is not None:
+        _check_count("workers", workers)
+    if n_threads is not None:
+        _check_count("n_threads", n_threads)
+    _check_count("retries", retries, allow_zero=True)
+    if scheduler is not None:
+        if backend != "dask":
+            raise ValueError(f"scheduler (a Dask scheduler address) needs backend='dask', got backend={backend!r}")
+        if not isinstance(scheduler, str) or not scheduler:
+            raise ValueError(f"scheduler must be a Dask scheduler address such as 'tcp://host:8786', got {scheduler!r}")
+        if workers is not None:
+            raise ValueError("workers sizes the LocalCluster started for the run; with scheduler= the cluster's own "
+                             f"workers are used, so pass workers=None (got {workers})")  # fmt: skip
+    if backend == "inprocess":
+        if workers not in (None, 1):
+            raise ValueError(f"the 'inprocess' backend runs one task at a time: workers must be 1 or None, got {workers}")
+        return InProcessExecutor(n_threads=n_threads)
+    if backend == "processes":
+        return ProcessExecutor(workers or default_workers(), n_threads=n_threads, retries=retries,
+                               start_method=start_method)  # fmt: skip
+    if scheduler is not None:
+        return DaskExecutor(scheduler=scheduler, n_threads=n_threads, retries=retries)
+    return DaskExecutor(workers=workers or default_workers(), n_threads=n_threads, retries=retries)
+
+
+# ---------------------------------------------------------------------------------------------------- cached tasks
+Produce = Callable[[Any, Path], "Mapping[str, Any] | None"]
+
+
+@dataclass(frozen=True)
+class CachedTask:
+    """``produce(config, out_dir)`` run as the ``dbsope.cache`` artifact ``(kind, config)`` in ``data_dir``.
+
+    ``produce`` (a top-level function) writes the artifact's files into the empty staging directory it is given
+    and may return JSON-able stats. Calling the task loads the stored artifact when it exists and verifies;
+    otherwise (absent, corrupt, or ``fresh``) it computes and stores it atomically.
+    """
+
+    kind: str
+    config: Any
+    produce: Produce
+    data_dir: str
+    fresh: bool = False
+    code_version: str | None = None
+
+    def __call__(self) -> "ArtifactRef":
+        return run_cached(self)
+
+
+@dataclass(frozen=True)
+class ArtifactRef:
+    """Where a task's artifact is stored; ``computed`` is False when a stored one was loaded instead."""
+
+    kind: str
+    key: str
+    computed: bool
+
+    def load(self, data_dir: str | os.PathLike[str] | None = None) -> cache.Artifact:
+        """The artifact, every file re-hashed against its ``meta.json``."""
+        return cache.Cache(data_dir).load_key(self.kind, self.key)
+
+
+def run_cached(task: CachedTask) -> ArtifactRef:
+    """Run one ``CachedTask`` (in a worker): load its artifact if stored and valid, else compute and store it."""
+    store = cache.Cache(task.data_dir)
+    computed: list[bool] = []
+
+    def compute(out: Path) -> Mapping[str, Any] | None:
+        computed.append(True)
+        return task.produce(task.config, out)
+
+    try:
+        art = store.get_or_compute(task.kind, task.config, compute, fresh=task.fresh, code_version=task.code_version)
+    except cache.CacheError as e:  # a stored copy that no longer verifies: recompute and replace it atomically
+        warnings.warn(f"recomputing {task.kind} artifact: {e}", RuntimeWarning, stacklevel=2)
+        art = store.get_or_compute(task.kind, task.config, compute, fresh=True, code_version=task.code_version)
+    return ArtifactRef(art.kind, art.key, bool(computed))
+
+
+def map_cached(
+    executor: Executor,
+    kind: str,
+    produce: Produce,
+    configs: Iterable[Any],
+    *,
+    fresh: bool = False,
+    data_dir: str | os.PathLike[str] | None = None,
+    code_version: str | None = None,
+    desc: str | None = None,
+) -> list[cache.Artifact]:
+    """The artifacts ``(kind, config)`` for every config, in order: stored ones that verify are loaded here,
+    the others computed on ``executor`` (one task each) and stored atomically (see ``CachedTask``).
+
+    Re-running after an interruption computes only what is missing. ``fresh`` recomputes every artifact.
+    """
+    root = str(paths.data_dir(data_dir))
+    store = cache.Cache(root)
+    configs = list(configs)
+    found: dict[int, cache.Artifact] = {}
+    if not fresh:
+        for i, cfg in enumerate(configs):
+            with contextlib.suppress(cache.CacheMiss, cache.CacheError):
+                found[i] = store.load(kind, cfg, code_version)
+    todo = [i for i in range(len(configs)) if i not in found]
+    tasks = [CachedTask(kind, configs[i], produce, root, fresh, code_version) for i in todo]
+    refs = executor.map(run_cached, tasks, desc=desc or kind)
+    for i, ref in zip(todo, refs):
+        found[i] = ref.load(root)
+    return [found[i] for i in range(len(configs))]
+
+
+# ---------------------------------------------------------------------------------------------------- worked example
+@dataclass(frozen=True)
+class OpenLoopSpec:
+    """An open-loop policy of ``dbsope.agents.open_loop`` as a config.
+
+    ``kind="frequency"``: ``PeriodicFrequency(freq_hz)`` (eq. 12; 0 Hz is no stimulation) for a FrequencyEnv;
+    ``kind="pattern"``: ``FixedPattern`` of the env's ``n_pulses`` evenly spaced pulses, score noise ``sigma``
+    (eq. 2) for a PatternEnv.
+    """
+
+    kind: Literal["frequency", "pattern"] = "frequency"
+    freq_hz: float = 0.0
+    sigma: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("frequency", "pattern"):
+            raise ValueError(f"OpenLoopSpec.kind must be 'frequency' or 'pattern', got {self.kind!r}")
+
+    def build(self, env_config: "FrequencyEnvConfig | PatternEnvConfig") -> "Policy":
+        from dbsope.agents.open_loop import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
+        from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig
+
+        if self.kind == "frequency":
+            if not isinstance(env_config, FrequencyEnvConfig):
+                raise TypeError(f"a 'frequency' policy needs a FrequencyEnvConfig, got {type(env_config).__name__}")
+            return PeriodicFrequency(self.freq_hz, env_config.freqs_hz)
+        if not isinstance(env_config, PatternEnvConfig):
+            raise TypeError(f"a 'pattern' policy needs a PatternEnvConfig, got {type(env_config).__name__}")
+        pattern = evenly_spaced_pattern(env_config.n_pulses, env_config.n_slots)
+        return FixedPattern(pattern, n_pulses=env_config.n_pulses, sigma=self.sigma)
+
+
+@dataclass(frozen=True)
+class RolloutChunk:
+    """Episodes [lo, hi) of run ``seed`` of an open-loop policy on ``env`` (``n_steps``: truncation, mdp.md §6)."""
+
+    env: "FrequencyEnvConfig | PatternEnvConfig"
+    policy: OpenLoopSpec
+    seed: int
+    lo: int
+    hi: int
+    n_steps: int | None = None
+    batch_size: int = 8
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.lo < self.hi:
+            raise ValueError(f"a chunk needs 0 <= lo < hi, got lo={self.lo}, hi={self.hi}")
+        _check_count("batch_size", self.batch_size)
+
+    @property
+    def n_episodes(self) -> int:
+        return self.hi - self.lo
+
+    @property
+    def brain_seconds(self) -> float:
+        """Simulated brain-seconds of the chunk (warm-up included): the cost measure of the stage."""
+        steps = self.env.horizon if self.n_steps is None else self.n_steps
+        return self.n_episodes * (self.env.warmup_windows + steps) * self.env.window_ms / 1000.0
+
+
+def run_rollout_chunk(chunk: RolloutChunk) -> "Trajectories":
+    """Roll out one chunk (``dbsope.envs.rollout`` with ``first_episode=lo``)."""
+    from dbsope.envs.core import make_env
+    from dbsope.envs.rollout import rollout
+
+    env = make_env(chunk.env)
+    return rollout(env, chunk.policy.build(chunk.env), chunk.n_episodes, seed=chunk.seed,
+                   batch_size=chunk.batch_size, n_steps=chunk.n_steps, first_episode=chunk.lo)  # fmt: skip
+
+
+def rollout_chunks(
+    env: "FrequencyEnvConfig | PatternEnvConfig",
+    policy: OpenLoopSpec,
+    n_episodes: int,
+    *,
+    seed: int,
+    chunk_size: int,
+    n_steps: int | None = None,
+    batch_size: int = 8,
+) -> list[RolloutChunk]:
+    """Episodes 0..n_episodes-1 cut into consecutive chunks of at most ``chunk_size`` episodes."""
+    _check_count("n_episodes", n_episodes)
+    _check_count("chunk_size", chunk_size)
+    n_chunks = math.ceil(n_episodes / chunk_size)
+    return [RolloutChunk(env, policy, seed, k * chunk_size, min((k + 1) * chunk_size, n_episodes), n_steps,
+                         batch_size) for k in range(n_chunks)]  # fmt: skip
+
+
+ROLLOUT_CHUNK_KIND = "rollout_chunk"
+TRAJECTORIES_FILE = "trajectories.npz"
+
+
+def rollout_code_version(chunk: RolloutChunk) -> str:
+    """The package version plus the simulator fingerprint: a changed simulator makes new chunk artifacts."""
+    from dbsope import __version__
+    from dbsope.envs.calibration import simulator_fingerprint
+
+    return f"{__version__}+sim.{simulator_fingerprint(chunk.env.simulator)[:16]}"
+
+
+def produce_rollout_chunk(chunk: RolloutChunk, out: Path) -> dict[str, Any]:
+    """``CachedTask`` producer: the chunk's Trajectories as ``trajectories.npz`` (+ sidecar)."""
+    from dbsope.config import to_dict
+
+    data = run_rollout_chunk(chunk)
+    data.save(out / TRAJECTORIES_FILE, config=to_dict(chunk))
+    return {"n_episodes": chunk.n_episodes, "brain_seconds": chunk.brain_seconds}
+
+
+def parallel_rollout(
+    executor: Executor,
+    env: "FrequencyEnvConfig | PatternEnvConfig",
+    policy: OpenLoopSpec,
+    n_episodes: int,
+    *,
+    seed: int,
+    chunk_size: int,
+    n_steps: int | None = None,
+    batch_size: int = 8,
+    cached: bool = False,
+    fresh: bool = False,
+    data_dir: str | os.PathLike[str] | None = None,
+) -> "Trajectories":
+    """``rollout(make_env(env), policy, n_episodes, seed=seed)`` computed as chunk tasks on ``executor`` and
+    concatenated in episode order; ``cached``: each chunk is a ``rollout_chunk`` cache artifact (resumable)."""
+    from dbsope.data import Trajectories
+
+    chunks = rollout_chunks(env, policy, n_episodes, seed=seed, chunk_size=chunk_size, n_steps=n_steps,
+                            batch_size=batch_size)  # fmt: skip
+    if not cached:
+        return Trajectories.concatenate(executor.map(run_rollout_chunk, chunks, desc="rollout chunks"))
+    arts = map_cached(executor, ROLLOUT_CHUNK_KIND, produce_rollout_chunk, chunks, fresh=fresh, data_dir=data_dir,
+                      code_version=rollout_code_version(chunks[0]), desc="rollout chunks")  # fmt: skip
+    return Trajectories.concatenate([Trajectories.load(a.file(TRAJECTORIES_FILE)) for a in arts])
