@@ -15,6 +15,9 @@ every artifact file with its sha256 and size, deterministically (sorted keys, no
     art = cache.get_or_compute("bgm_traces", cfg, simulate)   # cfg: a config dataclass or a mapping
     arrays = art.arrays("traces.npz")                        # verified against meta.json, never unpickled
 
+The code version defaults to ``dbsope.__version__``. A producer whose output changes without a package release
+passes its own, e.g. ``code_version=f"{dbsope.__version__}+bgm3"``, so old artifacts are never reused by mistake.
+
 Guarantees:
 
 - Atomic: ``compute`` writes into ``data/.tmp/``; only a complete, fsynced directory is renamed into place, so an

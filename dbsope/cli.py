@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import ast
 import importlib
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,11 +43,24 @@ def _add_run_options(p: argparse.ArgumentParser, default_timeout_s: float | None
                    help="per-cell execution timeout in seconds (default: no limit)")
     p.add_argument("--figures-dir", default=None, help="where figures and executed notebooks go (default: figures/)")
     p.add_argument("--data-dir", default=None, help="the artifact cache (default: data/)")
+    p.add_argument("--log-output", action="store_true", help="stream each cell's output while it runs")
+
+
+def _stream_cell_output(enabled: bool) -> bool:
+    """Route papermill's cell-output log (``log_output=True``) to stderr; returns ``enabled``."""
+    if enabled:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        logger = logging.getLogger("papermill")
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    return enabled
 
 
 def _cmd_figures(args: argparse.Namespace) -> int:
     from dbsope.notebooks import NotebookError, list_notebooks, run_notebook
 
+    log_output = _stream_cell_output(args.log_output)
     notebooks = list_notebooks()
     if args.only:
         chosen, unknown = [], []
@@ -69,7 +83,7 @@ def _cmd_figures(args: argparse.Namespace) -> int:
         print(f"[{args.profile}] {nb.stem} ...", flush=True)
         try:
             run = run_notebook(nb, profile=args.profile, figures_dir=args.figures_dir, data_dir=args.data_dir,
-                               timeout_s=args.timeout_s)
+                               timeout_s=args.timeout_s, log_output=log_output)
         except (NotebookError, ValueError) as e:
             failures.append(nb.stem)
             print(f"[{args.profile}] {nb.stem} FAILED: {e}", flush=True)
@@ -87,7 +101,7 @@ def _cmd_notebook(args: argparse.Namespace) -> int:
     try:
         run = run_notebook(args.name, profile=args.profile, parameters=dict(args.parameter),
                            figures_dir=args.figures_dir, data_dir=args.data_dir, output_dir=args.output_dir,
-                           timeout_s=args.timeout_s)
+                           timeout_s=args.timeout_s, log_output=_stream_cell_output(args.log_output))
     except (FileNotFoundError, ValueError) as e:
         print(f"dbsope notebook: {e}", file=sys.stderr)
         return 2
