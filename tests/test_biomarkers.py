@@ -228,3 +228,18 @@ class TestBeta:
         assert b[1, list(ends).index(3000)] == 0.0
         with pytest.raises(ValueError, match="sample_ends"):
             running_beta_power(v, np.array([50]))
+
+
+def test_running_beta_matches_direct_band_power() -> None:
+    """The sliding (block running-sum) form equals band_power of each trailing segment, on noise + sinusoids
+    with a -60 mV offset; segment ends on and off the 100-sample grid."""
+    rng = np.random.default_rng(2)
+    n = 3000
+    t = np.arange(n) / FS
+    v = -60.0 + rng.normal(0, 2.0, (3, n, 10)) + 4.0 * np.sin(2 * np.pi * 21.3 * t)[None, :, None]
+    for ends in (np.arange(1000, n + 1, 100), np.array([1000, 1370, 2999]), np.arange(1500, 2001, 50)):
+        got = running_beta_power(v, ends)
+        direct = np.stack([beta_power(v[:, e - 1000 : e, :]) for e in ends], axis=1)
+        np.testing.assert_allclose(got, direct, rtol=1e-9)
+    wide = running_beta_power(v, np.array([1000, 2000]), band_hz=(0.0, 35.0))  # band from DC: direct path
+    np.testing.assert_allclose(wide[:, 1], band_power(v[:, 1000:2000], FS, (0.0, 35.0), axis=-2).mean(-1), rtol=1e-9)

@@ -146,7 +146,7 @@ def band_power(
         raise ValueError(f"band_hz must be (lo, hi) with 0 <= lo < hi, got {band_hz}")
     if fs_hz <= 0:
         raise ValueError(f"fs_hz must be > 0, got {fs_hz}")
-    x = np.asarray(x)
+    x = np.asarray(x, dtype=np.float64)  # mixed float32 x float64 would miss BLAS
     axis = axis % max(x.ndim, 1)
     n = x.shape[axis] if x.ndim else 0
     if n < 2:
@@ -248,8 +248,43 @@ def running_beta_power(
     out = np.empty((v.shape[0], ends.size), dtype=np.float64)
     full = ends >= trailing_samples
     if full.any():
-        segs = np.stack([v[:, e - trailing_samples : e, :] for e in ends[full]], axis=1)  # (B, k, n, cells)
-        out[:, full] = band_power(segs, fs_hz, band_hz, axis=-2).mean(axis=-1)
+        out[:, full] = _sliding_band_power(v, ends[full], trailing_samples, fs_hz, band_hz).mean(axis=-1)
     for k in np.flatnonzero(~full):
         out[:, k] = band_power(v[:, : ends[k], :], fs_hz, band_hz, axis=-2).mean(axis=-1)
     return out
+
+
+def _sliding_band_power(
+    v: np.ndarray, ends: np.ndarray, n: int, fs_hz: float, band_hz: tuple[float, float]
+) -> np.ndarray:
+    """``band_power`` of the segments v[:, e - n : e, :] for every e in ``ends``: (B, len(ends), n_cells).
+
+    Same numbers as the direct form (to rounding), at a fraction of the cost for overlapping segments: the periodic
+    Hann window is 0.5 − 0.25·e^{+iωn} − 0.25·e^{−iωn}, so a windowed bin k is 0.5·D_k − 0.25·(D_{k−1} + D_{k+1})
+    in terms of unwindowed bins D_j, and those are differences of a running sum of x·e^{−2πijm/n} taken over
+    blocks of L = gcd(n, ends, ...) samples. The mean removal touches D_0 only (set to 0).
+    """
+    freqs, _, scale = _band_dft(n, float(fs_hz), (float(band_hz[0]), float(band_hz[1])))
+    k = np.rint(freqs * n / fs_hz).astype(np.int64)
+    if k[0] < 1:  # D_{-1} would be needed; the direct form handles a band that starts at DC
+        segs = np.stack([v[:, e - n : e, :] for e in ends], axis=1)
+        return band_power(segs, fs_hz, band_hz, axis=-2)
+    first = int(ends.min()) - n
+    L = int(np.gcd.reduce(np.concatenate([[n], ends - first])))
+    j = np.arange(k[0] - 1, k[-1] + 2)
+    omega = 2.0 * np.pi * j / n
+    r = np.arange(L)
+    n_blocks = (int(ends.max()) - first) // L
+    blocks = v[:, first : first + n_blocks * L, :].reshape(v.shape[0], n_blocks, L, v.shape[2])
+    blocks = np.ascontiguousarray(np.swapaxes(blocks, 2, 3), dtype=np.float64)  # (B, n_blocks, cells, L)
+    J = j.size
+    cs = blocks @ np.concatenate([np.cos(np.outer(r, omega)), np.sin(np.outer(r, omega))], axis=1)
+    z = (cs[..., :J] - 1j * cs[..., J:]) * np.exp(-1j * np.outer(L * np.arange(n_blocks), omega))[None, :, None, :]
+    y = np.concatenate([np.zeros_like(z[:, :1]), np.cumsum(z, axis=1)], axis=1)
+    lo = (ends - n - first) // L
+    hi = (ends - first) // L
+    d = (y[:, hi] - y[:, lo]) * np.exp(1j * np.outer(ends - n - first, omega))[None, :, None, :]  # (B, E, cells, J)
+    d[..., j == 0] = 0.0
+    x = 0.5 * d[..., 1:-1] - 0.25 * (d[..., :-2] + d[..., 2:])
+    psd = (x.real**2 + x.imag**2) * scale
+    return np.trapezoid(psd, freqs, axis=-1)
