@@ -40,7 +40,9 @@ __all__ = [
     "importance_sampling",
     "log_cumulative_ratios",
     "normalized_step_weights",
+    "step_means",
     "effective_sample_size",
+    "validate_is_inputs",
     "target_logp",
     "flat_states",
 ]
@@ -61,7 +63,10 @@ class ISResult:
     n_episodes: int
 
 
-def _check(rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float):
+def validate_is_inputs(
+    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float64 copies of the three (n, T) arrays after checking shapes, finiteness and γ ∈ [0, 1]."""
     r = np.asarray(rewards, dtype=np.float64)
     b = np.asarray(behavior_logp, dtype=np.float64)
     p = np.asarray(target_logp, dtype=np.float64)
@@ -107,6 +112,18 @@ def normalized_step_weights(log_w: np.ndarray) -> np.ndarray:
     return np.divide(w, tot, out=np.zeros_like(w), where=tot > 0)
 
 
+def step_means(log_w: np.ndarray, x: np.ndarray, normalize: bool) -> np.ndarray:
+    """Per step t: (1/n) Σ_i ρ_{0:t}^{(i)} x_it, or with ``normalize`` Σ_i ρ_{0:t}^{(i)} x_it / Σ_i ρ_{0:t}^{(i)}
+    (0 where every weight is 0); ``log_w`` = log ρ_{0:t}, shape (n, T). Shape (T,)."""
+    if normalize:
+        return (normalized_step_weights(log_w) * x).sum(axis=0)
+    w, m = _shifted(log_w)
+    per_step = (w * x).mean(axis=0)
+    with np.errstate(over="ignore"):
+        scale = np.exp(np.where(np.isfinite(m), m, 0.0))
+    return np.where(per_step != 0, scale * per_step, 0.0)
+
+
 def effective_sample_size(log_w: np.ndarray) -> np.ndarray:
     """ESS = (Σ_i ρ_i)² / Σ_i ρ_i² over the first axis, computed in log space (0 where every weight is 0)."""
     w, _ = _shifted(np.asarray(log_w, dtype=np.float64))
@@ -126,21 +143,13 @@ def importance_sampling(
     """Any IS estimator of the module docstring (``method`` ∈ pdis, pdwis, tis, wis) with ESS diagnostics."""
     if method not in IS_METHODS:
         raise ValueError(f"method must be one of {IS_METHODS}, got {method!r}")
-    r, b, p = _check(rewards, behavior_logp, target_logp, gamma)
+    r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma)
     n, T = r.shape
     log_w = log_cumulative_ratios(b, p, log_ratio_clip)
     disc = float(gamma) ** np.arange(T)
     ess_steps = effective_sample_size(log_w)
     if method in ("pdis", "pdwis"):
-        w, m = _shifted(log_w)
-        if method == "pdis":
-            # γ^t exp(m_t) mean_i(w_it r_it); exp(m_t) kept in the exponent with log γ^t
-            per_step = (w * r).mean(axis=0)
-            with np.errstate(divide="ignore"):
-                scale = np.exp(np.where(np.isfinite(m), m, -np.inf) + np.log(disc))
-            value = float(np.sum(np.where(per_step != 0, scale * per_step, 0.0)))
-        else:
-            value = float(disc @ (normalized_step_weights(log_w) * r).sum(axis=0))
+        value = float(disc @ step_means(log_w, r, normalize=method == "pdwis"))
     else:
         G = r @ disc
         last = log_w[:, -1]

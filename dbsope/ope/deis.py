@@ -1,0 +1,185 @@
+"""DEIS: the discounted state density-ratio estimator of Liu et al. 2018 (the paper's [32]; ope.md §4; paper
+Appendix D, eqs. 46–48).
+
+A softplus MLP w(s) ≈ d_π(s)/d_μ(s) (normalised discounted visitations, eq. 46) is trained to minimise the kernel
+discrepancy of the flow equation d_π = (1 − γ) d0 + γ P_πᵀ d_π over the RKHS unit ball,
+
+    D(w) = ‖ γ·E_p[w(s) β k(s', ·)] − E_p[w(s) k(s, ·)] + (1 − γ)·E_{s0}[k(s0, ·)] ‖²_H,   β = π(u|s)/μ(u|s),
+
+with a Gaussian RBF k(x, y) = exp(−‖x − y‖² / (2h²)) on standardised states (h inside the exponential, h = the
+median pairwise distance of a state sample). On one minibatch it is the V-statistic vᵀ K v over the stacked points
+X = [s'_1..s'_B, s_1..s_B, s0_1..s0_M] with v = [γ p_i w_i β_i, −p_i w_i, (1 − γ)/M]: exactly the six-term
+expansion of ope.md §4 (γ² on K(s', s'), products w_i w_j, the constant term included), one batch for every term,
+hence never negative. A soft penalty λ(mean_p w − 1)² is added; the initial-state term fixes the scale.
+
+p_i ∝ γ^{t_i}: minibatches are drawn with probability ∝ γ^{t_i} (with replacement) and weighted uniformly, which
+is the same objective as uniform draws weighted by p_i, with less variance at small γ. With several behaviour
+policies, β uses each episode's own μ and w estimates d_π / d_mix (the mixture the data samples).
+
+The estimate (eq. 48): V̂ = Z_T · Σ_i p_i w_i β_i r_i / Σ_i p_i w_i β_i over all logged transitions,
+Z_T = (1 − γ^T)/(1 − γ).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from dbsope.data import Trajectories
+from dbsope.ope.fqe import Standardizer, _check_positive, make_mlp, seed_streams
+from dbsope.ope.importance import flat_states, target_logp
+from dbsope.policy import Policy
+
+__all__ = ["DEISConfig", "DEISResult", "DensityRatio", "deis", "fit_density_ratio", "kernel_loss", "median_bandwidth"]
+
+
+@dataclass(frozen=True)
+class DEISConfig:
+    """DEIS hyperparameters (sized for 12 000 transitions of 40-number states).
+
+    ``batch_size`` transitions and ``n_initial`` logged initial states per step; Adam's learning rate decays
+    linearly from ``lr`` to ``lr · lr_final_fraction`` over the ``n_steps``; ``penalty`` is λ;
+    ``bandwidth_sample`` states set the median-distance bandwidth (``bandwidth`` overrides it);
+    ``log_ratio_clip`` caps log β from above (off by default)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    n_steps: int = 1500
+    batch_size: int = 256
+    n_initial: int = 64
+    lr: float = 3e-3
+    lr_final_fraction: float = 0.1
+    penalty: float = 1.0
+    bandwidth: float | None = None
+    bandwidth_sample: int = 1000
+    log_ratio_clip: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("n_steps", "batch_size", "n_initial", "lr", "bandwidth_sample"))
+        if not 0 < self.lr_final_fraction <= 1:
+            raise ValueError(f"DEISConfig.lr_final_fraction must be in (0, 1], got {self.lr_final_fraction}")
+        if self.penalty < 0:
+            raise ValueError(f"DEISConfig.penalty must be >= 0, got {self.penalty}")
+        if self.bandwidth is not None and not self.bandwidth > 0:
+            raise ValueError(f"DEISConfig.bandwidth must be > 0 or None, got {self.bandwidth}")
+        if self.log_ratio_clip is not None and not self.log_ratio_clip > 0:
+            raise ValueError(f"DEISConfig.log_ratio_clip must be > 0 or None, got {self.log_ratio_clip}")
+
+
+@dataclass(frozen=True)
+class DensityRatio:
+    """The fitted w(s) ≥ 0; call it on states of shape (B, *S)."""
+
+    net: nn.Module
+    standardizer: Standardizer
+
+    @torch.no_grad()
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        x = self.standardizer(np.asarray(states).reshape(len(states), -1))
+        return nn.functional.softplus(self.net(x)[:, 0]).numpy().astype(np.float64)
+
+
+@dataclass(frozen=True)
+class DEISResult:
+    """V̂ (eq. 48), the ratio model, its values ``w_logged`` (n, T) on the logged states, the bandwidth and the
+    loss per step."""
+
+    value: float
+    ratio: DensityRatio
+    w_logged: np.ndarray
+    bandwidth: float
+    loss_history: np.ndarray
+
+
+def median_bandwidth(x: torch.Tensor) -> float:
+    """Median pairwise Euclidean distance between distinct rows (mean of positive distances if the median is 0)."""
+    d = torch.cdist(x, x)
+    iu = torch.triu_indices(len(x), len(x), offset=1)
+    d = d[iu[0], iu[1]].double().numpy()
+    med = float(np.median(d)) if len(d) else 0.0
+    if med > 0:
+        return med
+    pos = d[d > 0]
+    return float(pos.mean()) if len(pos) else 1.0
+
+
+def kernel_loss(
+    w: torch.Tensor, w_beta: torch.Tensor, x: torch.Tensor, x_next: torch.Tensor, x0: torch.Tensor,
+    gamma: float, bandwidth: float,
+) -> torch.Tensor:
+    """D(w) on one minibatch with uniform p_i = 1/B: vᵀ K v over [x_next, x, x0] (module docstring)."""
+    B, M = len(w), len(x0)
+    pts = torch.cat([x_next, x, x0])
+    with torch.no_grad():
+        K = torch.exp(-torch.cdist(pts, pts).square() / (2.0 * bandwidth**2))
+    v = torch.cat([gamma * w_beta / B, -w / B, torch.full((M,), (1.0 - gamma) / M, dtype=w.dtype)])
+    return v @ K @ v
+
+
+def fit_density_ratio(
+    traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0,
+    log_beta: np.ndarray | None = None,
+) -> tuple[DensityRatio, float, np.ndarray]:
+    """Train w(s) (module docstring); returns (ratio, bandwidth, loss per step). ``log_beta`` (n, T) may be passed
+    to reuse log π − log μ; otherwise it is computed from ``target``."""
+    gen, _ = seed_streams(seed)
+    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
+    if log_beta is None:
+        log_beta = target_logp(traj, target) - traj.behavior_logp
+    if log_beta.shape != (n, T):
+        raise ValueError(f"log_beta must have shape {(n, T)}, got {log_beta.shape}")
+    if cfg.log_ratio_clip is not None:
+        log_beta = np.minimum(log_beta, cfg.log_ratio_clip)
+    if log_beta.max() > 80.0:
+        raise ValueError(
+            f"log π/μ reaches {log_beta.max():.1f} > 80 (β overflows float32); set DEISConfig.log_ratio_clip"
+        )
+    s = flat_states(traj.states).reshape(n * T, -1)
+    std = Standardizer.fit(s)
+    x, x_next = std(s), std(flat_states(traj.next_states).reshape(n * T, -1))
+    x0 = std(traj.states[:, 0].reshape(n, -1))
+    beta = torch.as_tensor(np.exp(log_beta).reshape(-1), dtype=torch.float32)
+    if cfg.bandwidth is not None:
+        h = float(cfg.bandwidth)
+    else:
+        sub = torch.randint(n * T, (min(cfg.bandwidth_sample, n * T),), generator=gen)
+        h = median_bandwidth(x[sub])
+    p = torch.as_tensor(np.tile(g ** np.arange(T), n), dtype=torch.float64)
+    net = make_mlp(x.shape[1], cfg.hidden, 1, gen)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    decay = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(cfg.n_steps - 1, 1)
+    )
+    losses = np.empty(cfg.n_steps)
+    for step in range(cfg.n_steps):
+        idx = torch.multinomial(p, cfg.batch_size, replacement=True, generator=gen)
+        idx0 = torch.randint(n, (cfg.n_initial,), generator=gen)
+        w = nn.functional.softplus(net(x[idx])[:, 0])
+        loss = kernel_loss(w, w * beta[idx], x[idx], x_next[idx], x0[idx0], g, h)
+        total = loss + cfg.penalty * (w.mean() - 1.0) ** 2
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+        decay.step()
+        losses[step] = float(loss.detach())
+    return DensityRatio(net, std), h, losses
+
+
+def deis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0) -> DEISResult:
+    """DEIS estimate of V_π (eq. 48) from ``traj``; deterministic under ``seed``."""
+    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
+    log_beta = target_logp(traj, target) - traj.behavior_logp
+    ratio, h, losses = fit_density_ratio(traj, target, cfg, seed=seed, log_beta=log_beta)
+    if cfg.log_ratio_clip is not None:
+        log_beta = np.minimum(log_beta, cfg.log_ratio_clip)
+    w = ratio(flat_states(traj.states)).reshape(n, T)
+    # p_i w_i β_i in log space: γ^t · w · exp(log β), normalised over all transitions
+    with np.errstate(divide="ignore"):
+        log_q = np.log(w) + log_beta + np.arange(T) * np.log(g if g > 0 else 1e-300)
+    m = log_q.max()
+    q = np.exp(log_q - m) if np.isfinite(m) else np.zeros_like(log_q)
+    z_T = (1 - g**T) / (1 - g) if g < 1 else float(T)
+    value = float(z_T * (q * traj.rewards).sum() / q.sum()) if q.sum() > 0 else 0.0
+    return DEISResult(value=value, ratio=ratio, w_logged=w, bandwidth=h, loss_history=losses)

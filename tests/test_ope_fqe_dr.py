@@ -1,0 +1,167 @@
+"""FQE, DR and WDR (ope.md §5) against exact tabular values; determinism; score-vector actions."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from dbsope.data import Trajectories
+from dbsope.ope import importance as imp
+from dbsope.ope import tabular as tb
+from dbsope.ope.dr import DRConfig, doubly_robust, dr, wdr
+from dbsope.ope.fqe import FQEConfig, fqe
+from dbsope.policy import project_scores
+
+torch.set_num_threads(1)
+FAST = FQEConfig(n_iterations=15)
+
+
+def _setup():
+    mdp = tb.random_mdp(10, 3, gamma=0.5, horizon=20, seed=0, reward_noise_std=0.1)
+    mus = [tb.random_policy(10, 3, seed=100 + k, temperature=2.0) for k in range(2)]
+    targets = [tb.random_policy(10, 3, seed=s) for s in (7, 9, 11)]
+    return mdp, mus, targets
+
+
+def test_fqe_dr_wdr_consistent() -> None:
+    """Random MDP (seed 0; 10 states, 3 actions, γ = 0.5, T = 20), 2 behaviours, 3 targets (seeds 7, 9, 11), data
+    seed 1, estimator seed 0: at 2 000 episodes FQE, DR and WDR are within 0.05 of the exact value for every target,
+    and their RMSE over the targets is less than half that at 10 episodes."""
+    mdp, mus, targets = _setup()
+    truth = np.array([tb.exact_value(mdp, t) for t in targets])
+    errs: dict[int, dict[str, list[float]]] = {}
+    for n in (10, 2000):
+        traj = tb.sample_trajectories(mdp, mus, n // 2, seed=1)
+        errs[n] = {"fqe": [], "dr": [], "wdr": []}
+        for t, v in zip(targets, truth):
+            f = fqe(traj, t, FAST, seed=0)
+            errs[n]["fqe"].append(f.value - v)
+            errs[n]["dr"].append(dr(traj, t, fqe_result=f).value - v)
+            errs[n]["wdr"].append(wdr(traj, t, fqe_result=f).value - v)
+    for name in ("fqe", "dr", "wdr"):
+        big, small = np.array(errs[2000][name]), np.array(errs[10][name])
+        assert np.all(np.abs(big) < 0.05), (name, big)
+        assert np.sqrt(np.mean(big**2)) < 0.5 * np.sqrt(np.mean(small**2)), (name, big, small)
+
+
+def test_fqe_q_matches_exact_q() -> None:
+    """Fitted Q on the logged (s, u) pairs within 0.06 RMS of the exact Q_π (2 000 episodes, seeds as above)."""
+    mdp, mus, targets = _setup()
+    traj = tb.sample_trajectories(mdp, mus, 1000, seed=1)
+    f = fqe(traj, targets[0], FAST, seed=0)
+    s = tb.state_index(traj.states.reshape(-1, 10), 10)
+    Q = tb.exact_q(mdp, targets[0])
+    err = f.q_logged.ravel() - Q[s, traj.actions.ravel()]
+    assert np.sqrt(np.mean(err**2)) < 0.06
+    np.testing.assert_allclose(f.v_logged.ravel(), (targets[0].table * Q).sum(1)[s], atol=0.15)
+
+
+def test_fqe_deterministic_under_seed() -> None:
+    mdp, mus, targets = _setup()
+    traj = tb.sample_trajectories(mdp, mus, 10, seed=2)
+    cfg = FQEConfig(n_iterations=3, steps_per_iteration=20)
+    a, b, c = (fqe(traj, targets[0], cfg, seed=s) for s in (5, 5, 6))
+    assert a.value == b.value
+    np.testing.assert_array_equal(a.q_logged, b.q_logged)
+    assert a.value != c.value
+
+
+def test_dr_reduces_to_is_with_zero_model() -> None:
+    """Q̂ ≡ 0 ⇒ DR = PDIS and WDR = PDWIS exactly."""
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(30, 6))
+    b, p = np.log(rng.uniform(0.1, 1, (30, 6))), np.log(rng.uniform(0.1, 1, (30, 6)))
+    z = np.zeros_like(r)
+    assert doubly_robust(r, b, p, z, z, 0.7) == pytest.approx(imp.pdis(r, b, p, 0.7), rel=1e-12)
+    assert doubly_robust(r, b, p, z, z, 0.7, weighted=True) == pytest.approx(imp.pdwis(r, b, p, 0.7), rel=1e-12)
+
+
+def test_dr_hand_computed_two_step() -> None:
+    """n = 1, T = 2, γ = 0.5, ρ = [2, 0.5] (ρ_{0:t} = [2, 1]), r = [1, 3], Q̂ = [0.5, 1], V̂ = [0.25, 2]:
+    DR = [2(1 − 0.5) + 0.25] + 0.5[1·(3 − 1) + 2·2] = 1.25 + 3 = 4.25."""
+    r = np.array([[1.0, 3.0]])
+    b = np.log(np.array([[0.5, 0.5]]))
+    p = np.log(np.array([[1.0, 0.25]]))
+    q, v = np.array([[0.5, 1.0]]), np.array([[0.25, 2.0]])
+    assert doubly_robust(r, b, p, q, v, 0.5) == pytest.approx(4.25)
+    # one episode: WDR's normalised weights are all 1 ⇒ [1 − 0.5 + 0.25] + 0.5[(3 − 1) + 2] = 2.75
+    assert doubly_robust(r, b, p, q, v, 0.5, weighted=True) == pytest.approx(2.75)
+
+
+def test_dr_with_exact_q_telescopes_on_deterministic_chain() -> None:
+    """Deterministic chain, exact stationary Q: DR = V(s_0) − γ^T mean_i ρ_{0:T−1} V(s_T) exactly."""
+    mdp = tb.chain_mdp(4, gamma=0.5, horizon=6)
+    mu = tb.TabularPolicy(np.full((4, 2), 0.5))
+    pi = tb.TabularPolicy(np.tile([0.2, 0.8], (4, 1)))
+    traj = tb.sample_trajectories(mdp, [mu], 200, seed=0)
+    Q = tb.exact_q(mdp, pi)
+    V = (pi.table * Q).sum(1)
+    s = tb.state_index(traj.states.reshape(-1, 4), 4).reshape(200, 6)
+    s_T = tb.state_index(traj.next_states[:, -1], 4)
+    tlp = imp.target_logp(traj, pi)
+    est = doubly_robust(traj.rewards, traj.behavior_logp, tlp, Q[s, traj.actions], V[s], 0.5)
+    rho_T = np.exp((tlp - traj.behavior_logp).sum(1))
+    assert est == pytest.approx(V[0] - 0.5**6 * np.mean(rho_T * V[s_T]), abs=1e-10)
+
+
+def test_dr_rejects_foreign_fit_and_bad_arrays() -> None:
+    mdp, mus, targets = _setup()
+    small = tb.sample_trajectories(mdp, mus, 3, seed=0)
+    other = tb.sample_trajectories(mdp, mus, 4, seed=0)
+    f = fqe(small, targets[0], FQEConfig(n_iterations=1, steps_per_iteration=1), seed=0)
+    with pytest.raises(ValueError, match="fqe_result"):
+        dr(other, targets[0], fqe_result=f)
+    with pytest.raises(ValueError, match="q_taken"):
+        doubly_robust(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 3)), np.zeros((2, 2)), 0.5)
+    with pytest.raises(ValueError, match="n_iterations"):
+        FQEConfig(n_iterations=0)
+    assert isinstance(DRConfig().fqe, FQEConfig)
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussianScores:
+    """Score policy N(mean(s), σ² I) on R^D (the pattern controllers' smoothing, mdp.md §5)."""
+
+    weight: np.ndarray  # (state_dim, D)
+    sigma: float
+    kind: str = "scores"
+
+    def _mean(self, states: np.ndarray) -> np.ndarray:
+        return 1 / (1 + np.exp(-states.reshape(len(states), -1) @ self.weight))
+
+    def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        a = self._mean(states) + self.sigma * rng.standard_normal((len(states), self.weight.shape[1]))
+        return a, self.log_prob(states, a)
+
+    def log_prob(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        z = (actions - self._mean(states)) / self.sigma
+        D = self.weight.shape[1]
+        return -0.5 * (z**2).sum(1) - D * np.log(self.sigma) - 0.5 * D * np.log(2 * np.pi)
+
+
+def test_score_actions_contextual_bandit() -> None:
+    """γ = 0, T = 1, states in R^(2,2), scores in R^6, top-3 projection, reward = c·u + N(0, 0.1²); 3 000 episodes
+    (seed 0). FQE and DR on the executed action within 0.1 of the Monte-Carlo truth (200 000 draws)."""
+    rng = np.random.default_rng(0)
+    c = np.array([1.0, 0.8, 0.0, 0.5, 0.2, 0.9])
+    mu = GaussianScores(rng.normal(size=(4, 6)) * 0.3, 0.3)
+    pi = GaussianScores(rng.normal(size=(4, 6)) * 0.3 + np.where(c > 0.6, 0.6, -0.6), 0.3)
+    n = 3000
+    s = rng.normal(size=(n, 1, 2, 2)).astype(np.float32)
+    a, lp = mu.act(s[:, 0], rng)
+    u = project_scores(a, 3)
+    r = u @ c + 0.1 * rng.standard_normal(n)
+    traj = Trajectories(
+        states=s, actions=a[:, None].astype(np.float32), rewards=r[:, None], next_states=s,
+        behavior_logp=lp[:, None], policy_ids=np.zeros(n, np.int64), seeds=np.arange(n), gamma=0.0,
+        kind="scores", env_actions=u[:, None],
+    )
+    s_mc = rng.normal(size=(200_000, 2, 2))
+    truth = float(np.mean(project_scores(pi.act(s_mc, rng)[0], 3) @ c))
+    f = fqe(traj, pi, FQEConfig(n_iterations=2, steps_per_iteration=300), seed=0)
+    assert abs(f.value - truth) < 0.1, (f.value, truth)
+    assert abs(dr(traj, pi, fqe_result=f).value - truth) < 0.1
+    assert abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0) - truth) < 0.3
