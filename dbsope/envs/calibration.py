@@ -10,7 +10,6 @@ simulator is recalibrated automatically.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -19,6 +18,7 @@ import numpy as np
 
 from dbsope import cache, paths
 from dbsope.envs.core import EnvConfig
+from dbsope.envs.fingerprint import simulated_code_version, simulator_fingerprint
 from dbsope.envs.openloop_runs import run_open_loop
 
 
@@ -72,24 +72,6 @@ class Calibration:
         }
 
 
-SIMULATOR_SOURCES: tuple[str, ...] = (
-    "bgm/params.py", "bgm/stimulus.py", "bgm/batch.py", "bgm/kernel.py", "bgm/kernel.c", "bgm/reference.py",
-)
-STATE_SOURCES: tuple[str, ...] = ("bgm/biomarkers.py", "envs/state.py")
-
-
-def simulator_fingerprint(simulator: str) -> str:
-    """sha256 over the source files that determine the calibration (simulator and biomarkers)."""
-    pkg = paths.repo_root() / "dbsope"
-    names = ("envs/synthetic.py",) if simulator == "synthetic" else SIMULATOR_SOURCES
-    h = hashlib.sha256()
-    for name in (*names, *STATE_SOURCES):
-        f = pkg / name
-        if f.is_file():
-            h.update(name.encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()
-
-
 def calibrate(cfg: CalibrationConfig) -> Calibration:
     """Run both groups (no DBS) and take the midpoint of their mean window β̄ (mdp.md §4)."""
     env_cfg = cfg.env_config()
@@ -104,9 +86,7 @@ ARTIFACT_KIND = "xi_beta_calibration"
 
 def code_version(cfg: CalibrationConfig) -> str:
     """The package version plus the simulator fingerprint: a changed simulator is a new artifact."""
-    from dbsope import __version__
-
-    return f"{__version__}+sim.{simulator_fingerprint(cfg.simulator)[:16]}"
+    return simulated_code_version(cfg.simulator)
 
 
 _MEMO: dict[tuple[str, str], Calibration] = {}

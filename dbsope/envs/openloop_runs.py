@@ -9,8 +9,9 @@ from typing import Literal
 
 import numpy as np
 
-from dbsope import __version__, cache
+from dbsope import cache
 from dbsope.envs.core import EnvConfig, make_simulator
+from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
 from dbsope.envs.seeding import episode_seeds
 from dbsope.envs.state import StateTracker
@@ -38,12 +39,6 @@ class WindowSeries:
     @property
     def beta_bar(self) -> np.ndarray:
         return window_means(self.states)[1]
-
-    @property
-    def t_ms(self) -> np.ndarray:
-        """(W·l,) absolute sample times of the flattened series (the warm-up window takes 0..window_ms)."""
-        n = self.states.shape[1] * self.states.shape[3]
-        return self.window_ms + self.state_period_ms * np.arange(1, n + 1)
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(e, β), each (B, W·l): the biomarkers over time after the warm-up."""
@@ -143,8 +138,6 @@ FIG_PROFILES = {
 def open_loop_figure_runs(cfg: OpenLoopFigConfig, data_dir: str | Path | None = None,
                           fresh: bool = False) -> dict[str, WindowSeries]:
     """The six runs of ``RUNS`` (same brains in each), from the ``dbsope.cache`` artifact or simulated and stored."""
-    from dbsope.envs.calibration import simulator_fingerprint
-
     env_cfg = EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
 
     def compute(out: Path) -> dict[str, float]:
@@ -156,9 +149,8 @@ def open_loop_figure_runs(cfg: OpenLoopFigConfig, data_dir: str | Path | None = 
         cache.save_arrays(out / "runs.npz", arrays)
         return {"simulated_brain_s": len(RUNS) * cfg.n_brains * (cfg.n_windows + 1) * cfg.window_ms / 1000.0}
 
-    version = f"{__version__}+sim.{simulator_fingerprint('bgm')[:16]}"
     art = cache.get_or_compute("open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir,
-                               code_version=version)  # fmt: skip
+                               code_version=simulated_code_version("bgm"))  # fmt: skip
     a = art.arrays("runs.npz")
     return {
         key: WindowSeries(cond, f, a[f"{key}.seeds"], a[f"{key}.states"], a[f"{key}.warmup_states"],
