@@ -86,6 +86,19 @@ def run_task(fn: Callable[[T], R], task: T, env: Mapping[str, str]) -> R:
     return fn(task)
 
 
+@dataclass(frozen=True)
+class TaskCall:
+    """``run_task(fn, task, env)`` as one argument-free callable (Dask never looks inside it for futures or
+    task tuples)."""
+
+    fn: Callable[[Any], Any]
+    task: Any
+    env: Mapping[str, str]
+
+    def __call__(self) -> Any:
+        return run_task(self.fn, self.task, self.env)
+
+
 def _init_worker(env: Mapping[str, str]) -> None:
     os.environ.update(env)
 
@@ -271,8 +284,10 @@ class DaskExecutor(Executor):
         else:
             assert workers is not None
             with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+                # no dashboard; the scheduler's HTTP routes on a free port (8787 may belong to another cluster)
                 self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, env=thread_env(n_threads))  # fmt: skip
+                                             dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                                             env=thread_env(n_threads))  # fmt: skip
             self._client = Client(self._cluster)
             n = workers
         super().__init__(n, n_threads, retries)
@@ -284,11 +299,11 @@ class DaskExecutor(Executor):
         return self._client
 
     def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
-        from distributed import as_completed
+        from distributed import KilledWorker, as_completed
 
         _check_picklable(fn, tasks)
-        futures = self._client.map(run_task, [fn] * len(tasks), tasks, [self.env] * len(tasks), pure=False,
-                                   retries=self.retries)  # fmt: skip
+        futures = [self._client.submit(TaskCall(fn, task, self.env), pure=False, retries=self.retries)
+                   for task in tasks]  # fmt: skip
         try:
             with _progress(len(tasks), desc) as bar:
                 for fut in as_completed(futures):
@@ -296,6 +311,10 @@ class DaskExecutor(Executor):
                         fut.result()  # raises the task's exception (or KilledWorker)
                     bar.update(1)
             return self._client.gather(futures)
+        except KilledWorker as e:
+            self._client.cancel(futures)
+            raise LostTaskError(f"a task was lost with its worker more often than the scheduler allows "
+                                f"(allowed-failures; retries={self.retries}): {e}") from e
         except BaseException:
             self._client.cancel(futures)
             raise
@@ -354,7 +373,8 @@ def make_executor(
                              f"workers are used, so pass workers=None (got {workers})")  # fmt: skip
     if backend == "inprocess":
         if workers not in (None, 1):
-            raise ValueError(f"the 'inprocess' backend runs one task at a time: workers must be 1 or None, got {workers}")
+            raise ValueError(f"the 'inprocess' backend runs one task at a time: workers must be 1 or None, "
+                             f"got {workers}")
         return InProcessExecutor(n_threads=n_threads)
     if backend == "processes":
         return ProcessExecutor(workers or default_workers(), n_threads=n_threads, retries=retries,
@@ -442,11 +462,15 @@ def map_cached(
         for i, cfg in enumerate(configs):
             with contextlib.suppress(cache.CacheMiss, cache.CacheError):
                 found[i] = store.load(kind, cfg, code_version)
-    todo = [i for i in range(len(configs)) if i not in found]
-    tasks = [CachedTask(kind, configs[i], produce, root, fresh, code_version) for i in todo]
+    todo: dict[str, list[int]] = {}  # one task per key, even if a config repeats
+    for i in range(len(configs)):
+        if i not in found:
+            todo.setdefault(store.key(kind, configs[i], code_version), []).append(i)
+    tasks = [CachedTask(kind, configs[idx[0]], produce, root, fresh, code_version) for idx in todo.values()]
     refs = executor.map(run_cached, tasks, desc=desc or kind)
-    for i, ref in zip(todo, refs):
-        found[i] = ref.load(root)
+    for idx, ref in zip(todo.values(), refs):
+        art = ref.load(root)
+        found.update({i: art for i in idx})
     return [found[i] for i in range(len(configs))]
 
 

@@ -176,6 +176,15 @@ def test_cached_task_computes_once_then_loads(tmp_path: Path) -> None:
     assert cache.verify() == []
 
 
+def test_repeated_config_submitted_once(tmp_path: Path) -> None:
+    log = tmp_path / "log.txt"
+    configs = [CountedConfig(x, str(log)) for x in (1, 2, 1, 1)]
+    with make_executor("inprocess") as ex:
+        arts = parallel.map_cached(ex, "counted", produce_counted, configs, fresh=True)
+    assert computed(log) == [1, 2]
+    assert [int(a.arrays("y.npz")["y"][0]) for a in arts] == [1, 4, 1, 1]
+
+
 def test_racing_workers_make_one_artifact(tmp_path: Path) -> None:
     """The same key submitted twice to 2 workers at once: computed once (the key's lock), one artifact."""
     log = tmp_path / "log.txt"

@@ -136,3 +136,14 @@ def test_dask_task_error_raised(dask_executor: parallel.DaskExecutor) -> None:
     with pytest.raises(ValueError, match="task 3 fails"):
         dask_executor.map(fail_on_three, range(5))
     assert dask_executor.map(fail_on_three, [1, 2]) == [1, 2]
+
+
+def kill_self(x: int) -> int:
+    os.kill(os.getpid(), signal.SIGKILL)
+    return x
+
+
+def test_dask_lost_task_error_after_allowed_failures() -> None:
+    """retries=0 on a 1-worker LocalCluster: the first worker death gives up with LostTaskError."""
+    with make_executor("dask", workers=1, retries=0) as ex, pytest.raises(parallel.LostTaskError, match="retries=0"):
+        ex.map(kill_self, [1])

@@ -1,0 +1,130 @@
+"""Strong scaling of a ground-truth-like stage through ``dbsope.parallel`` (issue 9, must-show 2).
+
+The stage: ``--episodes`` episodes (default 8) of the 135-Hz open-loop policy on the frequency MDP with 2-s windows,
+1 warm-up window + ``--steps`` steps (default 3), cut into ``--chunks`` chunk tasks (default 4, so 1 and 2 workers
+are both balanced). It runs on 1 and on 2 workers of one thread each (``DBSOPE_THREADS=1``) for every backend in
+``--backends``, after an in-process single-thread baseline, all in this one run. Pools are started and warmed (every
+worker imports dbsope and loads the kernel) before the timed maps; start-up is printed separately. Every run's
+Trajectories must equal the in-process baseline bit for bit (checked).
+
+Printed per configuration: best-of-``--repeats`` wall seconds, the speed-up t(1 worker) / t(2 workers), and the
+utilisation Σ task CPU seconds / (wall × workers): below 1 means the workers waited for a core (a shared machine).
+
+    python benchmarks/parallel_scaling.py            # processes and dask, 8 episodes × (1 + 3) windows of 2 s
+    python benchmarks/parallel_scaling.py --json --backends processes --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dbsope.data import Trajectories
+from dbsope.envs import FrequencyEnvConfig, RewardConfig
+from dbsope.parallel import Executor, OpenLoopSpec, RolloutChunk, make_executor, rollout_chunks, run_rollout_chunk
+
+FIELDS = ("states", "actions", "rewards", "next_states", "behavior_logp", "seeds")
+
+
+@dataclass(frozen=True)
+class Timed:
+    data: Trajectories
+    cpu_s: float
+    pid: int
+
+
+def timed_chunk(chunk: RolloutChunk) -> Timed:
+    """One chunk task, with the worker's CPU seconds for it."""
+    t0 = time.process_time()
+    data = run_rollout_chunk(chunk)
+    return Timed(data, time.process_time() - t0, os.getpid())
+
+
+def warm_up(seconds: float) -> int:
+    """Import the stack and load the kernel in a worker; the sleep keeps it busy so every worker gets one."""
+    env = FrequencyEnvConfig(window_ms=100.0, horizon=1, reward=RewardConfig(xi_beta_mv2=9.9))
+    run_rollout_chunk(RolloutChunk(env, OpenLoopSpec("frequency", 135.0), 0, 0, 1))
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def run_stage(ex: Executor, chunks: list[RolloutChunk], repeats: int) -> tuple[float, float, Trajectories, int]:
+    """Best wall seconds of ``repeats`` maps, that map's summed task CPU seconds, the data, distinct worker pids."""
+    best = (float("inf"), 0.0, None, 0)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = ex.map(timed_chunk, chunks)
+        wall = time.perf_counter() - t0
+        if wall < best[0]:
+            best = (wall, sum(o.cpu_s for o in out), Trajectories.concatenate([o.data for o in out]),
+                    len({o.pid for o in out}))  # fmt: skip
+    return best  # type: ignore[return-value]
+
+
+def check_same(a: Trajectories, b: Trajectories, what: str) -> None:
+    for name in FIELDS:
+        if not np.array_equal(getattr(a, name), getattr(b, name)):
+            raise AssertionError(f"{what}: {name} differs from the in-process baseline")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=3, help="MDP steps of 2 s after the 2-s warm-up window")
+    parser.add_argument("--chunks", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--backends", nargs="+", default=["processes", "dask"], choices=["processes", "dask"])
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    os.environ["DBSOPE_THREADS"] = "1"  # the in-process baseline: one thread, like each worker
+    os.environ.setdefault("DBSOPE_QUIET", "1")
+
+    env = FrequencyEnvConfig(window_ms=2000.0, horizon=args.steps, reward=RewardConfig(xi_beta_mv2=9.9))
+    chunk_size = -(-args.episodes // args.chunks)
+    chunks = rollout_chunks(env, OpenLoopSpec("frequency", 135.0), args.episodes, seed=0, chunk_size=chunk_size)
+    brain_s = sum(c.brain_seconds for c in chunks)
+    out: dict[str, object] = {
+        "stage": f"{args.episodes} episodes x (1 warm-up + {args.steps}) windows of 2 s, {len(chunks)} chunk tasks",
+        "brain_seconds": brain_s, "cores_available": len(os.sched_getaffinity(0)),
+        "load_avg_before": [round(x, 2) for x in os.getloadavg()],
+    }  # fmt: skip
+
+    with make_executor("inprocess", n_threads=1) as ex:
+        warm_up(0.0)
+        wall, cpu, baseline, _ = run_stage(ex, chunks, args.repeats)
+    out["inprocess_wall_s"] = round(wall, 3)
+    out["inprocess_s_per_brain_s"] = round(wall / brain_s, 4)
+
+    for backend in args.backends:
+        walls: dict[int, float] = {}
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            with make_executor(backend, workers=workers, n_threads=1) as ex:
+                pids = set(ex.map(warm_up, [0.5] * workers))
+                startup = time.perf_counter() - t0
+                wall, cpu, data, used = run_stage(ex, chunks, args.repeats)
+            check_same(baseline, data, f"{backend} with {workers} workers")
+            walls[workers] = wall
+            out[f"{backend}_{workers}w_wall_s"] = round(wall, 3)
+            out[f"{backend}_{workers}w_startup_s"] = round(startup, 2)
+            out[f"{backend}_{workers}w_utilisation"] = round(cpu / (wall * workers), 2)
+            out[f"{backend}_{workers}w_workers_used"] = used
+            out[f"{backend}_{workers}w_workers_warmed"] = len(pids)
+        out[f"{backend}_speedup_2w_over_1w"] = round(walls[1] / walls[2], 2)
+        out[f"{backend}_1w_over_inprocess"] = round(walls[1] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
+    out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
+    out["bit_identical"] = True
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f"{key:34s} {value}")
+
+
+if __name__ == "__main__":
+    main()
