@@ -28,6 +28,7 @@ env:
 	  [ -x "$(BIN)/python" ] || $(PYTHON) -m venv "$(VENV)"; \
 	  "$(BIN)/python" -m pip install -r environment.lock; \
 	  "$(BIN)/python" -m pip install --no-deps -e .; \
+	  "$(BIN)/python" -c "from dbsope.bgm import kernel; print('simulator kernel:', kernel.build())"; \
 	  echo "$(ENV_KEY)" > "$(STAMP)"; \
 	fi
 
