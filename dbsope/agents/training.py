@@ -81,7 +81,7 @@ class TrainingConfig:
 
 
 PROFILES = {
-    "smoke": {"n_episodes": 2, "horizon": 5},
+    "smoke": {"n_episodes": 2, "horizon": 3},
     "paper": {"n_episodes": 50, "horizon": 200},
 }
 

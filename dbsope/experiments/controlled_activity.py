@@ -1,0 +1,145 @@
+"""Fig. 7 of the paper: TH and GPi activity of a PD brain under the RL pattern and the RL frequency controller.
+
+The simulation half of ``notebooks/fig07_controlled_activity.ipynb`` (plotting stays in the notebook). For each
+problem a trained controller is loaded from its ``rl_checkpoint`` artifact (``dbsope.agents.training``; trained
+first at the given training profile when missing and ``train_if_missing``), then one PD brain runs the MDP's
+warm-up window without DBS and ``duration_ms`` of closed-loop control, window by window exactly as in
+``dbsope.envs`` (state → policy → pulses for the next window), with full-rate voltages of the displayed cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dbsope import cache
+from dbsope.agents import training as tr
+from dbsope.envs.core import PatternEnvConfig, make_simulator, resolved_reward
+from dbsope.envs.rewards import window_means
+from dbsope.envs.state import StateTracker, stack_onsets
+from dbsope.policy import Policy, project_scores
+
+ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+
+
+@dataclass(frozen=True)
+class ControlledActivityConfig:
+    """Parameters of Fig. 7 (profiles in ``PROFILES``)."""
+
+    training_profile: str
+    """Which trained checkpoints to use: those of ``dbsope.agents.training.PROFILES[training_profile]``."""
+    train_if_missing: bool
+    """Train the two controllers at ``training_profile`` when their checkpoints are not stored (else an error)."""
+    duration_ms: float = 4000.0
+    """Controlled span shown (paper: 4 s = two 2-s windows), after the warm-up window."""
+    pattern_config: str = "ac_au5e-5_ac5e-4"
+    frequency_config: str = "dqn_aq1e-3"
+    episode: int | None = None
+    """Checkpoint after this many training episodes; None: the profile's last."""
+    train_seed: int = 0
+    brain_seed: int = 7
+    policy_seed: int = 0
+    """Seed of the controllers' own randomness (the pattern target's N(0, σ²I) score smoothing)."""
+    th_cell: int = 0
+    gpi_cell: int = 0
+    trace_decimation: int = 100
+    """Sidecar traces keep every 100th sample (1 ms)."""
+
+    def __post_init__(self) -> None:
+        if self.training_profile not in tr.PROFILES:
+            raise ValueError(f"training_profile must be one of {sorted(tr.PROFILES)}, got {self.training_profile!r}")
+        for name in ("th_cell", "gpi_cell"):
+            if not 0 <= getattr(self, name) < 10:
+                raise ValueError(f"{name} must be in 0..9, got {getattr(self, name)}")
+        if self.duration_ms <= 0:
+            raise ValueError(f"duration_ms must be > 0, got {self.duration_ms}")
+
+
+PROFILES = {
+    "smoke": {"training_profile": "smoke", "train_if_missing": True},
+    "paper": {"training_profile": "paper", "train_if_missing": False},
+}
+
+
+def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None) -> dict[str, dict[str, Any]]:
+    """The two controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows."""
+    out: dict[str, dict[str, Any]] = {}
+    for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
+        try:
+            agent, art = tr.load_checkpoint(problem, name, cfg.episode, cfg.training_profile, cfg.train_seed,
+                                            data_dir=data_dir)  # fmt: skip
+        except cache.CacheMiss:
+            if not cfg.train_if_missing:
+                raise
+            tr.train_controllers(problem, [name], cfg.training_profile, cfg.train_seed, data_dir=data_dir)
+            agent, art = tr.load_checkpoint(problem, name, cfg.episode, cfg.training_profile, cfg.train_seed,
+                                            data_dir=data_dir)  # fmt: skip
+        out[problem] = {"policy": agent.policy("target"), "config_name": name, "checkpoint_key": art.key,
+                        "episode": art.config["episode"], "curve": art.arrays("curve.npz")}  # fmt: skip
+    return out
+
+
+def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig) -> dict[str, Any]:
+    """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows)."""
+    training = tr.training_config(cfg.training_profile)
+    env_cfg = tr.env_config(problem, training)
+    window_ms = env_cfg.window_ms
+    n_windows = int(np.ceil(cfg.duration_ms / window_ms))
+    sim = make_simulator(env_cfg, [cfg.brain_seed])
+    tracker = StateTracker(1, state_period_ms=env_cfg.state_period_ms)
+    warm = sim.run(window_ms, dbs_hz=0.0)
+    s = tracker.update(warm)
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.policy_seed))
+    cells = [f"th{cfg.th_cell}", f"gpi{cfg.gpi_cell}"]
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("t_ms", "th", "gpi", "smc", "dbs", "spk")}
+    e_bars, beta_bars, freqs = [], [], []
+    for _ in range(n_windows):
+        a, _ = policy.act(s, rng)
+        if isinstance(env_cfg, PatternEnvConfig):
+            slots = project_scores(a, env_cfg.n_pulses)
+            rec = sim.run(window_ms, pulse_onsets_ms=stack_onsets(slots, env_cfg.slot_ms), record_voltages=cells)
+        else:
+            f = float(np.asarray(env_cfg.freqs_hz)[int(a[0])])  # type: ignore[attr-defined]
+            rec = sim.run(window_ms, dbs_hz=f, record_voltages=cells)
+        s = tracker.update(rec)
+        e, b = window_means(s)
+        e_bars.append(float(e[0]))
+        beta_bars.append(float(b[0]))
+        freqs.append(len(rec.dbs_onsets_ms[0]) / (window_ms / 1000.0))
+        assert rec.voltages is not None and rec.t_full_ms is not None
+        parts["t_ms"].append(rec.t_full_ms)
+        parts["th"].append(rec.voltages[0, :, 0])
+        parts["gpi"].append(rec.voltages[0, :, 1])
+        parts["smc"].append(rec.smc_onsets_ms[0])
+        parts["dbs"].append(rec.dbs_onsets_ms[0])
+        t_sp, c_sp = rec.spike_times("th", 0)
+        parts["spk"].append(t_sp[c_sp == cfg.th_cell])
+    t = np.concatenate(parts["t_ms"])
+    keep = t <= t[0] + cfg.duration_ms
+    t_end = t[keep][-1]
+
+    def clip(x: np.ndarray) -> np.ndarray:
+        return x[x <= t_end]
+
+    return {
+        "t_ms": t[keep], "th_v_mv": np.concatenate(parts["th"])[keep], "gpi_v_mv": np.concatenate(parts["gpi"])[keep],
+        "smc_onsets_ms": clip(np.concatenate(parts["smc"])), "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
+        "th_spikes_ms": clip(np.concatenate(parts["spk"])), "window_e_bar": e_bars,
+        "window_beta_bar_mv2": beta_bars, "window_pulse_hz": freqs, "window_ms": window_ms,
+        "reward_in_force": dataclasses.asdict(resolved_reward(env_cfg)),
+    }  # fmt: skip
+
+
+def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | None = None) -> dict[str, Any]:
+    """Per row of Fig. 7 (pattern, frequency): the controller's identity and its simulated activity."""
+    ctrls = load_controllers(cfg, data_dir)
+    out: dict[str, Any] = {}
+    for problem, label in ROWS:
+        c = ctrls[problem]
+        sim = simulate_controlled(problem, c["policy"], cfg)
+        out[problem] = {"label": label, "config_name": c["config_name"], "episode": c["episode"],
+                        "checkpoint_key": c["checkpoint_key"], "curve": c["curve"], **sim}  # fmt: skip
+    return out
