@@ -198,6 +198,7 @@ def test_heldout_elbo_improves_and_terms_are_logged(discrete_problem: dict) -> N
     assert h.step[0] == 0 and h.step[-1] == 1000 and len(h.step) == 11
     assert np.isnan(h.train_loss[0]) and np.all(np.isfinite(h.train_loss[1:]))
     np.testing.assert_allclose(h.heldout_elbo, -(h.heldout_kl + h.heldout_nll))
+    np.testing.assert_array_equal(h.heldout_objective, h.heldout_elbo)  # κ = 1
     assert np.all(h.heldout_kl >= 0) and np.all(h.train_kl[1:] >= 0)
     np.testing.assert_allclose(h.train_loss[1:], h.train_kl[1:] + h.train_nll[1:], rtol=1e-5)  # κ = 1
     best = int(np.argmax(h.heldout_elbo))
@@ -225,6 +226,16 @@ def test_seeded_training_and_rollouts_reproduce_exactly(discrete_problem: dict) 
     alone = rollout(a.model, targets[1:2], traj.states[:, 0], traj.gamma, ro)
     np.testing.assert_allclose(alone.rewards[0], r1.rewards[1], rtol=1e-5, atol=1e-6)
     assert r1.states.shape == (3, 8, truncation_horizon(0.5, float(a.model.reward_bound)) + 1, 2, 4)
+
+
+def test_model_selection_uses_the_kappa_weighted_objective(discrete_problem: dict) -> None:
+    traj = discrete_problem["traj"].select(slice(0, 40))
+    cfg = dataclasses.replace(discrete_problem["cfg"], n_steps=80, eval_every=20, hidden_units=(64, 32), kappa=0.25)
+    fit = fit_dlmdp(traj, cfg, progress=False)
+    h = fit.history
+    np.testing.assert_allclose(h.heldout_objective, -(0.25 * h.heldout_kl + h.heldout_nll))
+    np.testing.assert_allclose(h.train_loss[1:], 0.25 * h.train_kl[1:] + h.train_nll[1:], rtol=1e-5)
+    assert fit.best_step == h.step[int(np.argmax(h.heldout_objective))]
 
 
 def test_checkpoint_roundtrip_is_exact(discrete_problem: dict, tmp_path) -> None:

@@ -14,8 +14,8 @@ Training maximises the κ-weighted ELBO of eq. 21 per transition,
     L = −κ · KL(q_φ(z_j|s_j) ‖ p(z)) + E_{z_j ~ q_φ} log p_ψ(s_{j+1}, r_j | z_j, u_j),
 
 with the reparameterisations z_j = μ_φ + σ_φ·ε_φ (eq. 24) and [s_{j+1}, r_j] = μ_ψ + σ_ψ·ε_ψ (eq. 25), Adam at
-lr 1e-3. A held-out split of whole episodes selects the checkpoint by held-out ELBO (κ = 1, the bound on the
-log-likelihood) — never by ground-truth returns.
+lr 1e-3. A held-out split of whole episodes selects the checkpoint by the held-out value of the objective being
+maximised (eq. 21 with the model's κ; for κ = 1 the ELBO itself) — never by ground-truth returns.
 
 Evaluation (eqs. 16–17): from logged initial states s_0, repeat z_j ~ q_φ(z|s_j), u_j ~ π(s_j),
 (s_{j+1}, r_j) ~ p_ψ(·|z_j, u_j) up to the truncation horizon of mdp.md §6, and average Σ_j γ^j r_j over episodes.
@@ -352,8 +352,9 @@ class TrainingHistory:
     """Loss terms per evaluation point, all per transition in standardised units.
 
     Row 0 is step 0 (the untrained model; its ``train_*`` are NaN). ``train_*`` are means over the steps since the
-    previous point; ``heldout_elbo = −(heldout_kl + heldout_nll)``
-    (κ = 1) on the held-out episodes with noise fixed for the whole run.
+    previous point (``train_loss = κ·train_kl + train_nll``). On the held-out episodes, with noise fixed for the
+    whole run: ``heldout_elbo = −(heldout_kl + heldout_nll)`` (κ = 1) and ``heldout_objective =
+    −(κ·heldout_kl + heldout_nll)`` (eq. 21, the model-selection criterion; equal to the ELBO for κ = 1).
     """
 
     step: np.ndarray
@@ -363,6 +364,7 @@ class TrainingHistory:
     heldout_elbo: np.ndarray
     heldout_kl: np.ndarray
     heldout_nll: np.ndarray
+    heldout_objective: np.ndarray
 
     def to_dict(self) -> dict[str, list[float]]:
         return {f.name: getattr(self, f.name).tolist() for f in dataclasses.fields(self)}
@@ -445,8 +447,9 @@ def train_model(model: LearnedMDP, traj: Trajectories, streams: list[np.random.S
         return float(held["kl"].mean()), float(held["nll"].mean())
 
     h_kl, h_nll = heldout()  # step 0: the untrained model, the reference for "held-out ELBO improves"
-    rows: list[tuple[float, ...]] = [(0, math.nan, math.nan, math.nan, -(h_kl + h_nll), h_kl, h_nll)]
-    best_elbo, best_step, best_state = -(h_kl + h_nll), 0, copy.deepcopy(model.state_dict())
+    rows: list[tuple[float, ...]] = [(0, math.nan, math.nan, math.nan, -(h_kl + h_nll), h_kl, h_nll,
+                                      -(kappa * h_kl + h_nll))]
+    best_objective, best_step, best_state = -(kappa * h_kl + h_nll), 0, copy.deepcopy(model.state_dict())
     running = torch.zeros(3)
     n_running = 0
     bar = _progress_bar(cfg.n_steps, progress, desc=f"train {model.model_name}")
@@ -464,11 +467,12 @@ def train_model(model: LearnedMDP, traj: Trajectories, streams: list[np.random.S
         if step % cfg.eval_every == 0 or step == cfg.n_steps:
             h_kl, h_nll = heldout()
             tr_loss, tr_kl, tr_nll = (running / n_running).tolist()
-            rows.append((step, tr_loss, tr_kl, tr_nll, -(h_kl + h_nll), h_kl, h_nll))
+            objective = -(kappa * h_kl + h_nll)
+            rows.append((step, tr_loss, tr_kl, tr_nll, -(h_kl + h_nll), h_kl, h_nll, objective))
             running.zero_()
             n_running = 0
-            if -(h_kl + h_nll) > best_elbo:
-                best_elbo, best_step, best_state = -(h_kl + h_nll), step, copy.deepcopy(model.state_dict())
+            if objective > best_objective:
+                best_objective, best_step, best_state = objective, step, copy.deepcopy(model.state_dict())
             bar.set_postfix(loss=f"{tr_loss:.3f}", kl=f"{tr_kl:.3f}", heldout_elbo=f"{-(h_kl + h_nll):.3f}")
         bar.update(1)
     bar.close()
