@@ -33,7 +33,7 @@ env:
 	fi
 
 figures: env
-	"$(BIN)/dbsope" figures --profile $(PROFILE) $(if $(ONLY),--only $(ONLY)) $(if $(TIMEOUT_S),--timeout-s $(TIMEOUT_S))
+	"$(BIN)/dbsope" figures --profile $(PROFILE) $(if $(filter paper,$(PROFILE)),--cached-only) $(if $(ONLY),--only $(ONLY)) $(if $(TIMEOUT_S),--timeout-s $(TIMEOUT_S))
 
 test: env
 	DBSOPE_QUIET=1 TQDM_DISABLE=1 MPLBACKEND=Agg "$(BIN)/python" -m pytest $(PYTEST_ARGS)

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from dbsope import paths
-from dbsope.config import config_hash, to_dict
+from dbsope.config import canonical_json, config_hash, to_dict
 from dbsope.io import (
     ChecksumError,
     atomic_write_bytes,
@@ -77,6 +77,19 @@ class CacheMiss(KeyError):
 
 class CacheError(RuntimeError):
     """An artifact is malformed (missing meta, missing or extra files, wrong key)."""
+
+
+CACHED_ONLY_ENV = "DBSOPE_CACHED_ONLY"
+"""With ``DBSOPE_CACHED_ONLY=1``, ``get_or_compute`` never computes: a missing artifact raises ``ArtifactMissing``
+(``dbsope figures --cached-only`` sets it, so ``make figures`` never starts hours of simulation)."""
+
+
+class ArtifactMissing(CacheError):
+    """Cached-only mode: the artifact is not stored, and computing it was not allowed."""
+
+
+def cached_only() -> bool:
+    return os.environ.get(CACHED_ONLY_ENV, "") not in ("", "0")
 
 
 class ArtifactChecksumError(ChecksumError, CacheError):
@@ -207,6 +220,11 @@ class Cache:
             final = self.artifact_dir(kind, key)
             if not fresh and (final / META_NAME).is_file():
                 return self.load_key(kind, key)
+            if cached_only():
+                raise ArtifactMissing(
+                    f"artifact {kind}/{key} is not in {self.root} and {CACHED_ONLY_ENV} forbids computing it; "
+                    f"produce it with `dbsope reproduce` or run without --cached-only (config {canonical_json(canonical_config)})"
+                )
             self.tmp_dir.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(prefix=f"{kind}-{key}-", dir=self.tmp_dir))
             try:

@@ -58,7 +58,7 @@ def _stream_cell_output(enabled: bool) -> bool:
 
 
 def _cmd_figures(args: argparse.Namespace) -> int:
-    from dbsope.notebooks import NotebookError, list_notebooks, run_notebook
+    from dbsope.notebooks import NotebookError, NotebookSkipped, list_notebooks, run_notebook
 
     log_output = _stream_cell_output(args.log_output)
     notebooks = list_notebooks()
@@ -78,20 +78,25 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     if not notebooks:
         print("dbsope figures: no notebooks/fig*.ipynb yet; nothing to run")
         return 0
-    failures = []
+    failures, skipped = [], []
     for nb in notebooks:
         print(f"[{args.profile}] {nb.stem} ...", flush=True)
         try:
             run = run_notebook(nb, profile=args.profile, figures_dir=args.figures_dir, data_dir=args.data_dir,
-                               timeout_s=args.timeout_s, log_output=log_output)
+                               timeout_s=args.timeout_s, log_output=log_output, cached_only=args.cached_only)
+        except NotebookSkipped as e:
+            skipped.append(nb.stem)
+            print(f"[{args.profile}] {nb.stem} SKIPPED (cached-only): {e}", flush=True)
+            continue
         except (NotebookError, ValueError) as e:
             failures.append(nb.stem)
             print(f"[{args.profile}] {nb.stem} FAILED: {e}", flush=True)
             continue
         print(f"[{args.profile}] {nb.stem} ok in {run.wall_s:.1f} s: {', '.join(p.name for p in run.figures)}",
               flush=True)
-    print(f"{len(notebooks) - len(failures)}/{len(notebooks)} notebooks ok" +
-          (f"; failed: {failures}" if failures else ""))
+    print(f"{len(notebooks) - len(failures) - len(skipped)}/{len(notebooks)} notebooks ok" +
+          (f"; failed: {failures}" if failures else "") +
+          (f"; skipped, their {args.profile}-profile artifacts are not in data/ yet: {skipped}" if skipped else ""))
     return 1 if failures else 0
 
 
@@ -170,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("figures", help="run every notebooks/fig*.ipynb (or --only some) with papermill")
     _add_run_options(p, default_timeout_s=None)
     p.add_argument("--only", nargs="+", metavar="FIG", default=[], help="notebook names or prefixes, e.g. fig02")
+    p.add_argument("--cached-only", action="store_true",
+                   help="never compute a missing cached artifact: skip that notebook instead (make figures uses it)")
     p.set_defaults(func=_cmd_figures)
 
     p = sub.add_parser("notebook", help="run one notebook with parameters")

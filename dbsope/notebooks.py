@@ -49,6 +49,10 @@ REQUIRED_PARAMETERS: tuple[str, ...] = ("profile", "figures_dir", "data_dir")
 KERNEL_NAME = "python3"
 
 
+class NotebookSkipped(RuntimeError):
+    """Cached-only run: the notebook needs an artifact that is not in data/ (``dbsope.cache.ArtifactMissing``)."""
+
+
 class NotebookError(RuntimeError):
     """A notebook failed to run (a cell raised or timed out) or did not write its declared figures."""
 
@@ -130,12 +134,14 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
                  parameters: Mapping[str, Any] | None = None, figures_dir: str | os.PathLike[str] | None = None,
                  data_dir: str | os.PathLike[str] | None = None, output_dir: str | os.PathLike[str] | None = None,
                  timeout_s: float | None = None, kernel_name: str = KERNEL_NAME,
-                 log_output: bool = False) -> NotebookRun:
+                 log_output: bool = False, cached_only: bool = False) -> NotebookRun:
     """Execute a notebook with papermill and check its declared figures (see the module docstring).
 
     ``parameters`` may set any declared parameter except ``profile``/``figures_dir``/``data_dir`` (own arguments).
-    ``timeout_s`` limits each cell (papermill ``execution_timeout``; None = no limit).
+    ``timeout_s`` limits each cell (papermill ``execution_timeout``; None = no limit). ``cached_only`` forbids the
+    notebook to compute missing artifacts (``DBSOPE_CACHED_ONLY``): it raises ``NotebookSkipped`` instead.
     """
+    from dbsope.cache import CACHED_ONLY_ENV
     import papermill
     from nbclient.exceptions import CellTimeoutError, DeadKernelError
     from papermill.exceptions import PapermillExecutionError
@@ -172,7 +178,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     before = {p: _identity(p) for p in expected}
     t0 = time.perf_counter()
     try:
-        with _environment({paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data)}):
+        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data), CACHED_ONLY_ENV: "1" if cached_only else "0"}
+        with _environment(env):
             papermill.execute_notebook(
                 str(source), str(running), parameters=all_parameters, kernel_name=kernel_name,
                 progress_bar=False, log_output=log_output, cwd=str(source.parent), execution_timeout=timeout_s,
@@ -180,6 +187,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     except BaseException as e:
         if running.exists():
             os.replace(running, failed)
+        if isinstance(e, PapermillExecutionError) and e.ename == "ArtifactMissing":
+            raise NotebookSkipped(f"{source.name}: {e.evalue}") from e
         if isinstance(e, PapermillExecutionError):
             raise NotebookError(f"{source.name} failed in cell index {e.cell_index} of the executed notebook with {e.ename}: {e.evalue}; "
                                 f"executed notebook: {failed}", failed) from e

@@ -244,3 +244,22 @@ def test_clean_tmp_spares_a_running_compute(tmp_path: Path) -> None:
 
     art = store.get_or_compute("toy-with-dash", ToyConfig(n=1), compute)
     assert seen == [[]] and art.json("v.json") == [1]
+
+
+def test_cached_only_mode_refuses_to_compute(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """DBSOPE_CACHED_ONLY=1: a stored artifact loads, a missing one raises ArtifactMissing and computes nothing."""
+    from dbsope.cache import ArtifactMissing, Cache
+
+    store = Cache(tmp_path)
+    calls = []
+
+    def compute(out):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        (out / "x.txt").write_text("x")
+
+    store.get_or_compute("demo", {"a": 1}, compute)
+    monkeypatch.setenv("DBSOPE_CACHED_ONLY", "1")
+    assert store.get_or_compute("demo", {"a": 1}, compute).file("x.txt").read_text() == "x"
+    with pytest.raises(ArtifactMissing, match="demo/"):
+        store.get_or_compute("demo", {"a": 2}, compute)
+    assert calls == [1] and not store.exists("demo", {"a": 2})

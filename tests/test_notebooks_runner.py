@@ -190,3 +190,16 @@ def test_cli_cache_verify(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     (art.path / "a.json").write_text("[2]\n")
     assert main(["cache", "verify", "--data-dir", str(tmp_path)]) == 1
     assert "a.json: sha256" in capsys.readouterr().out
+
+
+def test_cached_only_run_skips_a_notebook_whose_artifact_is_missing(tmp_path: Path) -> None:
+    """``cached_only``: NotebookSkipped while the artifact is absent; after a normal run stored it, the run works."""
+    from dbsope.notebooks import NotebookSkipped
+
+    fixture = Path(__file__).parent / "fixtures" / "fixture_cached.ipynb"
+    data, figs = tmp_path / "data", tmp_path / "figs"
+    with pytest.raises(NotebookSkipped, match="fixture_value"):
+        run_notebook(fixture, figures_dir=figs, data_dir=data, cached_only=True)
+    run_notebook(fixture, figures_dir=figs, data_dir=data)
+    run = run_notebook(fixture, figures_dir=figs, data_dir=data, cached_only=True)
+    assert (figs / "fixture_cached.png").exists() and run.wall_s > 0
