@@ -139,3 +139,14 @@ def test_evaluate_policy_reports_the_must_show_metrics(tmp_path: Path) -> None:
     assert abs(rows["periodic 180 Hz"]["pulse_hz_mean"] - 180.0) < 1e-9
     assert rows["periodic 180 Hz"]["beta_bar_mean_mv2"] < rows["no DBS"]["beta_bar_mean_mv2"]
     assert set(rows["no DBS"]) >= {"return_discounted", "e_bar_mean", "beta_bar_mean_mv2", "pulse_hz_mean"}
+
+
+def test_evaluate_controllers_is_a_cached_table_next_to_the_baselines(tmp_path: Path) -> None:
+    tr.train_controllers("frequency", seed=4, training=SYNTH, data_dir=tmp_path)
+    ev = tr.EvaluationConfig(n_episodes=2, n_steps=3, batch_size=2)
+    table = tr.evaluate_controllers("frequency", seed=4, evaluation=ev, training=SYNTH, data_dir=tmp_path)
+    assert set(table["rows"]) == set(tr.config_names("frequency")) | {"no DBS", "periodic 45 Hz", "periodic 180 Hz"}
+    assert table["rows"]["periodic 45 Hz"]["pulse_hz_mean"] == 45.0
+    again = tr.evaluate_controllers("frequency", seed=4, evaluation=ev, training=SYNTH, data_dir=tmp_path)
+    assert again == table
+    assert len(list((tmp_path / "rl_evaluation").iterdir())) == 1

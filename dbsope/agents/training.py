@@ -459,3 +459,60 @@ def baseline_policies() -> dict[str, Policy]:
     from dbsope.agents.open_loop import NoStimulation, PeriodicFrequency
 
     return {"no DBS": NoStimulation(), "periodic 45 Hz": PeriodicFrequency(45.0), "periodic 180 Hz": PeriodicFrequency(180.0)}
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Sizes of the final-controller evaluation of Must-show 2 (mdp.md §6: T_gt = 15 steps bounds the γ = 0.5 tail
+    of the return by 1e-4)."""
+
+    n_episodes: int = 10
+    n_steps: int = 15
+    seed: int = 20221
+    """Seed of the evaluation brains (distinct from every training brain: those use spawn key 7)."""
+    batch_size: int = 10
+
+
+def evaluate_controllers(problem: str, profile: str = "smoke", seed: int = 0, episode: int | None = None, *,
+                         evaluation: EvaluationConfig | None = None, training: TrainingConfig | None = None,
+                         data_dir: str | Path | None = None, fresh: bool = False) -> dict[str, Any]:
+    """Mean return, mean pulse frequency, ē and β̄ of each of the problem's four stored controllers (target
+    form) next to no DBS, periodic 45 Hz and 180 Hz, on the same evaluation brains; a cached ``rl_evaluation``
+    artifact (``evaluation.json``) whose config names the evaluated checkpoints."""
+    evaluation = evaluation or EvaluationConfig()
+    training = training or training_config(profile)
+    env_cfg = env_config(problem, training)
+    names = config_names(problem)
+    policies: dict[str, Policy] = {}
+    keys: dict[str, str] = {}
+    for name in names:
+        agent, art = load_checkpoint(problem, name, episode, profile, seed, training=training, data_dir=data_dir)
+        policies[name], keys[name] = agent.policy("target"), art.key
+    key_cfg = {"problem": problem, "checkpoints": keys, "evaluation": to_dict(evaluation)}
+
+    def compute(out: Path) -> dict[str, Any]:
+        env = make_env(dataclasses.replace(env_cfg, horizon=max(env_cfg.horizon, evaluation.n_steps)))
+        freq_env = make_env(dataclasses.replace(env_config("frequency", training),
+                                                horizon=max(env_cfg.horizon, evaluation.n_steps)))
+        rows: dict[str, Any] = {}
+        for name, pol in policies.items():
+            rows[name] = evaluate_policy(env, pol, evaluation.n_episodes, evaluation.seed, evaluation.n_steps,
+                                         evaluation.batch_size)  # fmt: skip
+        for name, pol in baseline_policies().items():
+            rows[name] = {**evaluate_policy(freq_env, pol, evaluation.n_episodes, evaluation.seed,
+                                            evaluation.n_steps, evaluation.batch_size),
+                          "note": "frequency MDP (eq. 13 reward, C = 0.002/Hz); qoc_return_discounted is eq. 4"}
+        cache.save_json(out / "evaluation.json", {
+            "problem": problem, "rows": _finite_rows(rows), "checkpoints": keys,
+            "reward_in_force": to_dict(env.reward_config), "evaluation": to_dict(evaluation),
+            "units": {"returns": "raw discounted sums, gamma 0.5", "pulse_hz_mean": "Hz", "beta": "mV^2"},
+        })  # fmt: skip
+        return {"n_policies": len(rows)}
+
+    art = cache.get_or_compute("rl_evaluation", key_cfg, compute, fresh=fresh, data_dir=data_dir)
+    return art.json("evaluation.json")
+
+
+def _finite_rows(rows: dict[str, Any]) -> dict[str, Any]:
+    return {k: {f: (None if isinstance(v, float) and not math.isfinite(v) else v) for f, v in r.items()}
+            for k, r in rows.items()}  # fmt: skip
