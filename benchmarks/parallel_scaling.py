@@ -3,8 +3,9 @@
 The stage: ``--episodes`` episodes (default 8) of the 135-Hz open-loop policy on the frequency MDP with 2-s windows,
 1 warm-up window + ``--steps`` steps (default 3), cut into ``--chunks`` chunk tasks (default 4, so 1 and 2 workers
 are both balanced). It runs on 1 and on 2 workers of one thread each (``DBSOPE_THREADS=1``) for every backend in
-``--backends``, after an in-process single-thread baseline, all in this one run. Pools are started and warmed (every
-worker imports dbsope and loads the kernel) before the timed maps; start-up is printed separately. Every run's
+``--backends``, after an in-process single-thread baseline, all in this one run. Both pools of a backend are started
+and warmed (every worker imports dbsope and loads the kernel) before the timed maps, which alternate between them so
+a change of machine load hits both alike; start-up is printed separately. Every run's
 Trajectories must equal the in-process baseline bit for bit (checked).
 
 Printed per configuration: best-of-``--repeats`` wall seconds, the speed-up t(1 worker) / t(2 workers), and the
@@ -17,6 +18,7 @@ utilisation Σ task CPU seconds / (wall × workers): below 1 means the workers w
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
@@ -53,17 +55,12 @@ def warm_up(seconds: float) -> int:
     return os.getpid()
 
 
-def run_stage(ex: Executor, chunks: list[RolloutChunk], repeats: int) -> tuple[float, float, Trajectories, int]:
-    """Best wall seconds of ``repeats`` maps, that map's summed task CPU seconds, the data, distinct worker pids."""
-    best = (float("inf"), 0.0, None, 0)
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = ex.map(timed_chunk, chunks)
-        wall = time.perf_counter() - t0
-        if wall < best[0]:
-            best = (wall, sum(o.cpu_s for o in out), Trajectories.concatenate([o.data for o in out]),
-                    len({o.pid for o in out}))  # fmt: skip
-    return best  # type: ignore[return-value]
+def run_stage(ex: Executor, chunks: list[RolloutChunk]) -> tuple[float, float, Trajectories, int]:
+    """Wall seconds of one map, its summed task CPU seconds, the data and the number of distinct worker pids."""
+    t0 = time.perf_counter()
+    out = ex.map(timed_chunk, chunks)
+    wall = time.perf_counter() - t0
+    return wall, sum(o.cpu_s for o in out), Trajectories.concatenate([o.data for o in out]), len({o.pid for o in out})
 
 
 def check_same(a: Trajectories, b: Trajectories, what: str) -> None:
@@ -77,7 +74,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--steps", type=int, default=3, help="MDP steps of 2 s after the 2-s warm-up window")
     parser.add_argument("--chunks", type=int, default=4)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--backends", nargs="+", default=["processes", "dask"], choices=["processes", "dask"])
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -96,27 +93,33 @@ def main() -> None:
 
     with make_executor("inprocess", n_threads=1) as ex:
         warm_up(0.0)
-        wall, cpu, baseline, _ = run_stage(ex, chunks, args.repeats)
-    out["inprocess_wall_s"] = round(wall, 3)
-    out["inprocess_s_per_brain_s"] = round(wall / brain_s, 4)
+        runs = [run_stage(ex, chunks) for _ in range(args.repeats)]
+    baseline = runs[0][2]
+    out["inprocess_wall_s"] = round(min(r[0] for r in runs), 3)
+    out["inprocess_s_per_brain_s"] = round(min(r[0] for r in runs) / brain_s, 4)
 
     for backend in args.backends:
-        walls: dict[int, float] = {}
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            with make_executor(backend, workers=workers, n_threads=1) as ex:
-                pids = set(ex.map(warm_up, [0.5] * workers))
-                startup = time.perf_counter() - t0
-                wall, cpu, data, used = run_stage(ex, chunks, args.repeats)
-            check_same(baseline, data, f"{backend} with {workers} workers")
-            walls[workers] = wall
+        with contextlib.ExitStack() as stack:
+            executors = {}
+            for workers in (1, 2):
+                t0 = time.perf_counter()
+                ex = stack.enter_context(make_executor(backend, workers=workers, n_threads=1))
+                out[f"{backend}_{workers}w_workers_warmed"] = len(set(ex.map(warm_up, [0.5] * workers)))
+                out[f"{backend}_{workers}w_startup_s"] = round(time.perf_counter() - t0, 2)
+                executors[workers] = ex
+            best: dict[int, tuple[float, float, Trajectories, int]] = {}
+            for _ in range(args.repeats):  # alternate 1 and 2 workers: load changes hit both alike
+                for workers, ex in executors.items():
+                    run = run_stage(ex, chunks)
+                    check_same(baseline, run[2], f"{backend} with {workers} workers")
+                    if workers not in best or run[0] < best[workers][0]:
+                        best[workers] = run
+        for workers, (wall, cpu, _, used) in best.items():
             out[f"{backend}_{workers}w_wall_s"] = round(wall, 3)
-            out[f"{backend}_{workers}w_startup_s"] = round(startup, 2)
             out[f"{backend}_{workers}w_utilisation"] = round(cpu / (wall * workers), 2)
             out[f"{backend}_{workers}w_workers_used"] = used
-            out[f"{backend}_{workers}w_workers_warmed"] = len(pids)
-        out[f"{backend}_speedup_2w_over_1w"] = round(walls[1] / walls[2], 2)
-        out[f"{backend}_1w_over_inprocess"] = round(walls[1] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
+        out[f"{backend}_speedup_2w_over_1w"] = round(best[1][0] / best[2][0], 2)
+        out[f"{backend}_1w_over_inprocess"] = round(best[1][0] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
     out["bit_identical"] = True
     if args.json:

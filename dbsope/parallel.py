@@ -115,9 +115,12 @@ class Executor(abc.ABC):
         self.env = thread_env(n_threads)
         self.lost_tasks = 0
         """How many task runs were lost to dead workers and retried (processes backend; 0 elsewhere)."""
+        self.closed = False
 
     def map(self, fn: Callable[[T], R], tasks: Iterable[T], *, desc: str | None = None) -> list[R]:
         """``[fn(t) for t in tasks]``, computed on this backend; the first exception a task raises is raised here."""
+        if self.closed:
+            raise RuntimeError(f"{self!r} is closed; make a new executor with make_executor")
         if not callable(fn):
             raise TypeError(f"fn must be callable, got {type(fn).__name__}")
         items = list(tasks)
@@ -129,7 +132,12 @@ class Executor(abc.ABC):
     def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]: ...
 
     def close(self) -> None:
-        """Release the workers (idempotent)."""
+        """Release the workers (idempotent); ``map`` is refused afterwards."""
+        self.closed = True
+        self._close()
+
+    def _close(self) -> None:
+        """Backend-specific release of the workers."""
 
     def __enter__(self) -> "Executor":
         return self
@@ -262,7 +270,7 @@ class ProcessExecutor(Executor):
                 pending = sorted(lost)
         return [results[i] for i in range(len(tasks))]
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self._discard_pool(terminate=False)
 
 
@@ -273,22 +281,30 @@ class DaskExecutor(Executor):
     backend = "dask"
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, n_threads: int | None = 1,
-                 retries: int = 2) -> None:  # fmt: skip
+                 retries: int = 2, connect_timeout_s: float = 30.0) -> None:  # fmt: skip
         import dask
         from distributed import Client, LocalCluster
 
         self._cluster: Any = None
         if scheduler is not None:
-            self._client = Client(scheduler)
+            try:
+                self._client = Client(scheduler, timeout=connect_timeout_s)
+            except OSError as e:
+                raise ConnectionError(f"cannot reach the Dask scheduler at {scheduler!r}: {e}") from e
             n = len(self._client.scheduler_info().get("workers", {}))
         else:
-            assert workers is not None
+            if workers is None:
+                raise ValueError("DaskExecutor needs workers (the LocalCluster size) or a scheduler address")
             with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
                 # no dashboard; the scheduler's HTTP routes on a free port (8787 may belong to another cluster)
                 self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                              dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
                                              env=thread_env(n_threads))  # fmt: skip
-            self._client = Client(self._cluster)
+            try:
+                self._client = Client(self._cluster)
+            except BaseException:
+                self._cluster.close()
+                raise
             n = workers
         super().__init__(n, n_threads, retries)
         self.scheduler = scheduler
@@ -319,7 +335,7 @@ class DaskExecutor(Executor):
             self._client.cancel(futures)
             raise
 
-    def close(self) -> None:
+    def _close(self) -> None:
         client, self._client = getattr(self, "_client", None), None
         if client is not None:
             client.close()

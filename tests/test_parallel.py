@@ -131,6 +131,8 @@ def test_map_keeps_task_order_and_raises_task_errors() -> None:
             ex.map(fail_on_three, range(6))
         assert ex.map(square, [4]) == [16]  # the executor is still usable after a failed map
         assert ex.map(square, []) == []
+    with pytest.raises(RuntimeError, match="is closed"):
+        ex.map(square, [1])
     with make_executor("inprocess") as ex, pytest.raises(ValueError, match="task 3 fails"):
         ex.map(fail_on_three, range(6))
 

@@ -147,3 +147,8 @@ def test_dask_lost_task_error_after_allowed_failures() -> None:
     """retries=0 on a 1-worker LocalCluster: the first worker death gives up with LostTaskError."""
     with make_executor("dask", workers=1, retries=0) as ex, pytest.raises(parallel.LostTaskError, match="retries=0"):
         ex.map(kill_self, [1])
+
+
+def test_dask_unreachable_scheduler() -> None:
+    with pytest.raises(ConnectionError, match="cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
+        parallel.DaskExecutor(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)
