@@ -117,19 +117,27 @@ class Executor(abc.ABC):
         """How many task runs were lost to dead workers and retried (processes backend; 0 elsewhere)."""
         self.closed = False
 
-    def map(self, fn: Callable[[T], R], tasks: Iterable[T], *, desc: str | None = None) -> list[R]:
-        """``[fn(t) for t in tasks]``, computed on this backend; the first exception a task raises is raised here."""
+    def map(self, fn: Callable[[T], R], tasks: Iterable[T], *, desc: str | None = None,
+            cost: Sequence[float] | None = None, unit: str = "task") -> list[R]:  # fmt: skip
+        """``[fn(t) for t in tasks]``, computed on this backend; the first exception a task raises is raised here.
+
+        Progress (tqdm, quiet under ``DBSOPE_QUIET``) counts tasks, or ``cost[i]`` ``unit`` per finished task
+        (e.g. simulated brain-seconds, so the bar's rate and ETA are in simulated time).
+        """
         if self.closed:
             raise RuntimeError(f"{self!r} is closed; make a new executor with make_executor")
         if not callable(fn):
             raise TypeError(f"fn must be callable, got {type(fn).__name__}")
         items = list(tasks)
+        if cost is not None and len(cost) != len(items):
+            raise ValueError(f"cost must give one number per task ({len(items)}), got {len(cost)}")
         if not items:
             return []
-        return self._map(fn, items, desc)
+        with _Progress([1.0] * len(items) if cost is None else [float(c) for c in cost], desc, unit) as bar:
+            return self._map(fn, items, bar)
 
     @abc.abstractmethod
-    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]: ...
+    def _map(self, fn: Callable[[T], R], tasks: list[T], bar: "_Progress") -> list[R]: ...
 
     def close(self) -> None:
         """Release the workers (idempotent); ``map`` is refused afterwards."""
@@ -150,10 +158,23 @@ class Executor(abc.ABC):
         return f"{type(self).__name__}(workers={self.workers}, n_threads={self.n_threads}, retries={self.retries})"
 
 
-def _progress(total: int, desc: str | None) -> Any:
-    from dbsope.config import progress
+class _Progress:
+    """A tqdm bar advanced by ``weights[i]`` when task i finishes."""
 
-    return progress(total=total, desc=desc or "tasks", unit="task")
+    def __init__(self, weights: list[float], desc: str | None, unit: str) -> None:
+        from dbsope.config import progress
+
+        self.weights = weights
+        self.bar = progress(total=sum(weights), desc=desc or "tasks", unit=unit)
+
+    def done(self, i: int) -> None:
+        self.bar.update(self.weights[i])
+
+    def __enter__(self) -> "_Progress":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.close()
 
 
 def _check_picklable(fn: Callable[..., Any], tasks: Sequence[Any]) -> None:
@@ -176,12 +197,12 @@ class InProcessExecutor(Executor):
     def __init__(self, n_threads: int | None = None) -> None:
         super().__init__(1, n_threads, 0)
 
-    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+    def _map(self, fn: Callable[[T], R], tasks: list[T], bar: _Progress) -> list[R]:
         results = []
-        with _progress(len(tasks), desc) as bar, _environ(self.env):
-            for task in tasks:
+        with _environ(self.env):
+            for i, task in enumerate(tasks):
                 results.append(fn(task))
-                bar.update(1)
+                bar.done(i)
         return results
 
 
@@ -229,46 +250,51 @@ class ProcessExecutor(Executor):
                     proc.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
 
-    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+    def _map(self, fn: Callable[[T], R], tasks: list[T], bar: _Progress) -> list[R]:
         _check_picklable(fn, tasks)
         results: dict[int, R] = {}
         pending = list(range(len(tasks)))
         losses = 0
-        with _progress(len(tasks), desc) as bar:
-            while pending:
-                pool = self._get_pool()
-                try:
-                    futures: dict[Future[R], int] = {pool.submit(run_task, fn, tasks[i], self.env): i for i in pending}
-                except BrokenProcessPool:
-                    futures = {}
-                lost = [] if futures else list(pending)
-                try:
-                    not_done = set(futures)
-                    while not_done:
-                        done, not_done = wait(not_done, return_when=FIRST_EXCEPTION)
-                        for fut in done:
-                            exc = fut.exception()
-                            if isinstance(exc, BrokenProcessPool):
-                                lost.append(futures[fut])
-                            elif exc is not None:
-                                raise exc
-                            else:
-                                results[futures[fut]] = fut.result()
-                                bar.update(1)
-                except BaseException:
-                    self._discard_pool(terminate=True)
-                    raise
-                if lost:
-                    self._discard_pool(terminate=True)
-                    losses += 1
-                    self.lost_tasks += len(lost)
-                    if losses > self.retries:
-                        raise LostTaskError(f"{len(lost)} task(s) (indices {sorted(lost)[:10]}) were lost to dead "
-                                            f"workers {losses} times; retries={self.retries}")  # fmt: skip
-                    warnings.warn(f"a worker died; resubmitting {len(lost)} task(s) to a fresh pool "
-                                  f"(retry {losses} of {self.retries})", RuntimeWarning, stacklevel=3)  # fmt: skip
-                pending = sorted(lost)
+        while pending:
+            try:
+                lost = self._round(fn, tasks, pending, results, bar)
+            except BaseException:
+                self._discard_pool(terminate=True)
+                raise
+            if lost:
+                self._discard_pool(terminate=True)
+                losses += 1
+                self.lost_tasks += len(lost)
+                if losses > self.retries:
+                    raise LostTaskError(f"{len(lost)} task(s) (indices {lost[:10]}) were lost to dead workers "
+                                        f"{losses} times; retries={self.retries}")  # fmt: skip
+                warnings.warn(f"a worker died; resubmitting {len(lost)} task(s) to a fresh pool "
+                              f"(retry {losses} of {self.retries})", RuntimeWarning, stacklevel=3)  # fmt: skip
+            pending = lost
         return [results[i] for i in range(len(tasks))]
+
+    def _round(self, fn: Callable[[T], R], tasks: list[T], pending: list[int], results: dict[int, R],
+               bar: _Progress) -> list[int]:  # fmt: skip
+        """Submit the ``pending`` tasks to the pool, store their results; returns the tasks lost to a broken pool."""
+        pool = self._get_pool()
+        try:
+            futures: dict[Future[R], int] = {pool.submit(run_task, fn, tasks[i], self.env): i for i in pending}
+        except BrokenProcessPool:
+            return list(pending)
+        lost = []
+        not_done = set(futures)
+        while not_done:
+            done, not_done = wait(not_done, return_when=FIRST_EXCEPTION)
+            for fut in done:
+                exc = fut.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    lost.append(futures[fut])
+                elif exc is not None:
+                    raise exc
+                else:
+                    results[futures[fut]] = fut.result()
+                    bar.done(futures[fut])
+        return sorted(lost)
 
     def _close(self) -> None:
         self._discard_pool(terminate=False)
@@ -314,18 +340,18 @@ class DaskExecutor(Executor):
         """The ``distributed.Client`` (e.g. to watch or restart workers)."""
         return self._client
 
-    def _map(self, fn: Callable[[T], R], tasks: list[T], desc: str | None) -> list[R]:
+    def _map(self, fn: Callable[[T], R], tasks: list[T], bar: _Progress) -> list[R]:
         from distributed import KilledWorker, as_completed
 
         _check_picklable(fn, tasks)
         futures = [self._client.submit(TaskCall(fn, task, self.env), pure=False, retries=self.retries)
                    for task in tasks]  # fmt: skip
+        index = {fut.key: i for i, fut in enumerate(futures)}
         try:
-            with _progress(len(tasks), desc) as bar:
-                for fut in as_completed(futures):
-                    if fut.status == "error":
-                        fut.result()  # raises the task's exception (or KilledWorker)
-                    bar.update(1)
+            for fut in as_completed(futures):
+                if fut.status == "error":
+                    fut.result()  # raises the task's exception (or KilledWorker)
+                bar.done(index[fut.key])
             return self._client.gather(futures)
         except KilledWorker as e:
             self._client.cancel(futures)
@@ -464,11 +490,14 @@ def map_cached(
     data_dir: str | os.PathLike[str] | None = None,
     code_version: str | None = None,
     desc: str | None = None,
+    cost: Sequence[float] | None = None,
+    unit: str = "task",
 ) -> list[cache.Artifact]:
     """The artifacts ``(kind, config)`` for every config, in order: stored ones that verify are loaded here,
     the others computed on ``executor`` (one task each) and stored atomically (see ``CachedTask``).
 
     Re-running after an interruption computes only what is missing. ``fresh`` recomputes every artifact.
+    ``cost``/``unit``: the progress weights of the configs (``Executor.map``).
     """
     root = str(paths.data_dir(data_dir))
     store = cache.Cache(root)
@@ -483,7 +512,8 @@ def map_cached(
         if i not in found:
             todo.setdefault(store.key(kind, configs[i], code_version), []).append(i)
     tasks = [CachedTask(kind, configs[idx[0]], produce, root, fresh, code_version) for idx in todo.values()]
-    refs = executor.map(run_cached, tasks, desc=desc or kind)
+    refs = executor.map(run_cached, tasks, desc=desc or kind, cost=None if cost is None else
+                        [float(cost[idx[0]]) for idx in todo.values()], unit=unit)  # fmt: skip
     for idx, ref in zip(todo.values(), refs):
         art = ref.load(root)
         found.update({i: art for i in idx})
@@ -619,8 +649,11 @@ def parallel_rollout(
 
     chunks = rollout_chunks(env, policy, n_episodes, seed=seed, chunk_size=chunk_size, n_steps=n_steps,
                             batch_size=batch_size)  # fmt: skip
+    cost = [c.brain_seconds for c in chunks]
     if not cached:
-        return Trajectories.concatenate(executor.map(run_rollout_chunk, chunks, desc="rollout chunks"))
+        return Trajectories.concatenate(executor.map(run_rollout_chunk, chunks, desc="rollout chunks", cost=cost,
+                                                     unit="brain-s"))  # fmt: skip
     arts = map_cached(executor, ROLLOUT_CHUNK_KIND, produce_rollout_chunk, chunks, fresh=fresh, data_dir=data_dir,
-                      code_version=rollout_code_version(chunks[0]), desc="rollout chunks")  # fmt: skip
+                      code_version=rollout_code_version(chunks[0]), desc="rollout chunks", cost=cost,
+                      unit="brain-s")  # fmt: skip
     return Trajectories.concatenate([Trajectories.load(a.file(TRAJECTORIES_FILE)) for a in arts])

@@ -144,6 +144,22 @@ def test_inprocess_threads_set_and_restored(monkeypatch: pytest.MonkeyPatch) -> 
     assert os.environ["DBSOPE_THREADS"] == "7"
 
 
+def test_progress_in_cost_units(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("DBSOPE_QUIET", "0")
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
+    assert make_executor("inprocess").map(square, [1, 2, 3], desc="sim", cost=[0.5, 1.0, 1.5], unit="brain-s") \
+        == [1, 4, 9]  # fmt: skip
+    err = capsys.readouterr().err
+    assert "sim" in err and "3.0/3.0" in err and "brain-s" in err, err
+    with pytest.raises(ValueError, match="cost must give one number per task"):
+        make_executor("inprocess").map(square, [1, 2], cost=[1.0])
+
+
+def test_forkserver_start_method() -> None:
+    with make_executor("processes", workers=1, start_method="forkserver") as ex:
+        assert ex.map(square, [3, 4]) == [9, 16]
+
+
 # ---------------------------------------------------------------------------------------------------- retries
 def test_killed_worker_is_retried_with_same_results(tmp_path: Path) -> None:
     tasks = [(x, str(tmp_path / "marker") if x == 2 else "") for x in range(5)]
