@@ -1,0 +1,183 @@
+"""Time every OPE estimator at the paper's size (mdp.md §6): 12 000 logged transitions (4 behaviours × 15 episodes ×
+T = 200), states of 40 numbers (shape (2, 20)), 20 targets (4 base policies + 16 synthetic mixtures, eq. 26).
+
+    python benchmarks/ope_speed.py [--kind discrete|scores] [--targets 20] [--threads 1]
+
+``discrete``: 13 actions (frequency control), ε-greedy-like softmax behaviours. ``scores``: 200-slot Gaussian score
+vectors (σ = 0.1, top-90 executed; pattern control), DEIS with log_ratio_clip = 5 (score-vector log ratios exceed the
+float32 range otherwise). The data are synthetic (a linear-Gaussian system), since only shapes and sizes matter here.
+Prints seconds for all targets per estimator and the ratio to PDWIS over the same targets, measured in this run,
+then RMSE / Spearman / regret@1 against on-policy Monte-Carlo ground truth (``--truth-episodes`` per target).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dbsope.data import Trajectories
+from dbsope.ope import importance as imp
+from dbsope.ope.deis import DEISConfig, deis
+from dbsope.ope.dr import dr, wdr
+from dbsope.ope.fqe import FQEConfig, fqe
+from dbsope.ope.metrics import metric_table
+from dbsope.policy import project_scores
+
+N_BEHAVIORS, EPISODES, T, STATE_SHAPE, N_ACTIONS, SLOTS, K_ON = 4, 15, 200, (2, 20), 13, 200, 90
+
+
+@dataclass(frozen=True)
+class LinearSoftmax:
+    """π(a|s) = c·softmax(W s / τ) + (1 − c)·base(a|s) (base None ⇒ c = 1)."""
+
+    W: np.ndarray
+    temperature: float
+    base: "LinearSoftmax | None" = None
+    c: float = 1.0
+    kind: str = "discrete"
+    n_actions: int = N_ACTIONS
+
+    def probs(self, states: np.ndarray) -> np.ndarray:
+        z = states.reshape(len(states), -1) @ self.W / self.temperature
+        p = np.exp(z - z.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        return p if self.base is None else self.c * p + (1 - self.c) * self.base.probs(states)
+
+    def log_prob(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.log(self.probs(states)[np.arange(len(states)), actions])
+
+    def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        p = self.probs(states)
+        a = (p.cumsum(1) < rng.random((len(p), 1))).sum(1).clip(0, N_ACTIONS - 1)
+        return a, np.log(p[np.arange(len(p)), a])
+
+
+@dataclass(frozen=True)
+class GaussianScores:
+    """Scores N(sigmoid(W s), σ² I) on 200 slots; mixtures of eq. (26) as c·π + (1 − c)·base densities."""
+
+    W: np.ndarray
+    sigma: float = 0.1
+    base: "GaussianScores | None" = None
+    c: float = 1.0
+    kind: str = "scores"
+
+    def _lp_own(self, states: np.ndarray, a: np.ndarray) -> np.ndarray:
+        m = self._mean(states)
+        return -0.5 * (((a - m) / self.sigma) ** 2).sum(1) - SLOTS * np.log(self.sigma * np.sqrt(2 * np.pi))
+
+    def log_prob(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        own = self._lp_own(states, actions)
+        if self.base is None:
+            return own
+        return np.logaddexp(np.log(self.c) + own, np.log1p(-self.c) + self.base.log_prob(states, actions))
+
+    def _mean(self, states: np.ndarray) -> np.ndarray:
+        return 1 / (1 + np.exp(-states.reshape(len(states), -1) @ self.W))
+
+    def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        m = self._mean(states)
+        if self.base is not None:  # per row: π's own mean with probability c, else the base policy's
+            m = np.where(rng.random((len(m), 1)) < self.c, m, self.base._mean(states))
+        a = m + self.sigma * rng.standard_normal(m.shape)
+        return a, self.log_prob(states, a)
+
+
+def make_policies(kind: str, rng: np.random.Generator) -> tuple[list, list, np.ndarray]:
+    """Behaviours, the 20 targets (4 bases + eq. 26 mixtures with c ∈ {.2, .4, .6, .8}) and the action effects."""
+    D = int(np.prod(STATE_SHAPE))
+    n_act = N_ACTIONS if kind == "discrete" else SLOTS
+    if kind == "discrete":
+        behaviors = [LinearSoftmax(rng.normal(size=(D, n_act)) * 0.3, 2.0) for _ in range(N_BEHAVIORS)]
+        bases = [LinearSoftmax(rng.normal(size=(D, n_act)) * 0.3, 1.0) for _ in range(N_BEHAVIORS)]
+        mix = lambda b, mu, c: LinearSoftmax(b.W, b.temperature, mu, c)  # noqa: E731
+    else:
+        behaviors = [GaussianScores(rng.normal(size=(D, n_act)) * 0.05) for _ in range(N_BEHAVIORS)]
+        bases = [GaussianScores(b.W + rng.normal(size=(D, n_act)) * 0.01) for b in behaviors]
+        mix = lambda b, mu, c: GaussianScores(b.W, b.sigma, mu, c)  # noqa: E731
+    targets = bases + [mix(b, mu, c) for b, mu in zip(bases, behaviors) for c in (0.2, 0.4, 0.6, 0.8)]
+    return behaviors, targets, rng.normal(size=(n_act, D)) * 0.3
+
+
+def rollout(kind: str, policies: list, pid: np.ndarray, horizon: int, effect: np.ndarray,
+            rng: np.random.Generator) -> Trajectories:
+    """Episodes of s' = 0.9 s + 0.1 tanh(u E) + 0.1 ε, r = −mean(s'²); episode i follows policies[pid[i]]."""
+    D, n = int(np.prod(STATE_SHAPE)), len(pid)
+    n_act = effect.shape[0]
+    s = np.zeros((n, horizon + 1, D))
+    s[:, 0] = rng.normal(size=(n, D))
+    acts = np.zeros((n, horizon), np.int64) if kind == "discrete" else np.zeros((n, horizon, SLOTS), np.float32)
+    env = None if kind == "discrete" else np.zeros((n, horizon, SLOTS), np.int8)
+    logp = np.zeros((n, horizon))
+    for t in range(horizon):
+        for b in np.unique(pid):
+            rows = pid == b
+            acts[rows, t], logp[rows, t] = policies[b].act(s[rows, t], rng)
+        u = np.eye(n_act)[acts[:, t]] if kind == "discrete" else project_scores(acts[:, t], K_ON)
+        if env is not None:
+            env[:, t] = u
+        s[:, t + 1] = 0.9 * s[:, t] + 0.1 * np.tanh(u @ effect) + 0.1 * rng.normal(size=(n, D))
+    states = s.reshape(n, horizon + 1, *STATE_SHAPE).astype(np.float32)
+    return Trajectories(
+        states=states[:, :horizon], actions=acts, rewards=-np.mean(s[:, 1:] ** 2, axis=2),
+        next_states=states[:, 1:], behavior_logp=logp, policy_ids=pid.astype(np.int64), seeds=np.arange(n),
+        gamma=0.5, kind=kind, env_actions=env,
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--kind", choices=("discrete", "scores"), default="discrete")
+    ap.add_argument("--targets", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--truth-episodes", type=int, default=300)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    behaviors, targets, effect = make_policies(args.kind, rng)
+    targets = targets[: args.targets]
+    traj = rollout(args.kind, behaviors, np.repeat(np.arange(N_BEHAVIORS), EPISODES), T, effect, rng)
+    # ground truth: on-policy Monte Carlo, truncated at T_gt = 20 (γ^20 · max|r| / (1 − γ) < 1e-4 here)
+    truth = np.array([
+        rollout(args.kind, [pi], np.zeros(args.truth_episodes, np.int64), 20, effect, rng).episode_returns().mean()
+        for pi in targets
+    ])
+    print(f"data: {traj.n_transitions} transitions, state {traj.state_shape}, kind {traj.kind}, "
+          f"{len(targets)} targets, torch threads {args.threads}")
+    deis_cfg = DEISConfig(log_ratio_clip=5.0) if args.kind == "scores" else DEISConfig()
+    times: dict[str, float] = {}
+    values: dict[str, list[float]] = {}
+
+    def run(name: str, fn) -> list:
+        t0 = time.perf_counter()
+        out = [fn(k, pi) for k, pi in enumerate(targets)]
+        times[name] = time.perf_counter() - t0
+        return out
+
+    tlps = run("target log-probs", lambda k, pi: imp.target_logp(traj, pi))
+    for m in imp.IS_METHODS:
+        values[m] = run(m, lambda k, pi, m=m: imp.importance_sampling(
+            traj.rewards, traj.behavior_logp, tlps[k], traj.gamma, m).value)
+    fits = run("fqe", lambda k, pi: fqe(traj, pi, FQEConfig(), seed=k))
+    values["fqe"] = [f.value for f in fits]
+    values["dr (given fqe)"] = [r.value for r in run("dr (given fqe)", lambda k, pi: dr(traj, pi, fqe_result=fits[k]))]
+    values["wdr (given fqe)"] = [r.value for r in run("wdr (given fqe)", lambda k, pi: wdr(traj, pi, fqe_result=fits[k]))]
+    values["deis"] = [r.value for r in run("deis", lambda k, pi: deis(traj, pi, deis_cfg, seed=k))]
+    base = times["pdwis"]
+    print(f"{'estimator':<18}{'seconds (all targets)':>22}{'per target':>12}{'ratio to pdwis':>16}")
+    for name, sec in times.items():
+        print(f"{name:<18}{sec:>22.3f}{sec / len(targets):>12.3f}{sec / base:>16.0f}")
+    print(f"ground truth ({args.truth_episodes} on-policy episodes each): mean {truth.mean():+.4f}, "
+          f"range [{truth.min():+.4f}, {truth.max():+.4f}]")
+    print(f"{'estimator':<18}{'RMSE':>10}{'Spearman':>10}{'regret@1':>10}")
+    for name, v in values.items():
+        t = metric_table(np.array(v), truth)
+        print(f"{name:<18}{t['rmse']:>10.4f}{t['spearman']:>10.3f}{t['regret_at_1']:>10.3f}")
+
+
+if __name__ == "__main__":
+    main()
