@@ -24,7 +24,8 @@ Backends:
   ``retries`` is also passed to ``Client.map``, so a task that raised is run again up to ``retries`` times.
 
 Threads: every task on a pool backend runs with ``DBSOPE_THREADS`` (the simulator kernel's OpenMP threads) and the
-BLAS/OpenMP variables set to ``n_threads`` (default 1), so workers × threads = cores.
+BLAS/OpenMP variables set to ``n_threads`` (default 1), so workers × threads = cores; in-process tasks keep the
+caller's setting unless ``n_threads`` is given.
 
 No duplicated or lost results: ``map_cached`` runs each task as a ``dbsope.cache`` artifact keyed by its
 (kind, config). A stored artifact that verifies is loaded instead of recomputed; otherwise it is computed into a
@@ -387,7 +388,7 @@ def make_executor(
     workers: int | None = None,
     scheduler: str | None = None,
     *,
-    n_threads: int | None = 1,
+    n_threads: int | None = None,
     retries: int = 2,
     start_method: str = "spawn",
 ) -> Executor:
@@ -396,7 +397,8 @@ def make_executor(
     ``workers``: pool size for "processes" and for the LocalCluster of "dask" (default: the cores available);
     must be 1 or ``None`` for "inprocess". ``scheduler``: a Dask scheduler address (only for "dask"; then
     ``workers`` must be ``None``, the cluster has its own). ``n_threads``: threads per task (``DBSOPE_THREADS``);
-    ``None`` keeps the environment's (in-process: the caller's). ``retries``: how often a lost task is run again.
+    ``None``: 1 per worker on "processes" and "dask" (workers × threads = cores), the caller's setting in-process
+    (one worker: the kernel may use every core). ``retries``: how often a lost task is run again.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {list(BACKENDS)}, got {backend!r}")
@@ -418,12 +420,13 @@ def make_executor(
             raise ValueError(f"the 'inprocess' backend runs one task at a time: workers must be 1 or None, "
                              f"got {workers}")
         return InProcessExecutor(n_threads=n_threads)
+    threads = 1 if n_threads is None else n_threads
     if backend == "processes":
-        return ProcessExecutor(workers or default_workers(), n_threads=n_threads, retries=retries,
+        return ProcessExecutor(workers or default_workers(), n_threads=threads, retries=retries,
                                start_method=start_method)  # fmt: skip
     if scheduler is not None:
-        return DaskExecutor(scheduler=scheduler, n_threads=n_threads, retries=retries)
-    return DaskExecutor(workers=workers or default_workers(), n_threads=n_threads, retries=retries)
+        return DaskExecutor(scheduler=scheduler, n_threads=threads, retries=retries)
+    return DaskExecutor(workers=workers or default_workers(), n_threads=threads, retries=retries)
 
 
 # ---------------------------------------------------------------------------------------------------- cached tasks

@@ -107,8 +107,11 @@ def test_inprocess_chunked_equals_plain_rollout(references: dict[str, Trajectori
     assert not np.array_equal(references["frequency"].states[0], references["frequency"].states[1])
 
 
-def test_processes_bit_identical_to_inprocess(references: dict[str, Trajectories]) -> None:
-    """2 spawned workers, chunks of 2 episodes: every array equal, bit for bit, to the single in-process batch."""
+def test_processes_bit_identical_to_inprocess(references: dict[str, Trajectories],
+                                              monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    """2 spawned workers, chunks of 2 episodes: every array equal, bit for bit, to the single in-process batch;
+    the workers run the kernel on 1 thread whatever the parent's DBSOPE_THREADS."""
+    monkeypatch.setenv("DBSOPE_THREADS", "2")
     with make_executor("processes", workers=2) as ex:
         freq = parallel_rollout(ex, FREQ_ENV, OpenLoopSpec("frequency", 135.0), 5, seed=3, chunk_size=2)
         pattern = parallel_rollout(ex, PATTERN_ENV, OpenLoopSpec("pattern", sigma=0.3), 4, seed=3, chunk_size=1)
