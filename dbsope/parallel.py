@@ -21,7 +21,7 @@ Backends:
 - ``"dask"``: a ``distributed.Client`` on ``scheduler`` (an address), or on a ``LocalCluster`` of ``workers``
   processes × 1 thread started for the run and shut down on exit. The scheduler reschedules the tasks of a lost
   worker (up to ``retries`` losses per task on a local cluster, the cluster's ``allowed-failures`` otherwise);
-  ``retries`` is also passed to ``Client.map``, so a task that raised is run again up to ``retries`` times.
+  ``retries`` is also passed to ``Client.submit``, so a task that raised is run again up to ``retries`` times.
 
 Threads: every task on a pool backend runs with ``DBSOPE_THREADS`` (the simulator kernel's OpenMP threads) and the
 BLAS/OpenMP variables set to ``n_threads`` (default 1), so workers × threads = cores; in-process tasks keep the
