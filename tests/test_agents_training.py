@@ -41,7 +41,7 @@ def test_all_four_configs_share_one_batch_and_checkpoint_every_episode(problem: 
         assert len(run.checkpoint_keys) == 2 and run.resumed_from == 0
         assert run.curve["episode"].tolist() == [1.0, 2.0]
         art = store.load_key(tr.ARTIFACT_KIND, run.checkpoint_keys[-1])
-        assert set(art.files) == {"state.pt", "episode.npz", "curve.npz", "summary.json"}
+        assert set(art.files) == {"policy.pt", "episode.npz", "curve.npz", "summary.json"}
         ep = art.arrays("episode.npz")
         assert ep["rewards"].shape == (1, 4) and ep["states"].shape == (1, 4, 2, 20)
         np.testing.assert_allclose(art.arrays("curve.npz")["return_discounted"], run.curve["return_discounted"])
@@ -88,6 +88,34 @@ def test_resume_after_interruption_equals_uninterrupted(problem: str, tmp_path: 
     again = tr.train_controllers(problem, names, seed=5, training=full, data_dir=tmp_path / "resumed")
     assert all(r.resumed_from == 3 for r in again.values())
     assert_same_runs(straight, again)
+
+
+def test_resume_needs_the_matching_learner_state(tmp_path: Path) -> None:
+    """The learner state is one file per run: a stale one (crash between checkpoint and learner write) resumes
+    from its own episode; a missing one retrains from 0; both reproduce the uninterrupted run exactly."""
+    import shutil
+
+    names = ["dqn_aq1e-3"]
+    full = tr.TrainingConfig(n_episodes=3, horizon=30, simulator="synthetic", xi_beta_mv2=5.0)
+    one = tr.TrainingConfig(n_episodes=1, horizon=30, simulator="synthetic", xi_beta_mv2=5.0)
+    straight = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=tmp_path / "a")
+    d = tmp_path / "b"
+    tr.train_controllers("frequency", names, seed=6, training=one, data_dir=d)
+    learner = sorted((d / "rl_learner").iterdir())
+    assert [p.suffix for p in learner] == [".pt", ".json"]
+    saved = tmp_path / "saved"
+    shutil.copytree(d / "rl_learner", saved)
+    tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
+    shutil.rmtree(d / "rl_learner")
+    shutil.copytree(saved, d / "rl_learner")  # stale: episode 1 while checkpoints 1..3 exist
+    stale = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
+    assert stale[names[0]].resumed_from == 1
+    assert_same_runs(straight, stale)
+    shutil.rmtree(d / "rl_learner")
+    missing = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
+    assert missing[names[0]].resumed_from == 0
+    assert_same_runs(straight, missing)
+    assert cache.Cache(d).verify() == []
 
 
 def test_controller_policy_loads_behaviour_and_target_forms(tmp_path: Path) -> None:

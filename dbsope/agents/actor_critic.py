@@ -332,8 +332,11 @@ class ActorCriticAgent:
         self.n_updates = int(state["n_updates"])
 
     def weights(self) -> dict[str, Any]:
-        """What a frozen policy needs: the actor's weights."""
+        """What a frozen policy needs: the actor's weights (the per-episode checkpoint)."""
         return {"actor": self.actor.state_dict()}
+
+    def load_weights(self, weights: dict[str, Any]) -> None:
+        self.actor.load_state_dict(weights["actor"])
 
 
 def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:

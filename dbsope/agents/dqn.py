@@ -212,6 +212,13 @@ class DQNAgent:
         return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(), "opt": self.opt.state_dict(),
                 "generator": self.generator.get_state(), "n_updates": self.n_updates}  # fmt: skip
 
+    def weights(self) -> dict[str, Any]:
+        """What a frozen policy needs: the Q-network's weights (the per-episode checkpoint)."""
+        return {"q": self.q.state_dict()}
+
+    def load_weights(self, weights: dict[str, Any]) -> None:
+        self.q.load_state_dict(weights["q"])
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.q.load_state_dict(state["q"])
         self.q_target.load_state_dict(state["q_target"])

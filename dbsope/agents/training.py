@@ -5,7 +5,7 @@ one ``dbsope.envs`` batch: controller c acts on its own ``brains_per_controller`
 simulator advances all their brains in one call per window. After every episode each controller is stored as a
 ``dbsope.cache`` artifact of kind ``rl_checkpoint``::
 
-    state.pt        agent.state_dict(): networks, targets, optimisers, torch generator (torch.load weights_only)
+    policy.pt       agent.weights(): the actor (pattern) or Q-network (frequency) (torch.load weights_only)
     episode.npz     this episode's transitions (raw states, policy actions, rewards, next states, log-propensities,
                     executed pulses / frequencies, brain seeds): the replay buffer is rebuilt from these on resume
     curve.npz       the learning curve of episodes 1..k (one row per episode, ``CURVE_FIELDS``)
@@ -14,8 +14,13 @@ simulator advances all their brains in one call per window. After every episode 
 The key holds the problem, the config name and values, the environment config in force (horizon, simulator,
 thresholds), ``brains_per_controller``, the seed and the episode number, not the number of episodes planned, so
 the 10-episode checkpoint of a 50-episode run is the behaviour policy μ_i of §5.1 and a run can be extended.
-An interrupted run resumes from each controller's last stored episode and gives the same result as an
-uninterrupted one (the exploration streams are per (seed, controller, episode); brains per (seed, episode)).
+The full learner state (critic, target networks, optimisers, torch generator: ~4× the policy's size) is needed
+only to resume, so it is not kept per episode: one file per run, ``<data_dir>/rl_learner/<run key>.pt`` plus a
+sha256 sidecar naming the checkpoint it belongs to, overwritten after every episode (keep ``data/rl_learner/``
+out of version control). An interrupted run resumes from the last episode whose checkpoint and learner state
+match and gives the same result as an uninterrupted one (exploration streams are per (seed, controller,
+episode), brains per (seed, episode)); without a matching learner state (e.g. data/ copied without it) training
+restarts from episode 0 and, being deterministic, rewrites the same checkpoints.
 
 One call trains a whole profile, e.g. the paper's 4 configs × 50 episodes × 200 steps of one problem::
 
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import math
 import time
 import zlib
@@ -42,6 +48,7 @@ from dbsope.agents import actor_critic, dqn
 from dbsope.config import resolve, to_dict
 from dbsope.envs.core import DBSEnv, EnvConfig, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, make_env
 from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
+from dbsope.io import ChecksumError, atomic_write_bytes, atomic_write_json, read_verified, sha256_bytes
 from dbsope.policy import Policy, project_scores
 
 Problem = Literal["pattern", "frequency"]
@@ -163,7 +170,7 @@ class TrainingRun:
     checkpoint_keys: list[str] = field(default_factory=list)
     """Cache keys of the checkpoints after episodes 1..n."""
     resumed_from: int = 0
-    """Episodes loaded from the cache instead of trained in this call."""
+    """Episodes restored from the cache (checkpoints + learner state) instead of trained in this call."""
 
 
 @dataclass
@@ -214,9 +221,10 @@ def train_controllers(
 
 def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training: TrainingConfig, seed: int,
              fresh: bool) -> _Controller:
-    """A controller at its last stored episode (≤ n_episodes), the replay buffer rebuilt from the stored episodes."""
+    """A controller at its last resumable episode (≤ n_episodes), the replay buffer rebuilt from the stored
+    episodes: the last episode j whose checkpoint is stored and matches the run's learner state, else 0."""
     agent = new_agent(problem, name, seed, state_scale_of(env.reward_config))
-    keys, last = [], 0
+    keys: list[str] = []
     if not fresh:
         for ep in range(1, training.n_episodes + 1):
             cfg = checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller,
@@ -224,20 +232,54 @@ def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training:
             if not store.exists(ARTIFACT_KIND, cfg):
                 break
             keys.append(store.key(ARTIFACT_KIND, cfg))
-            last = ep
     curve: dict[str, list[float]] = {k: [] for k in CURVE_FIELDS}
-    if last:
-        art = store.load_key(ARTIFACT_KIND, keys[-1])
-        agent.load_state_dict(_load_state(art))
+    learner = _read_learner(store, problem, name, env, training, seed)
+    start = 0
+    if learner is not None and 1 <= learner[0] <= len(keys) and keys[learner[0] - 1] == learner[1]:
+        start = learner[0]
+        agent.load_state_dict(learner[2])
+        art = store.load_key(ARTIFACT_KIND, keys[start - 1])
         curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
-        for key in keys:
-            ep_data = store.load_key(ARTIFACT_KIND, key).arrays("episode.npz")
-            _observe_episode(agent, ep_data)
-    return _Controller(name, agent, curve, last, keys)
+        for key in keys[:start]:
+            _observe_episode(agent, store.load_key(ARTIFACT_KIND, key).arrays("episode.npz"))
+    return _Controller(name, agent, curve, start, keys[:start])
 
 
-def _load_state(art: cache.Artifact) -> dict[str, Any]:
-    return torch.load(io.BytesIO(art.read_bytes("state.pt")), weights_only=True)
+def learner_path(store: cache.Cache, problem: str, name: str, env: DBSEnv, training: TrainingConfig,
+                 seed: int) -> Path:
+    """``<data_dir>/rl_learner/<run key>.pt``: the full learner state of a run's last episode (for resuming)."""
+    run_cfg = checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller, seed, 0)
+    return store.root / "rl_learner" / f"{store.key('rl_learner', run_cfg)}.pt"
+
+
+def _write_learner(store: cache.Cache, problem: str, c: _Controller, env: DBSEnv, training: TrainingConfig,
+                   seed: int, episode: int, checkpoint_key: str) -> None:
+    buf = io.BytesIO()
+    torch.save(c.agent.state_dict(), buf)
+    payload = buf.getvalue()
+    path = learner_path(store, problem, c.name, env, training, seed)
+    atomic_write_bytes(path, payload)
+    atomic_write_json(path.with_name(path.name + ".json"), {"episode": episode, "checkpoint_key": checkpoint_key,
+                                                           "sha256": sha256_bytes(payload), "config_name": c.name})
+
+
+def _read_learner(store: cache.Cache, problem: str, name: str, env: DBSEnv, training: TrainingConfig,
+                  seed: int) -> tuple[int, str, dict[str, Any]] | None:
+    """(episode, checkpoint key, state) of the run's stored learner state, or None if absent or corrupt."""
+    path = learner_path(store, problem, name, env, training, seed)
+    side = path.with_name(path.name + ".json")
+    if not (path.is_file() and side.is_file()):
+        return None
+    try:
+        meta = json.loads(side.read_text())
+        state = torch.load(io.BytesIO(read_verified(path, meta["sha256"])), weights_only=True)
+    except (ChecksumError, ValueError, KeyError, RuntimeError):
+        return None
+    return int(meta["episode"]), str(meta["checkpoint_key"]), state
+
+
+def _load_weights(art: cache.Artifact) -> dict[str, Any]:
+    return torch.load(io.BytesIO(art.read_bytes("policy.pt")), weights_only=True)
 
 
 def _observe_episode(agent: Agent, ep: dict[str, np.ndarray]) -> None:
@@ -296,6 +338,7 @@ def _train_group(store: cache.Cache, problem: str, group: list[_Controller], env
                 c.curve[k].append(row[k])
             c.keys.append(_save_checkpoint(store, problem, c, env, training, seed, ep + 1,
                                            log.episode_arrays(r, brain_seeds)))  # fmt: skip
+            _write_learner(store, problem, c, env, training, seed, ep + 1, c.keys[-1])
 
 
 class _EpisodeLog:
@@ -354,8 +397,8 @@ def _save_checkpoint(store: cache.Cache, problem: str, c: _Controller, env: DBSE
 
     def compute(out: Path) -> dict[str, Any]:
         buf = io.BytesIO()
-        torch.save(c.agent.state_dict(), buf)
-        (out / "state.pt").write_bytes(buf.getvalue())
+        torch.save(c.agent.weights(), buf)
+        (out / "policy.pt").write_bytes(buf.getvalue())
         cache.save_arrays(out / "episode.npz", ep_arrays)
         cache.save_arrays(out / "curve.npz", {k: np.asarray(v, dtype=np.float64) for k, v in c.curve.items()})
         last = {k: v[-1] for k, v in c.curve.items()}
@@ -382,6 +425,8 @@ def load_checkpoint(problem: str, config_name: str, episode: int | None = None, 
                     data_dir: str | Path | None = None) -> tuple[Agent, cache.Artifact]:
     """The agent stored after ``episode`` (default: the profile's last) training episodes, and its artifact.
 
+    Only the policy's weights are loaded (actor or Q-network): enough to act, not to continue training.
+
     A ``dbsope.cache.CacheMiss`` names what to run when the checkpoint is not stored.
     """
     training = training or training_config(profile)
@@ -400,7 +445,7 @@ def load_checkpoint(problem: str, config_name: str, episode: int | None = None, 
         raise cache.CacheMiss(f"{e}; train it with train_controllers({problem!r}, [{config_name!r}], "
                               f"profile={profile!r}, seed={seed})") from None
     agent = new_agent(problem, config_name, seed, state_scale_of(reward))
-    agent.load_state_dict(_load_state(art))
+    agent.load_weights(_load_weights(art))
     return agent, art
 
 
