@@ -88,7 +88,8 @@ def main() -> None:
     ap.add_argument("--brains-per-controller", type=int, default=1)
     ap.add_argument("--n-threads", type=int, default=1, help="simulator threads")
     ap.add_argument("--torch-threads", type=int, default=1)
-    ap.add_argument("--xi-beta", type=float, default=10.0, help="ξ_β (mV²) for the run; the cost does not depend on it")
+    ap.add_argument("--xi-beta", type=float, default=10.0,
+                    help="ξ_β (mV²) for the run; the cost does not depend on it")
     args = ap.parse_args()
     torch.set_num_threads(args.torch_threads)
     print(f"agent overhead: 4 configs share one batch, {args.brains_per_controller} brain(s) each, "
@@ -104,7 +105,8 @@ def main() -> None:
         total_step = sim_step + env_over + agent_full
         outside = (env_over + agent_full) / total_step
         print(f"\n[{problem}] per env step of the batch (B = {B} brains, one 2-s window each):")
-        print(f"  simulator (BrainBatch.run)        {sim_step:8.3f} s   ({sim_step / (2.0 * B):.3f} s per brain-second)")
+        per_bs = sim_step / (2.0 * B)
+        print(f"  simulator (BrainBatch.run)        {sim_step:8.3f} s   ({per_bs:.3f} s per brain-second)")
         print(f"  env overhead (biomarkers, state)  {env_over:8.3f} s   ratio to simulator {env_over / sim_step:.3f}")
         print(f"  agents, measured in the loop      {agent_step:8.4f} s   (short episode: no updates yet)")
         print(f"  + 4 x updates at a full buffer    {4 * upd:8.4f} s   ({upd * 1e3:.2f} ms per controller-step)")

@@ -69,17 +69,15 @@ def test_sampled_action_frequencies_match_probs() -> None:
 
 
 def test_eq_15_learns_the_best_frequency_of_a_bandit() -> None:
-    """γ = 0, r = −|u − 5|/13 plus nothing else: after 600 updates at α = 1e-3 (seed 0) argmax Q = 5 everywhere."""
+    """γ = 0, r = −|u − 5|/13: after 600 updates at α = 1e-3 (seed 0) argmax Q = 5 at 50 unseen states."""
     cfg = dataclasses.replace(dqn.DQNConfig(), alpha_q=1e-3, gamma=0.0, batch_size=64, hidden=(64, 64))
     agent = make(cfg)
-    rng = np.random.default_rng(0)
     s = states(1300, 4)
     a = np.tile(np.arange(13), 100)
     agent.observe(s, a, -np.abs(a - 5) / 13.0, s)
     losses = [agent.update()["q_loss"] for _ in range(600)]
     assert np.mean(losses[-50:]) < 0.1 * np.mean(losses[:10])
     assert np.all(agent.policy("target").greedy(states(50, 8)) == 5)
-    assert rng is not None
 
 
 def test_same_seed_same_agent_and_state_dict_round_trip() -> None:

@@ -1,6 +1,7 @@
 """DQN frequency controller (paper §3.2, eqs. 12-15; mdp.md §3, §5), CleanRL style: read top to bottom.
 
-Q_θq(s, ·) maps a state s ∈ R^{2×20} (paper eq. 1) to the values of the 13 frequencies {0, 15, …, 180} Hz (eq. 12).
+Q_θq(s, ·) maps a state s ∈ R^{2×20} (paper eq. 1) to the values of the 13 frequencies {0, 15, …, 180} Hz
+(eq. 12).
 
 - Policy, eq. (14): π_θq(s) = argmax_u Q_θq(s, u) (ties: the lowest frequency). Behaviour policies are ε-greedy
   with ε = 0.1 (mdp.md §5), targets greedy; both as exact probability tables (``EpsilonGreedyPolicy``).

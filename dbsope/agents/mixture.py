@@ -62,7 +62,9 @@ class MixturePolicy:
         """The full table c·π + (1 − c)·μ (discrete mixtures only)."""
         if self.kind != "discrete":
             raise TypeError("probs is defined for discrete mixtures only (a 'scores' policy has a density)")
-        return self.c * self.target.probs(states) + (1.0 - self.c) * self.behaviour.probs(states)  # type: ignore[attr-defined]
+        p_t = self.target.probs(states)  # type: ignore[attr-defined]
+        p_b = self.behaviour.probs(states)  # type: ignore[attr-defined]
+        return self.c * p_t + (1.0 - self.c) * p_b
 
 
 def synthetic_targets(target: Policy, behaviour: Policy, cs: Sequence[float] = MIXTURE_WEIGHTS,

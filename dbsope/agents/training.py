@@ -132,7 +132,9 @@ def training_brain_seeds(seed: int, episode: int, n_brains: int) -> np.ndarray:
 
 
 def exploration_rng(seed: int, config_name: str, episode: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_EXPLORE, controller_tag(config_name), episode)))
+    """The exploration stream of one controller in one training episode (independent of brains and weights)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_EXPLORE, controller_tag(config_name),
+                                                                         episode)))
 
 
 def new_agent(problem: str, config_name: str, seed: int, state_scale: tuple[float, float]) -> Agent:
@@ -152,7 +154,8 @@ def checkpoint_config(problem: str, config_name: str, env_cfg: EnvConfig, reward
     keyed_env = dataclasses.replace(env_cfg, n_threads=None, reward=reward)
     return {"problem": problem, "config_name": config_name, "agent": to_dict(agent_config(problem, config_name)),
             "env": to_dict(keyed_env), "env_class": type(env_cfg).__name__,
-            "brains_per_controller": int(brains_per_controller), "seed": int(seed), "episode": int(episode)}  # fmt: skip
+            "brains_per_controller": int(brains_per_controller), "seed": int(seed),
+            "episode": int(episode)}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------- runs
@@ -184,7 +187,7 @@ class _Controller:
 
 def train_controllers(
     problem: str,
-    config_names_: Sequence[str] | None = None,
+    config_name: str | Sequence[str] | None = None,
     profile: str = "smoke",
     seed: int = 0,
     *,
@@ -194,13 +197,17 @@ def train_controllers(
     n_threads: int | None = None,
     progress: bool = False,
 ) -> dict[str, TrainingRun]:
-    """Train ``config_names_`` (default: the problem's four) of ``problem`` together on one batch of brains.
+    """Train ``config_name`` (one name, several, or None for the problem's four) of ``problem`` together on one
+    batch of brains.
 
     Each controller resumes from its last stored checkpoint (``fresh``: retrain from scratch, replacing them);
     returns the runs by config name. ``training`` overrides the profile's ``TrainingConfig``.
     """
     training = training or training_config(profile)
-    names = list(config_names_ or config_names(problem))
+    if config_name is None:
+        names = config_names(problem)
+    else:
+        names = [config_name] if isinstance(config_name, str) else list(config_name)
     for n in names:
         agent_config(problem, n)
     if len(set(names)) != len(names):
@@ -503,7 +510,8 @@ def baseline_policies() -> dict[str, Policy]:
     """The open-loop references of Must-show 2 on the frequency MDP: no DBS, periodic 45 Hz and 180 Hz."""
     from dbsope.agents.open_loop import NoStimulation, PeriodicFrequency
 
-    return {"no DBS": NoStimulation(), "periodic 45 Hz": PeriodicFrequency(45.0), "periodic 180 Hz": PeriodicFrequency(180.0)}
+    return {"no DBS": NoStimulation(), "periodic 45 Hz": PeriodicFrequency(45.0),
+            "periodic 180 Hz": PeriodicFrequency(180.0)}
 
 
 @dataclass(frozen=True)
