@@ -569,3 +569,35 @@ def evaluate_controllers(problem: str, profile: str = "smoke", seed: int = 0, ep
 def _finite_rows(rows: dict[str, Any]) -> dict[str, Any]:
     return {k: {f: (None if isinstance(v, float) and not math.isfinite(v) else v) for f, v in r.items()}
             for k, r in rows.items()}  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m dbsope.agents.training --profile paper [--problem frequency] [--config dqn_aq1e-4]``: train
+    (resuming), then print the final controllers' evaluation table (Must-show 2)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Train the RL controllers (resumable) and evaluate the final ones.")
+    ap.add_argument("--profile", default="smoke", choices=sorted(PROFILES))
+    ap.add_argument("--problem", action="append", choices=list(PROBLEMS), help="default: both")
+    ap.add_argument("--config", action="append", help="config name(s); default: the problem's four")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-threads", type=int, default=None, help="simulator threads")
+    ap.add_argument("--data-dir", default=None)
+    ap.add_argument("--no-eval", action="store_true")
+    args = ap.parse_args(argv)
+    for problem in args.problem or list(PROBLEMS):
+        t0 = time.perf_counter()
+        runs = train_controllers(problem, args.config, args.profile, args.seed, data_dir=args.data_dir,
+                                 n_threads=args.n_threads, progress=True)  # fmt: skip
+        print(f"{problem}: trained in {time.perf_counter() - t0:.0f} s")
+        for name, run in runs.items():
+            print(f"  {name}: returns per episode {np.round(run.curve['return_discounted'], 2).tolist()}")
+        if not args.no_eval and args.config is None:
+            table = evaluate_controllers(problem, args.profile, args.seed, data_dir=args.data_dir)
+            for name, row in table["rows"].items():
+                print(f"  {name:18s} return {row['return_discounted']:6.2f}  pulses {row['pulse_hz_mean']:6.1f} Hz  "
+                      f"ē {row['e_bar_mean']:.3f}  β̄ {row['beta_bar_mean_mv2']:.2f} mV²")
+
+
+if __name__ == "__main__":
+    main()
