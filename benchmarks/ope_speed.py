@@ -171,6 +171,9 @@ def main() -> None:
     print(f"{'estimator':<18}{'seconds (all targets)':>22}{'per target':>12}{'ratio to pdwis':>16}")
     for name, sec in times.items():
         print(f"{name:<18}{sec:>22.3f}{sec / len(targets):>12.3f}{sec / base:>16.0f}")
+    ess = [imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma).ess_per_step for lp in tlps]
+    print(f"IS diagnostics: mean ESS over targets at t = 0, 1, 5: {np.mean([e[[0, 1, 5]] for e in ess], 0).round(1)}"
+          f" of {traj.n_episodes} episodes (synthetic data: accuracy numbers below are a sanity check only)")
     print(f"ground truth ({args.truth_episodes} on-policy episodes each): mean {truth.mean():+.4f}, "
           f"range [{truth.min():+.4f}, {truth.max():+.4f}]")
     print(f"{'estimator':<18}{'RMSE':>10}{'Spearman':>10}{'regret@1':>10}")
