@@ -133,6 +133,9 @@ def test_controller_policy_loads_behaviour_and_target_forms(tmp_path: Path) -> N
     assert curve["episode"].tolist() == [1.0, 2.0]
     with pytest.raises(cache.CacheMiss, match="train_controllers"):
         tr.controller_policy("frequency", "dqn_aq1e-4", episode=3, seed=2, training=SYNTH, data_dir=tmp_path)
+    trained = tr.controller_policy("frequency", "dqn_aq1e-3", seed=2, training=SYNTH, data_dir=tmp_path,
+                                   train_if_missing=True)
+    assert trained.kind == "discrete" and len(list((tmp_path / "rl_checkpoint").iterdir())) == 6
 
 
 def test_bad_arguments_name_the_parameter(tmp_path: Path) -> None:

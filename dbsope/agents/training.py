@@ -458,13 +458,22 @@ def load_checkpoint(problem: str, config_name: str, episode: int | None = None, 
 
 def controller_policy(problem: str, config_name: str, episode: int | None = None, profile: str = "smoke",
                       seed: int = 0, form: str = "target", *, training: TrainingConfig | None = None,
-                      data_dir: str | Path | None = None) -> Policy:
+                      data_dir: str | Path | None = None, train_if_missing: bool = False) -> Policy:
     """A stored controller as a ``dbsope.policy`` Policy (mdp.md §5).
 
     ``form``: "behaviour" (DQN ε-greedy ε = 0.1; actor + N(0, 0.1²I)) or "target" (DQN greedy; the same
     Gaussian-smoothed actor). E.g. μ_i = ``controller_policy(p, name, episode=10, form="behaviour")``.
+    ``train_if_missing``: train (resuming) up to the profile's episodes when the checkpoint is not stored.
     """
-    agent, _ = load_checkpoint(problem, config_name, episode, profile, seed, training=training, data_dir=data_dir)
+    try:
+        agent, _ = load_checkpoint(problem, config_name, episode, profile, seed, training=training,
+                                   data_dir=data_dir)  # fmt: skip
+    except cache.CacheMiss:
+        if not train_if_missing:
+            raise
+        train_controllers(problem, [config_name], profile, seed, training=training, data_dir=data_dir)
+        agent, _ = load_checkpoint(problem, config_name, episode, profile, seed, training=training,
+                                   data_dir=data_dir)  # fmt: skip
     pol = agent.policy(form)
     pol.name = f"{config_name}@{episode or 'final'}"
     return pol
