@@ -13,6 +13,7 @@ from scipy.stats import spearmanr
 from dbsope.ope import linear_gaussian as lg
 from dbsope.ope.dlmdp import (
     DLMDP,
+    TRAINING_PROFILES,
     ActionEncoding,
     DLMDPConfig,
     RolloutConfig,
@@ -225,7 +226,22 @@ def test_seeded_training_and_rollouts_reproduce_exactly(discrete_problem: dict) 
     # common random numbers: a target's rollouts do not depend on the other targets in the batch
     alone = rollout(a.model, targets[1:2], traj.states[:, 0], traj.gamma, ro)
     np.testing.assert_allclose(alone.rewards[0], r1.rewards[1], rtol=1e-5, atol=1e-6)
-    assert r1.states.shape == (3, 8, truncation_horizon(0.5, float(a.model.reward_bound)) + 1, 2, 4)
+    H = truncation_horizon(0.5, float(a.model.reward_bound))
+    assert r1.states.shape == (3, 8, H + 1, 2, 4) and r1.actions.shape == (3, 8, H)
+    logged = r1.to_trajectories(2)  # a target's model rollouts as logged data, propensities exact
+    np.testing.assert_allclose(targets[2].log_prob(logged.states.reshape(-1, 2, 4), logged.actions.ravel()),
+                               logged.behavior_logp.ravel(), rtol=1e-6)
+    np.testing.assert_array_equal(logged.episode_returns(), r1.returns[2])
+
+
+def test_training_profiles_resolve() -> None:
+    from dbsope.config import resolve
+
+    action = {"kind": "top_k", "dim": 200, "k": 90}
+    paper = resolve(DLMDPConfig, TRAINING_PROFILES, "paper", overrides={"action": action})
+    assert (paper.n_steps, paper.learning_rate, paper.hidden_units) == (80_000, 1e-3, (384, 128))  # paper §5.1
+    smoke = resolve(FeedForwardConfig, TRAINING_PROFILES, "smoke", overrides={"action": action})
+    assert smoke.action == ActionEncoding.top_k(k=90, dim=200) and smoke.n_steps < paper.n_steps
 
 
 def test_model_selection_uses_the_kappa_weighted_objective(discrete_problem: dict) -> None:
@@ -281,6 +297,8 @@ def test_scores_kind_trains_and_rolls_out(scores_problem: dict) -> None:
     targets = [lg.pattern_policy(mdp, 1.0, 0.0), lg.pattern_policy(mdp, 0.0, 1.0)]
     est = evaluate_policies(fit.model, targets, traj, RolloutConfig(n_episodes=6))
     assert all(np.isfinite(e.value) and np.isfinite(e.stderr) for e in est)
+    logged = rollout(fit.model, targets, traj.states[:, 0], traj.gamma, RolloutConfig(n_episodes=3)).to_trajectories(1)
+    np.testing.assert_array_equal(logged.env_actions, project_scores(logged.actions, 9))
     with pytest.raises(ValueError, match="kind"):
         evaluate_policies(fit.model, [lg.frequency_policy(lg.LinearGaussianMDP(), 0.5, 0.0)], traj)
     with pytest.raises(ValueError, match="kind"):

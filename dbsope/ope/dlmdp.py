@@ -130,6 +130,14 @@ class DLMDPConfig:
             raise ValueError(f"kappa must be >= 0, got {self.kappa}")
 
 
+TRAINING_PROFILES: dict[str, dict[str, Any]] = {
+    "smoke": {"n_steps": 300, "batch_size": 128, "eval_every": 50},
+    "paper": {"n_steps": 80_000, "batch_size": 256, "eval_every": 500},
+}
+"""Training sizes per run profile, for ``dbsope.config.resolve(DLMDPConfig, TRAINING_PROFILES, profile,
+overrides={"action": {"kind": "top_k", "dim": 200, "k": 90}})`` (also valid for ``FeedForwardConfig``)."""
+
+
 def _check_training_fields(cfg: Any) -> None:
     if not isinstance(cfg.action, ActionEncoding):
         raise TypeError(f"action must be an ActionEncoding, got {type(cfg.action).__name__}")
@@ -528,16 +536,36 @@ class ValueEstimate:
 
 @dataclass(frozen=True)
 class Rollouts:
-    """Simulated episodes in a learned model, per target k: states (K, n, H+1, *S), rewards (K, n, H)."""
+    """Simulated episodes in a learned model, per target k: states (K, n, H+1, *S), policy actions (K, n, H) or
+    (K, n, H, D), executed actions (the model's encoding, (K, n, H, dim)), the targets' log-probabilities (K, n, H)
+    and rewards (K, n, H)."""
 
     states: np.ndarray
+    actions: np.ndarray
+    executed: np.ndarray
+    log_probs: np.ndarray
     rewards: np.ndarray
     gamma: float
+    kind: ActionKind
 
     @property
     def returns(self) -> np.ndarray:
         """Σ_j γ^j r_j per target and episode, shape (K, n)."""
         return self.rewards @ (self.gamma ** np.arange(self.rewards.shape[-1]))
+
+    def to_trajectories(self, target: int) -> Trajectories:
+        """Target ``target``'s simulated episodes as logged data (ope.md §1: DL-MDP rollouts are a data source);
+        ``behavior_logp`` is that target's log-probability, ``seeds`` the episode index."""
+        n = self.states.shape[1]
+        actions = self.actions[target]
+        return Trajectories(
+            states=self.states[target, :, :-1], actions=actions if self.kind == "scores" else actions.astype(np.int64),
+            rewards=self.rewards[target], next_states=self.states[target, :, 1:],
+            behavior_logp=self.log_probs[target], policy_ids=np.full(n, target, dtype=np.int64),
+            seeds=np.arange(n, dtype=np.int64), gamma=self.gamma, kind=self.kind,
+            env_actions=self.executed[target].astype(np.int8) if self.kind == "scores" else None,
+            meta={"source": "learned_mdp_rollout"},
+        )
 
 
 def rollout(model: LearnedMDP, policies: Sequence[Policy], initial_states: np.ndarray, gamma: float,
@@ -564,18 +592,25 @@ def rollout(model: LearnedMDP, policies: Sequence[Policy], initial_states: np.nd
     policy_rngs = [np.random.default_rng(policy_stream) for _ in range(K)]
     noise_gens = [torch_generator(noise_stream) for _ in range(K)]
 
+    kind = model.action.policy_kind
+    action_shape = () if kind == "discrete" else (model.action.dim,)
     states = np.empty((K, n, horizon + 1, *model.state_shape), dtype=np.float32)
+    actions = np.empty((K, n, horizon, *action_shape), dtype=np.int64 if kind == "discrete" else np.float32)
+    executed = np.empty((K, n, horizon, model.action.dim), dtype=np.float32)
+    log_probs = np.empty((K, n, horizon), dtype=np.float64)
     rewards = np.empty((K, n, horizon), dtype=np.float64)
     states[:, :, 0] = initial_states[start]
     for j in range(horizon):
         current = states[:, :, j]
-        u_enc = np.concatenate([model.action.encode(pi.act(current[k], policy_rngs[k])[0])
-                                for k, pi in enumerate(policies)])
+        for k, pi in enumerate(policies):
+            actions[k, :, j], log_probs[k, :, j] = pi.act(current[k], policy_rngs[k])
+            executed[k, :, j] = model.action.encode(actions[k, :, j])
         noise = torch.cat([torch.randn(n, model.noise_dim, generator=g) for g in noise_gens])
-        nxt, r = model.step(current.reshape(K * n, *model.state_shape), u_enc, noise, config.sample_reward)
+        nxt, r = model.step(current.reshape(K * n, *model.state_shape), executed[:, :, j].reshape(K * n, -1), noise,
+                            config.sample_reward)
         states[:, :, j + 1] = nxt.reshape(K, n, *model.state_shape)
         rewards[:, :, j] = r.reshape(K, n)
-    return Rollouts(states, rewards, float(gamma))
+    return Rollouts(states, actions, executed, log_probs, rewards, float(gamma), kind)
 
 
 def evaluate_policies(model: LearnedMDP, policies: Sequence[Policy], traj: Trajectories,
