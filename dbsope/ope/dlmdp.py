@@ -30,7 +30,6 @@ import copy
 import dataclasses
 import io
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dbsope.config import quiet
 from dbsope.data import Trajectories
 from dbsope.io import atomic_write_bytes
 from dbsope.policy import ActionKind, Policy, project_scores
@@ -498,14 +498,10 @@ def fit_dlmdp(traj: Trajectories, config: DLMDPConfig, progress: bool | None = N
     return train_model(model, traj, streams, progress)
 
 
-def _quiet() -> bool:
-    return os.environ.get("DBSOPE_QUIET", "").strip().lower() not in ("", "0", "false", "no")
-
-
 def _progress_bar(total: int, progress: bool | None, desc: str) -> Any:
     from tqdm.auto import tqdm
 
-    disable = _quiet() if progress is None else not progress
+    disable = quiet() if progress is None else not progress
     return tqdm(total=total, desc=desc, disable=disable, mininterval=1.0)
 
 
