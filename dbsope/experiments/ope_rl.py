@@ -187,9 +187,9 @@ class OpeRLConfig:
 
 
 PROFILES = {
-    "smoke": {"n_episodes": 6, "horizon": 8, "f_patient": 3, "seeds": (0, 1), "agent_batch_size": 8,
-              "agent_learning_starts": 8, "dlmdp_steps": 60, "dlmdp_batch_size": 32, "dlmdp_eval_every": 30,
-              "dlmdp_chunk_steps": 4, "ope_episodes": 4, "truth_episodes": 1, "truth_steps": 2,
+    "smoke": {"n_episodes": 6, "horizon": 6, "f_patient": 3, "seeds": (0, 1), "agent_batch_size": 4,
+              "agent_learning_starts": 4, "dlmdp_steps": 60, "dlmdp_batch_size": 32, "dlmdp_eval_every": 30,
+              "dlmdp_chunk_steps": 3, "ope_episodes": 4, "truth_episodes": 1, "truth_steps": 1,
               "claim_from_episode": 3},
     "paper": {"n_episodes": 50, "horizon": 200},
 }  # fmt: skip
@@ -314,11 +314,27 @@ DL-MDP (model steps × T_w), DL-MDP gradient steps, agent updates, and wall seco
 
 
 def run_algorithm1(cfg: OpeRLConfig, method: str, seed: int, *, resume_dir: str | Path | None = None,
-                   n_threads: int | None = None, progress: bool = False) -> RunResult:
+                   n_threads: int | None = 1, torch_threads: int | None = 1, progress: bool = False) -> RunResult:
     """Algorithm 1 (Appendix E) for one ``method`` ("ope" or "random") and ``seed``; a pure function of its
-    arguments (``resume_dir``: where to keep and find the per-visit resume state; None: no resuming)."""
+    arguments (``resume_dir``: where to keep and find the per-visit resume state; None: no resuming).
+
+    ``n_threads``: the simulator kernel's threads (one brain per visit: 1); ``torch_threads``: torch's intra-op
+    threads during the run, restored afterwards (the networks are small: 1; None leaves torch's setting). Run
+    several (method, seed) tasks side by side (``run_experiment(executor=...)``) to use more cores.
+    """
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    before = torch.get_num_threads()
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+    try:
+        return _run(cfg, method, seed, resume_dir, n_threads, progress)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(cfg: OpeRLConfig, method: str, seed: int, resume_dir: str | Path | None, n_threads: int | None,
+         progress: bool) -> RunResult:
     t_start = time.perf_counter()
     env = _env(cfg, n_threads=n_threads)
     scale = tr.state_scale_of(env.reward_config)
@@ -598,7 +614,8 @@ class RunTask:
     seed: int
     data_dir: str
     fresh: bool = False
-    n_threads: int | None = None
+    n_threads: int | None = 1
+    torch_threads: int | None = 1
     progress: bool = False
 
 
@@ -613,7 +630,7 @@ def run_task(task: RunTask) -> str:
 
     def compute(out: Path) -> dict[str, Any]:
         res = run_algorithm1(task.cfg, task.method, task.seed, resume_dir=resume_dir, n_threads=task.n_threads,
-                             progress=task.progress)  # fmt: skip
+                             torch_threads=task.torch_threads, progress=task.progress)  # fmt: skip
         cache.save_arrays(out / "run.npz", res.arrays)
         cache.save_json(out / "summary.json", _summary(task.cfg, res))
         return {k: res.cost[k] for k in ("bgm_brain_s_visits", "bgm_brain_s_truth", "dlmdp_model_brain_s",
@@ -652,15 +669,16 @@ def load_run(art: cache.Artifact) -> RunResult:
 
 
 def run_experiment(cfg: OpeRLConfig, *, data_dir: str | Path | None = None, executor: Any = None,
-                   fresh: bool = False, n_threads: int | None = None, progress: bool = False
-                   ) -> dict[tuple[str, int], RunResult]:
+                   fresh: bool = False, n_threads: int | None = 1, torch_threads: int | None = 1,
+                   progress: bool = False) -> dict[tuple[str, int], RunResult]:
     """Every (method, seed) run of ``cfg``, loaded from the cache or computed and stored.
 
     ``executor``: a ``dbsope.parallel`` executor to map the missing runs over (in-process when None). Under
     ``DBSOPE_CACHED_ONLY=1`` a missing run raises ``dbsope.cache.ArtifactMissing``.
     """
     root = str(paths.data_dir(data_dir))
-    tasks = [RunTask(cfg, m, s, root, fresh, n_threads, progress) for m in cfg.methods for s in cfg.seeds]
+    tasks = [RunTask(cfg, m, s, root, fresh, n_threads, torch_threads, progress) for m in cfg.methods
+             for s in cfg.seeds]
     if executor is None:
         keys = [run_task(t) for t in tasks]
     else:
