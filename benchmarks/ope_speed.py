@@ -6,7 +6,7 @@ T = 200), states of 40 numbers (shape (2, 20)), 20 targets (4 base policies + 16
 ``discrete``: 13 actions (frequency control), ε-greedy-like softmax behaviours. ``scores``: 200-slot Gaussian score
 vectors (σ = 0.1, top-90 executed; pattern control), DEIS with log_ratio_clip = 5 (score-vector log ratios exceed the
 float32 range otherwise). The data are synthetic (a linear-Gaussian system), since only shapes and sizes matter here.
-Prints seconds for all targets per estimator and the ratio to PDWIS over the same targets, measured in this run,
+Prints wall and CPU seconds (CPU time is robust to other load on the machine) for all targets per estimator and the ratio to PDWIS over the same targets, measured in this run,
 then RMSE / Spearman / regret@1 against on-policy Monte-Carlo ground truth (``--truth-episodes`` per target).
 """
 
@@ -150,12 +150,13 @@ def main() -> None:
           f"{len(targets)} targets, torch threads {args.threads}")
     deis_cfg = DEISConfig(log_ratio_clip=5.0) if args.kind == "scores" else DEISConfig()
     times: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     values: dict[str, list[float]] = {}
 
     def run(name: str, fn) -> list:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = [fn(k, pi) for k, pi in enumerate(targets)]
-        times[name] = time.perf_counter() - t0
+        times[name], cpu[name] = time.perf_counter() - t0, time.process_time() - c0
         return out
 
     tlps = run("target log-probs", lambda k, pi: imp.target_logp(traj, pi))
@@ -168,9 +169,9 @@ def main() -> None:
     values["wdr (given fqe)"] = [r.value for r in run("wdr (given fqe)", lambda k, pi: wdr(traj, pi, fqe_result=fits[k]))]
     values["deis"] = [r.value for r in run("deis", lambda k, pi: deis(traj, pi, deis_cfg, seed=k))]
     base = times["pdwis"]
-    print(f"{'estimator':<18}{'seconds (all targets)':>22}{'per target':>12}{'ratio to pdwis':>16}")
+    print(f"{'estimator':<18}{'wall s (all targets)':>21}{'CPU s':>10}{'wall/target':>13}{'ratio to pdwis':>16}")
     for name, sec in times.items():
-        print(f"{name:<18}{sec:>22.3f}{sec / len(targets):>12.3f}{sec / base:>16.0f}")
+        print(f"{name:<18}{sec:>21.3f}{cpu[name]:>10.3f}{sec / len(targets):>13.3f}{sec / base:>16.0f}")
     ess = [imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma).ess_per_step for lp in tlps]
     print(f"IS diagnostics: mean ESS over targets at t = 0, 1, 5: {np.mean([e[[0, 1, 5]] for e in ess], 0).round(1)}"
           f" of {traj.n_episodes} episodes (synthetic data: accuracy numbers below are a sanity check only)")

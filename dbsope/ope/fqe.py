@@ -172,9 +172,10 @@ class _QModel:
                 out.append((self.net(xs) * pi).sum(1))
             else:
                 smp = (self.samples_next if nxt else self.samples)[lo:lo + 4096]
-                B, K, D = smp.shape
-                inp = torch.cat([xs[:, None].expand(B, K, xs.shape[1]), smp], 2).reshape(B * K, -1)
-                out.append(self.net(inp).reshape(B, K).mean(1))
+                # first layer split into state and action parts: the state part is computed once, not K times
+                first, d_s = self.net[0], xs.shape[1]
+                h = (xs @ first.weight[:, :d_s].T + first.bias)[:, None] + smp @ first.weight[:, d_s:].T
+                out.append(self.net[1:](h)[..., 0].mean(1))
         return torch.cat(out)
 
 
