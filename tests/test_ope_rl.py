@@ -195,3 +195,16 @@ def test_actor_critic_variant_runs_with_the_pattern_dl_mdp() -> None:
     assert r["deployed"][1] == r["chosen"][0]
     assert np.isnan(r["truth"]).all() and r.cost["bgm_brain_s_truth"] == 0
     assert dataclasses.replace(cfg, problem="frequency").candidate_names[0].startswith("dqn_")
+
+
+def test_runs_map_over_a_parallel_executor_with_the_same_result(tmp_path: Path) -> None:
+    from dbsope import parallel
+
+    cfg = tiny(methods=("random",), seeds=(0, 1))
+    direct = ope_rl.run_experiment(cfg, data_dir=tmp_path / "a")
+    with parallel.make_executor("inprocess") as ex:
+        mapped = ope_rl.run_experiment(cfg, data_dir=tmp_path / "b", executor=ex)
+    assert direct.keys() == mapped.keys() == {("random", 0), ("random", 1)}
+    for k in direct:
+        assert_same_arrays(direct[k], mapped[k])
+        assert direct[k].key == mapped[k].key

@@ -84,8 +84,10 @@ _VISIT_BRAIN, _EXPLORE, _CHOICE, _FIRST_CHOICE, _DLMDP_FIT, _DLMDP_ROLLOUT = ran
 class OpeRLConfig:
     """Every parameter of the §5.2 experiment (profiles in ``PROFILES``; paper values in the comments).
 
-    Constants the paper does not give, chosen here: the DL-MDP refit budget (``dlmdp_steps``; §5.1 used 80 000
-    steps on 12 000 tuples, B holds at most 2 000 here), ``dlmdp_chunk_steps`` (the visit episodes are cut into
+    Constants the paper does not give, chosen here: the DL-MDP refit budget (``dlmdp_steps`` = 10 000 steps of
+    256 tuples from scratch at every OPE episode: §5.1 used 80 000 steps on 12 000 tuples, B holds 200 to 2 000
+    here, so ≥ 1 280 passes over B, and the held-out objective picks the checkpoint; the refits are the largest
+    CPU cost of a run), ``dlmdp_chunk_steps`` (the visit episodes are cut into
     pseudo-episodes of this many steps for the model's held-out split, which needs ≥ 2 episodes while B holds one
     after the first visit), the regret evaluation sizes (``truth_*``).
     """
@@ -115,7 +117,7 @@ class OpeRLConfig:
     """Override of the candidates' minibatch size (None: the agents' own, 64)."""
     agent_learning_starts: int | None = None
     """Override of the candidates' learning_starts (None: the agents' own, 64)."""
-    dlmdp_steps: int = 20_000
+    dlmdp_steps: int = 10_000
     dlmdp_batch_size: int = 256
     dlmdp_eval_every: int = 500
     dlmdp_chunk_steps: int = 20
@@ -690,7 +692,7 @@ def run_experiment(cfg: OpeRLConfig, *, data_dir: str | Path | None = None, exec
 
 def planned_cost(cfg: OpeRLConfig, method: str) -> dict[str, float]:
     """What one run will simulate: BGM brain-seconds (visits + held-out truth) and DL-MDP gradient steps."""
-    window_s = 2.0
+    window_s = tr.env_config(cfg.problem, _training(cfg)).window_ms / 1000.0
     visits = len(cfg.visit_episodes) * (cfg.horizon + cfg.warmup_windows) * window_s
     n_sel, n_c = len(cfg.selection_episodes), len(cfg.candidate_names)
     truth = 0.0
