@@ -3,6 +3,7 @@
     dbsope figures [--profile paper] [--only fig02 fig05 ...] [--timeout-s S]   # every notebooks/fig*.ipynb
     dbsope notebook fig02_bgm [-p n_brains=2 -p seed=3] [--profile smoke]       # one notebook
     dbsope simulate ...                                                          # the simulator (dbsope.bgm.cli)
+    dbsope reproduce --profile {smoke,paper} [--fresh] [--only fig09] [--workers N | --scheduler ADDR]
     dbsope check-notebooks [--strip]                                             # source-notebook hygiene
     dbsope cache verify                                                          # re-hash every artifact in data/
 
@@ -199,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_cmd_cache_verify)
 
     _register_simulate(sub)
+    from dbsope.experiments import reproduce
+
+    reproduce.register(sub)
     return parser
 
 

@@ -1,0 +1,224 @@
+"""``dbsope reproduce``: every stage of the paper in dependency order, then every figure notebook (issue 9).
+
+    dbsope reproduce --profile {smoke,paper} [--fresh] [--only fig09 ...] [--scheduler ADDR | --workers N]
+
+Stages (each a set of ``dbsope.cache`` artifacts, so an interrupted run resumes from what was saved):
+
+==================  =====================================================  ==================  =================
+stage               what                                                   needs               figures
+==================  =====================================================  ==================  =================
+controllers         4 actor-critic + 4 DQN controllers, 50 episodes each   —                   fig05–07, 09, 10
+                    (paper §5.1; one task per problem)
+ope_pattern         Experiment 5.1, pattern control (behaviour data,       controllers         fig09
+                    ground truth, every estimator, metric tables)
+ope_frequency       Experiment 5.1, frequency control                      controllers         fig10
+ope_rl              Algorithm 1, 2 methods × 4 seeds                       —                   fig11
+==================  =====================================================  ==================  =================
+
+The simulation-heavy tasks run on one ``dbsope.parallel`` executor (in-process, local processes with
+``--workers N``, or a Dask cluster with ``--scheduler ADDR``); the notebooks then draw the figures from the cache
+(figures that need no stage — Fig. 2, Fig. 8, and Figs. 5/6's open-loop rows — compute their few seconds of
+simulation in the notebook itself). Progress is reported in simulated brain-seconds with an ETA from the measured
+rate. ``--fresh`` recomputes everything into a new, empty data directory (default ``fresh-data/``), never touching
+the shipped artifacts in ``data/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dbsope import parallel, paths
+from dbsope.config import PROFILE_NAMES
+
+WINDOW_S = 2.0
+
+
+@dataclass(frozen=True)
+class TrainingTask:
+    """One problem's four controllers (picklable, for the executor)."""
+
+    problem: str
+    profile: str
+    data_dir: str
+    seed: int = 0
+
+
+def train_problem(task: TrainingTask) -> str:
+    from dbsope.agents import training
+
+    training.train_controllers(task.problem, profile=task.profile, seed=task.seed, data_dir=task.data_dir)
+    return task.problem
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    needs: tuple[str, ...]
+    figures: tuple[str, ...]
+    run: Callable[[str, str, parallel.Executor], Any]
+    """(profile, data_dir, executor) → anything; loads what is stored, computes what is missing."""
+    cost_brain_s: Callable[[str], float]
+    """Planned simulated brain-seconds at a profile (for progress and ETA)."""
+
+
+def _training_cost(profile: str) -> float:
+    from dbsope.agents import training
+
+    t = training.training_config(profile)
+    per_problem = 4 * t.brains_per_controller * t.n_episodes * (t.horizon + t.warmup_windows) * WINDOW_S
+    return 2 * per_problem if t.simulator == "bgm" else 0.0
+
+
+def _run_training(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
+    return executor.map(train_problem, [TrainingTask(p, profile, data_dir) for p in ("pattern", "frequency")])
+
+
+def _benchmark_stage(problem: str) -> tuple[Callable[[str, str, parallel.Executor], Any], Callable[[str], float]]:
+    def run(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
+        from dbsope.experiments.ope_benchmark import benchmark_config, run_benchmark
+
+        return run_benchmark(benchmark_config(problem, profile), data_dir, executor)
+
+    def cost(profile: str) -> float:
+        from dbsope.experiments.ope_benchmark import benchmark_config, gt_steps
+
+        cfg = benchmark_config(problem, profile)
+        if cfg.training.simulator != "bgm":
+            return 0.0
+        data = cfg.n_repetitions * 4 * cfg.n_behaviour_episodes * (cfg.behaviour_horizon + 1) * WINDOW_S
+        truth = (20 + 4) * cfg.n_gt_episodes * (gt_steps(cfg) + 1) * WINDOW_S
+        return data + truth
+
+    return run, cost
+
+
+def _run_ope_rl(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
+    from dbsope.experiments.ope_rl import experiment_config, run_experiment
+
+    return run_experiment(experiment_config(profile), data_dir=data_dir, executor=executor)
+
+
+def _ope_rl_cost(profile: str) -> float:
+    from dbsope.experiments.ope_rl import experiment_config, planned_cost
+
+    cfg = experiment_config(profile)
+    if getattr(cfg, "simulator", "bgm") != "bgm":
+        return 0.0
+    return float(sum(planned_cost(cfg, m)["bgm_brain_s"] * len(cfg.seeds) for m in cfg.methods))
+
+
+_ope_pattern = _benchmark_stage("pattern")
+_ope_frequency = _benchmark_stage("frequency")
+STAGES: tuple[Stage, ...] = (
+    Stage("controllers", (), ("fig05", "fig06", "fig07", "fig09", "fig10"), _run_training, _training_cost),
+    Stage("ope_pattern", ("controllers",), ("fig09",), *_ope_pattern),
+    Stage("ope_frequency", ("controllers",), ("fig10",), *_ope_frequency),
+    Stage("ope_rl", (), ("fig11",), _run_ope_rl, _ope_rl_cost),
+)
+
+
+def plan(only: Sequence[str] = ()) -> tuple[list[Stage], list[Path]]:
+    """The stages (dependency order) and notebooks a run needs; ``only`` holds figure prefixes such as "fig09"."""
+    from dbsope.notebooks import list_notebooks
+
+    notebooks = list_notebooks()
+    if not only:
+        return list(STAGES), notebooks
+    known = {nb.stem[:5] for nb in notebooks} | {f for s in STAGES for f in s.figures}
+    unknown = [f for f in only if f[:5] not in known]
+    if unknown:
+        raise ValueError(f"--only: no figure {unknown}; figures: {sorted(known)}")
+    wanted = {f[:5] for f in only}
+    names: set[str] = set()
+    for stage in STAGES:
+        if wanted & set(stage.figures):
+            names |= {stage.name, *stage.needs}
+    return [s for s in STAGES if s.name in names], [nb for nb in notebooks if nb.stem[:5] in wanted]
+
+
+def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, data_dir: str | None = None,
+              scheduler: str | None = None, workers: int | None = None, figures_dir: str | None = None,
+              out: Any = sys.stdout) -> int:  # fmt: skip
+    """Run the planned stages on one executor, then the notebooks; returns an exit code (0: all ok)."""
+    from dbsope.config import quiet
+    from dbsope.notebooks import NotebookError, run_notebook
+
+    if profile not in PROFILE_NAMES:
+        raise ValueError(f"profile must be one of {list(PROFILE_NAMES)}, got {profile!r}")
+    if fresh:
+        root = Path(data_dir) if data_dir else paths.repo_root() / "fresh-data"
+        if root.exists() and any(root.iterdir()):
+            raise ValueError(f"--fresh recomputes into an empty data directory, but {root} is not empty; "
+                             "remove it or pass another --data-dir")
+        data_dir = str(root)
+    data = str(paths.data_dir(data_dir))
+    stages, notebooks = plan(only)
+    backend = "dask" if scheduler else ("processes" if workers and workers > 1 else "inprocess")
+    planned = {s.name: s.cost_brain_s(profile) for s in stages}
+    total = sum(planned.values())
+    print(f"dbsope reproduce: profile {profile}, data {data}, backend {backend}; stages "
+          f"{[s.name for s in stages]} ({total:,.0f} simulated brain-seconds planned at most; cached artifacts are "
+          f"loaded, not recomputed), then {len(notebooks)} notebooks", file=out, flush=True)  # fmt: skip
+    done_brain_s, t_start = 0.0, time.perf_counter()
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total or None, unit="brain-s", desc="stages", disable=quiet(), file=out)
+    with parallel.make_executor(backend, workers=workers if backend != "inprocess" else None,
+                                scheduler=scheduler) as executor:  # fmt: skip
+        for stage in stages:
+            t0 = time.perf_counter()
+            bar.set_postfix_str(stage.name)
+            stage.run(profile, data, executor)
+            wall = time.perf_counter() - t0
+            done_brain_s += planned[stage.name]
+            bar.update(planned[stage.name])
+            rate = (time.perf_counter() - t_start) / done_brain_s if done_brain_s else 0.0
+            eta = rate * (total - done_brain_s)
+            print(f"  stage {stage.name}: {wall:.1f} s wall (≤ {planned[stage.name]:,.0f} brain-s planned); "
+                  f"ETA of the remaining stages ≤ {eta / 60:.1f} min", file=out, flush=True)  # fmt: skip
+    bar.close()
+    failures = []
+    for nb in notebooks:
+        try:
+            run = run_notebook(nb, profile=profile, figures_dir=figures_dir, data_dir=data)
+            print(f"  {nb.stem}: ok in {run.wall_s:.1f} s", file=out, flush=True)
+        except NotebookError as e:
+            failures.append(nb.stem)
+            print(f"  {nb.stem}: FAILED: {e}", file=out, flush=True)
+    print(f"dbsope reproduce: {len(notebooks) - len(failures)}/{len(notebooks)} notebooks ok in "
+          f"{time.perf_counter() - t_start:.0f} s" + (f"; failed: {failures}" if failures else ""), file=out)
+    return 1 if failures else 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser("reproduce", help="run every stage in dependency order, then every figure notebook",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="smoke")
+    p.add_argument("--fresh", action="store_true", help="recompute everything into an empty data directory")
+    p.add_argument("--only", nargs="+", default=[], metavar="FIG", help="figure prefixes, e.g. fig09 fig11")
+    p.add_argument("--scheduler", default=None, help="a Dask scheduler address (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: in-process)")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--figures-dir", default=None)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.scheduler and args.workers:
+        print("dbsope reproduce: give --scheduler (a cluster) or --workers (local processes), not both", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"dbsope reproduce: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    try:
+        return reproduce(args.profile, only=args.only, fresh=args.fresh, data_dir=args.data_dir,
+                         scheduler=args.scheduler, workers=args.workers, figures_dir=args.figures_dir)  # fmt: skip
+    except ValueError as e:
+        print(f"dbsope reproduce: {e}", file=sys.stderr)
+        return 2
