@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from dbsope import cache
+from dbsope.envs import FREQUENCIES_HZ
 from dbsope.experiments import ope_rl
 
 torch.set_num_threads(1)
@@ -69,6 +70,8 @@ def test_algorithm_1_structure(ope_run: ope_rl.RunResult) -> None:
     assert np.isfinite(r["estimate"]).all() and (r["estimate_stderr"] > 0).all()
     assert r["states"].shape == (2, cfg.horizon + 1, 2, 20) and r["rewards"].shape == (2, cfg.horizon)
     np.testing.assert_allclose(r["return_undiscounted"], r["rewards"].sum(axis=1))
+    qoc = r["rewards"] + 0.002 * np.asarray(FREQUENCIES_HZ)[r["actions"]]  # eq. 13 without the C·u cost
+    np.testing.assert_allclose(r["frac_r_a"], np.isclose(qoc, 1.0).mean(axis=1))
     # regret against the truly best candidate on the held-out brains
     best = r["truth"].max(axis=1)
     np.testing.assert_allclose(r["regret"], best - r["truth"][np.arange(2), r["chosen"]])

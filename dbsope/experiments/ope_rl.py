@@ -151,7 +151,7 @@ class OpeRLConfig:
         bad = [n for n in names if n not in allowed]
         if bad or len(set(names)) != len(names) or len(names) < 2:
             raise ValueError(f"candidates must be >= 2 distinct names from {allowed}, got {list(self.candidates)}")
-        if not self.methods or len(set(self.methods)) != len(self.methods) or any(m not in METHODS for m in self.methods):
+        if not self.methods or len(set(self.methods)) != len(self.methods) or not set(self.methods) <= set(METHODS):
             raise ValueError(f"methods must be distinct names from {list(METHODS)}, got {list(self.methods)}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds must be distinct integers (at least one), got {list(self.seeds)}")
@@ -369,7 +369,7 @@ def _run(cfg: OpeRLConfig, method: str, seed: int, resume_dir: str | Path | None
         if resume is not None:
             _save_resume(resume, state)
     state.cost["wall_total_s"] = wall_before + time.perf_counter() - t_start
-    return RunResult(method, seed, names, _result_arrays(cfg, state), dict(state.cost))
+    return RunResult(method, seed, names, _result_arrays(cfg, env, state), dict(state.cost))
 
 
 def _visit(cfg: OpeRLConfig, env: DBSEnv, state: _State, d: int, seed: int, k: int) -> dict[str, np.ndarray]:
@@ -508,10 +508,10 @@ def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def _result_arrays(cfg: OpeRLConfig, state: _State) -> dict[str, np.ndarray]:
+def _result_arrays(cfg: OpeRLConfig, env: DBSEnv, state: _State) -> dict[str, np.ndarray]:
     v = state.visits
     rewards = np.stack([x["rewards"] for x in v])
-    env_cfg = tr.env_config(cfg.problem, _training(cfg))
+    env_cfg = env.config
     gamma = env_cfg.gamma
     e_bar, beta_bar = np.stack([x["e_bar"] for x in v]), np.stack([x["beta_bar_mv2"] for x in v])
     out: dict[str, np.ndarray] = {
@@ -521,6 +521,7 @@ def _result_arrays(cfg: OpeRLConfig, state: _State) -> dict[str, np.ndarray]:
         "return_discounted": rewards @ (gamma ** np.arange(rewards.shape[1])),
         "pulse_hz_mean": np.stack([x["n_pulses"] for x in v]).mean(axis=1) / (env_cfg.window_ms / 1000.0),
         "e_bar_mean": e_bar.mean(axis=1), "beta_bar_mean_mv2": beta_bar.mean(axis=1),
+        "frac_r_a": np.mean(qoc_reward(e_bar, beta_bar, env.reward_config) == env.reward_config.r_a, axis=1),
         "states": np.stack([x["states"] for x in v]),
         "actions": np.stack([x["actions"] for x in v]), "rewards": rewards,
         "behavior_logp": np.stack([x["behavior_logp"] for x in v]), "e_bar": e_bar, "beta_bar_mv2": beta_bar,
