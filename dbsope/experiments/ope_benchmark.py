@@ -232,7 +232,7 @@ def run_benchmark(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None,
                   executor: parallel.Executor | None = None, *, batch_size: int = 8,
                   progress: bool = False) -> BenchmarkResult:
     """Experiment 5.1 for ``cfg.problem``: every stage loaded from the cache or computed (on ``executor``, default
-    in-process) and stored; only what is missing is computed, and a stage whose outputs are all stored is never
+    in-process, one thread per task) and stored; only what is missing is computed, and a stage whose outputs are all stored is never
     loaded (e.g. behaviour data once every estimate exists). In cached-only mode a missing artifact raises
     ``dbsope.cache.ArtifactMissing`` before anything runs."""
     root = str(paths.data_dir(data_dir))
@@ -261,7 +261,7 @@ def run_benchmark(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None,
         ensure_controllers(cfg, store)
 
     own = executor is None
-    ex = executor or parallel.make_executor("inprocess", n_threads=None)
+    ex = executor or parallel.make_executor("inprocess", n_threads=1)
     try:
         if est_missing:
             parallel.map_cached(ex, tg.BEHAVIOUR_DATA_KIND,
@@ -295,8 +295,9 @@ def ensure_controllers(cfg: OPEBenchmarkConfig, store: cache.Cache) -> None:
         raise cache.CacheMiss(f"controller checkpoints of {sorted(set(missing))} are not stored in {store.root}; train "
                               f"them with dbsope.agents.training.train_controllers({cfg.problem!r}, training="
                               f"{cfg.training}, seed={cfg.train_seed}) or set train_if_missing")  # fmt: skip
-    tr.train_controllers(cfg.problem, seed=cfg.train_seed, training=dataclasses.replace(
-        cfg.training, n_episodes=cfg.last_episode), data_dir=store.root)  # fmt: skip
+    with tg.task_threads(1):
+        tr.train_controllers(cfg.problem, seed=cfg.train_seed, training=dataclasses.replace(
+            cfg.training, n_episodes=cfg.last_episode), data_dir=store.root)  # fmt: skip
 
 
 def _stored(store: cache.Cache, kind: str, key: str) -> bool:

@@ -26,11 +26,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import torch
 
 from dbsope import __version__, cache, paths
 from dbsope.data import Trajectories
-from dbsope.experiments.ope_targets import BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy, load_behaviour_data
+from dbsope.experiments.ope_targets import (BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy,
+                                           load_behaviour_data, task_threads)
 from dbsope.envs.core import PatternEnvConfig
 from dbsope.policy import Policy
 
@@ -144,17 +144,13 @@ def run_family(family: str, params: dict[str, int], env: EnvConfigT, traj: Traje
                horizon: int, seed: int) -> dict[str, Any]:
     """{"values": {method: [V̂_k]}, "diagnostics": {...}} of one family on ``traj`` for every target."""
     check_family(family)
-    torch_threads = torch.get_num_threads()
-    try:
-        if family == "is":
-            return _importance(traj, targets)
-        if family == "deis":
-            return _deis(traj, targets, params, seed)
-        if family == "fqe":
-            return _fqe(traj, targets, params, seed)
-        return _model(family, params, env, traj, targets, horizon, seed)
-    finally:
-        torch.set_num_threads(torch_threads)
+    if family == "is":
+        return _importance(traj, targets)
+    if family == "deis":
+        return _deis(traj, targets, params, seed)
+    if family == "fqe":
+        return _fqe(traj, targets, params, seed)
+    return _model(family, params, env, traj, targets, horizon, seed)
 
 
 def _importance(traj: Trajectories, targets: list[Policy]) -> dict[str, Any]:
@@ -227,7 +223,8 @@ def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = N
     t0 = time.perf_counter()
     traj = task_data(task, data_dir)
     targets = [build_policy(s, data_dir) for s in task.targets]
-    res = run_family(task.family, task.params, task.env, traj, targets, task.horizon, task.seed)
+    with task_threads():
+        res = run_family(task.family, task.params, task.env, traj, targets, task.horizon, task.seed)
     for m, v in res["values"].items():
         if len(v) != len(targets):
             raise RuntimeError(f"{task.family} returned {len(v)} values for {m}, expected {len(targets)}")

@@ -24,9 +24,12 @@ Episode i of a rollout depends only on (seed, i), so results do not depend on ``
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -207,7 +210,8 @@ def produce_behaviour_data(task: BehaviourDataTask, out: Path, *, data_dir: str 
     """``dbsope.parallel`` producer: the logged episodes as ``trajectories.npz`` (+ sidecar)."""
     env = make_env(task.env)
     policy = build_policy(task.policy, data_dir)
-    traj = rollout(env, policy, task.n_episodes, seed=task.seed, batch_size=batch_size, policy_id=task.policy_id)
+    with task_threads():
+        traj = rollout(env, policy, task.n_episodes, seed=task.seed, batch_size=batch_size, policy_id=task.policy_id)
     traj.save(out / TRAJECTORIES_FILE, config=_plain(task), units={
         "rewards": "eq. 4/13 reward per 2-s window", "states": "running EI (1) and beta power (mV^2), 20 samples",
         "behavior_logp": "log-probability (frequency) or log-density of the score vector (pattern)"})  # fmt: skip
@@ -241,8 +245,9 @@ def produce_ground_truth(task: GroundTruthTask, out: Path, *, data_dir: str | No
                          batch_size: int = 8) -> dict[str, Any]:
     """``dbsope.parallel`` producer: per-episode rewards (n, T_gt) and returns, their mean and standard error."""
     env = make_env(task.env)
-    traj = rollout(env, build_policy(task.policy, data_dir), task.n_episodes, seed=task.seed, batch_size=batch_size,
-                   n_steps=task.n_steps)  # fmt: skip
+    with task_threads():
+        traj = rollout(env, build_policy(task.policy, data_dir), task.n_episodes, seed=task.seed,
+                       batch_size=batch_size, n_steps=task.n_steps)  # fmt: skip
     returns = traj.episode_returns()
     value, stderr = float(returns.mean()), float(returns.std(ddof=1) / math.sqrt(len(returns)))
     cache.save_arrays(out / GROUND_TRUTH_FILE, {"rewards": traj.rewards, "returns_discounted": returns,
@@ -253,6 +258,25 @@ def produce_ground_truth(task: GroundTruthTask, out: Path, *, data_dir: str | No
         "units": "raw discounted return sum_t gamma^t r_t, gamma 0.5, truncated at n_steps (|tail| <= tail_bound)",
     })  # fmt: skip
     return {"brain_seconds": task.brain_seconds, "value": value, "stderr": stderr}
+
+
+@contextlib.contextmanager
+def task_threads(n_threads: int | None = None) -> Iterator[None]:
+    """Torch intra-op threads = ``n_threads`` (default: ``DBSOPE_THREADS``, which ``dbsope.parallel`` sets around
+    every task from the executor's ``n_threads``; an in-process torch ignores OMP_NUM_THREADS once started) for the
+    duration of a task, restored afterwards; nothing changes when neither is set."""
+    import torch
+
+    value = str(n_threads) if n_threads is not None else os.environ.get("DBSOPE_THREADS", "")
+    if not value.isdigit() or int(value) < 1:
+        yield
+        return
+    saved = torch.get_num_threads()
+    torch.set_num_threads(int(value))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(saved)
 
 
 def _plain(obj: Any) -> dict[str, Any]:
