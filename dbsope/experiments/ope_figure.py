@@ -14,10 +14,11 @@ from dbsope.experiments.ope_estimates import EXTRA_METHODS, METHOD_LABELS, PAPER
 
 PROBLEM_TITLES = {"pattern": "DBS pattern control (§5.1.1)", "frequency": "DBS frequency control (§5.1.2)"}
 _STYLE: dict[str, dict[str, Any]] = {
-    "dlmdp": {"color": "C3", "marker": "o"}, "deis": {"color": "C0", "marker": "s"},
-    "pdwis": {"color": "C2", "marker": "^"}, "fqe": {"color": "C4", "marker": "D"}, "dr": {"color": "C5", "marker": "v"},
-    "wdr": {"color": "C6", "marker": "<"}, "feedforward": {"color": "C1", "marker": ">"},
-    "pdis": {"color": "C7", "marker": "x"}, "wis": {"color": "C8", "marker": "+"}, "tis": {"color": "C9", "marker": "*"},
+    "dlmdp": {"color": "#d62728", "marker": "o"}, "deis": {"color": "#1f77b4", "marker": "s"},
+    "pdwis": {"color": "#2ca02c", "marker": "^"}, "fqe": {"color": "#9467bd", "marker": "D"},
+    "dr": {"color": "#8c564b", "marker": "v"}, "wdr": {"color": "#e377c2", "marker": "<"},
+    "feedforward": {"color": "#ff7f0e", "marker": ">"}, "pdis": {"color": "#7f7f7f", "marker": "x"},
+    "wis": {"color": "#bcbd22", "marker": "+"}, "tis": {"color": "#17becf", "marker": "*"},
 }  # fmt: skip
 
 
