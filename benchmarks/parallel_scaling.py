@@ -10,6 +10,9 @@ Trajectories must equal the in-process baseline bit for bit (checked).
 
 Printed per configuration: best-of-``--repeats`` wall seconds, the speed-up t(1 worker) / t(2 workers), and the
 utilisation Σ task CPU seconds / (wall × workers): below 1 means the workers waited for a core (a shared machine).
+With Linux autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled`` = 1, printed) the CPU is shared
+between sessions, not processes: while other sessions keep the cores busy, the two workers split this session's
+share and the speed-up stays near 1 whatever the executor does. The target (≥ 1.8 on 2 cores) needs an idle machine.
 
     python benchmarks/parallel_scaling.py            # processes and dask, 8 episodes × (1 + 3) windows of 2 s
     python benchmarks/parallel_scaling.py --json --backends processes --repeats 3
@@ -69,6 +72,14 @@ def check_same(a: Trajectories, b: Trajectories, what: str) -> None:
             raise AssertionError(f"{what}: {name} differs from the in-process baseline")
 
 
+def _autogroup() -> str:
+    try:
+        with open("/proc/sys/kernel/sched_autogroup_enabled") as f:
+            return f.read().strip()
+    except OSError:
+        return "unknown"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=8)
@@ -88,7 +99,7 @@ def main() -> None:
     out: dict[str, object] = {
         "stage": f"{args.episodes} episodes x (1 warm-up + {args.steps}) windows of 2 s, {len(chunks)} chunk tasks",
         "brain_seconds": brain_s, "cores_available": len(os.sched_getaffinity(0)),
-        "load_avg_before": [round(x, 2) for x in os.getloadavg()],
+        "load_avg_before": [round(x, 2) for x in os.getloadavg()], "sched_autogroup_enabled": _autogroup(),
     }  # fmt: skip
 
     with make_executor("inprocess", n_threads=1) as ex:
@@ -123,8 +134,8 @@ def main() -> None:
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
     starved = sorted(k for k, v in out.items() if k.endswith("_utilisation") and float(v) < 0.9)  # type: ignore[arg-type]
     if starved:
-        out["note"] = (f"utilisation < 0.9 in {starved}: workers waited for a core (other processes on the machine); "
-                       "these speed-ups understate the idle-machine scaling")  # fmt: skip
+        out["note"] = (f"utilisation < 0.9 in {starved}: workers waited for a core (other sessions on the machine; "
+                       "with autogroup they split this session's share); these speed-ups understate idle-machine scaling")  # fmt: skip
     out["bit_identical"] = True
     if args.json:
         print(json.dumps(out))
