@@ -132,10 +132,11 @@ def main() -> None:
         out[f"{backend}_speedup_2w_over_1w"] = round(best[1][0] / best[2][0], 2)
         out[f"{backend}_1w_over_inprocess"] = round(best[1][0] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
-    starved = sorted(k for k, v in out.items() if k.endswith("_utilisation") and float(v) < 0.9)  # type: ignore[arg-type]
+    starved = sorted(k for k, v in out.items() if k.endswith("_utilisation") and float(v) < 0.9)  # type: ignore
     if starved:
         out["note"] = (f"utilisation < 0.9 in {starved}: workers waited for a core (other sessions on the machine; "
-                       "with autogroup they split this session's share); these speed-ups understate idle-machine scaling")  # fmt: skip
+                       "with autogroup they split this session's share); these speed-ups understate idle-machine "
+                       "scaling")  # fmt: skip
     out["bit_identical"] = True
     if args.json:
         print(json.dumps(out))
