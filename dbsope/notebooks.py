@@ -187,7 +187,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     except BaseException as e:
         if running.exists():
             os.replace(running, failed)
-        if isinstance(e, PapermillExecutionError) and e.ename == "ArtifactMissing":
+        if isinstance(e, PapermillExecutionError) and (e.ename == "ArtifactMissing" or
+                                                       (cached_only and e.ename == "CacheMiss")):
             raise NotebookSkipped(f"{source.name}: {e.evalue}") from e
         if isinstance(e, PapermillExecutionError):
             raise NotebookError(f"{source.name} failed in cell index {e.cell_index} of the executed notebook with {e.ename}: {e.evalue}; "
