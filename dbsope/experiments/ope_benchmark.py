@@ -39,7 +39,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from dbsope import __version__, cache, parallel, paths
+from dbsope import cache, parallel, paths
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
 from dbsope.config import resolve, to_dict
@@ -229,12 +229,12 @@ class BenchmarkResult:
 
 
 def run_benchmark(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None,
-                  executor: parallel.Executor | None = None, *, batch_size: int = 8,
-                  progress: bool = False) -> BenchmarkResult:
+                  executor: parallel.Executor | None = None, *, batch_size: int = 8) -> BenchmarkResult:
     """Experiment 5.1 for ``cfg.problem``: every stage loaded from the cache or computed (on ``executor``, default
     in-process, one thread per task) and stored; only what is missing is computed, and a stage whose outputs are all stored is never
     loaded (e.g. behaviour data once every estimate exists). In cached-only mode a missing artifact raises
-    ``dbsope.cache.ArtifactMissing`` before anything runs."""
+    ``dbsope.cache.ArtifactMissing`` before anything runs. ``batch_size``: brains per simulator call (the results
+    do not depend on it)."""
     root = str(paths.data_dir(data_dir))
     store = cache.Cache(root)
     targets, behaviours = policy_specs(cfg, root)
@@ -389,7 +389,8 @@ def _mean_std(v: np.ndarray) -> tuple[float | None, float | None]:
 
 def paper_claims(tables: dict[str, Any], data_sizes: Sequence[int], n_tuples: Sequence[int]) -> list[dict[str, Any]]:
     """The paper's claims of §5.1 checked on the mean over repetitions: DL-MDP RMSE below PDWIS at every size and
-    below DEIS at the two largest sizes; DL-MDP Spearman above both (at every size)."""
+    below DEIS at the two largest sizes; DL-MDP Spearman above both (at every size). ``holds`` is None
+    (undetermined) where a compared number is undefined, e.g. Spearman ρ when every true value is equal."""
     meth = tables["methods"]
     out: list[dict[str, Any]] = []
 
@@ -402,7 +403,9 @@ def paper_claims(tables: dict[str, Any], data_sizes: Sequence[int], n_tuples: Se
             a, b = ours[s], theirs[s]
             ok = None if a is None or b is None else bool(a < b if lower else a > b)
             rows.append({"n_tuples": n_tuples[s], "dlmdp": a, other: b, "holds": ok})
-        out.append({"claim": claim, "holds": all(r["holds"] for r in rows), "per_size": rows})
+        verdicts = [r["holds"] for r in rows]
+        holds = None if None in verdicts else all(verdicts)
+        out.append({"claim": claim, "holds": holds, "per_size": rows})
 
     S = len(data_sizes)
     check("DL-MDP RMSE < PDWIS RMSE at every data size", "rmse", "pdwis", range(S), True)
@@ -410,6 +413,10 @@ def paper_claims(tables: dict[str, Any], data_sizes: Sequence[int], n_tuples: Se
     check("DL-MDP Spearman > PDWIS Spearman at every data size", "spearman", "pdwis", range(S), False)
     check("DL-MDP Spearman > DEIS Spearman at every data size", "spearman", "deis", range(S), False)
     return out
+
+
+def verdict(holds: bool | None) -> str:
+    return "undetermined" if holds is None else "holds" if holds else "does not hold"
 
 
 def value_summary(values: np.ndarray) -> dict[str, float]:
@@ -488,12 +495,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for p in problems:
             t0 = time.perf_counter()
             cfg = benchmark_config(p, args.profile, train_if_missing=args.train_if_missing or None)
-            res = run_benchmark(cfg, args.data_dir, ex, batch_size=args.batch_size, progress=True)
+            res = run_benchmark(cfg, args.data_dir, ex, batch_size=args.batch_size)
             gt = res.ground_truth_summary["targets"]
             print(f"{p}: ground truth mean {gt['mean']:.3f} (max {gt['max']:.3f}, min {gt['min']:.3f}, std "
                   f"{gt['std']:.3f}); {time.perf_counter() - t0:.0f} s")  # fmt: skip
             for c in res.claims:
-                print(f"  {c['claim']}: {'holds' if c['holds'] else 'does not hold'}")
+                print(f"  {c['claim']}: {verdict(c['holds'])}")
     return 0
 
 

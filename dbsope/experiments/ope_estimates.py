@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
 
 from dbsope import __version__, cache, paths
 from dbsope.data import Trajectories
