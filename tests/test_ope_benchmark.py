@@ -208,3 +208,16 @@ def test_same_seed_same_result_in_a_fresh_store(micro_run, tmp_path: Path) -> No
         np.testing.assert_array_equal(other.estimates[m][0], res.estimates[m][0])
     differs = ob.run_benchmark(dataclasses.replace(small, seed=5, families=("is",)), data_dir=tmp_path)
     assert not np.array_equal(differs.truths, res.truths)
+
+
+def test_process_pool_gives_the_in_process_result(micro_run, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The stages are independent tasks: on 2 spawned worker processes the artifacts are bit-identical."""
+    from dbsope import parallel
+
+    cfg, data, res = micro_run
+    small = dataclasses.replace(cfg, families=("is",), data_sizes=(1,))
+    monkeypatch.setenv("DBSOPE_DATA_DIR", str(data))
+    with parallel.make_executor("processes", 2) as ex:
+        other = ob.run_benchmark(small, data_dir=tmp_path, executor=ex)
+    np.testing.assert_array_equal(other.truths, res.truths)
+    np.testing.assert_array_equal(other.estimates["pdwis"][:, 0], res.estimates["pdwis"][:, 0])
