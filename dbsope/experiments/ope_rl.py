@@ -60,7 +60,7 @@ from dbsope.agents import actor_critic, dqn
 from dbsope.agents import training as tr
 from dbsope.config import resolve, to_dict
 from dbsope.data import Trajectories
-from dbsope.envs.core import DBSEnv, PatternEnv, make_env
+from dbsope.envs.core import DBSEnv, PatternEnv, make_env, resolved_reward
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.rewards import qoc_reward
 from dbsope.envs.rollout import rollout as bgm_rollout
@@ -205,6 +205,11 @@ def experiment_config(profile: str = "smoke", **overrides: Any) -> OpeRLConfig:
 def _training(cfg: OpeRLConfig) -> tr.TrainingConfig:
     return tr.TrainingConfig(n_episodes=cfg.n_episodes, horizon=cfg.horizon, simulator=cfg.simulator,
                              xi_beta_mv2=cfg.xi_beta_mv2, warmup_windows=cfg.warmup_windows)  # fmt: skip
+
+
+def reward_in_force(cfg: OpeRLConfig) -> dict[str, Any]:
+    """The reward thresholds and levels the runs use (ξ_β resolved from the calibration), for figure sidecars."""
+    return dataclasses.asdict(resolved_reward(tr.env_config(cfg.problem, _training(cfg))))
 
 
 def _env(cfg: OpeRLConfig, horizon: int | None = None, n_threads: int | None = None) -> DBSEnv:
