@@ -256,7 +256,8 @@ def run_benchmark(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None,
         raise cache.ArtifactMissing(
             f"cached-only: {cfg.problem} Experiment 5.1 lacks {len(gt_missing)} ground-truth, {len(data_missing)} "
             f"behaviour-data and {len(est_missing)} estimate artifacts in {root}; run "
-            f"`python -m dbsope.experiments.ope_benchmark --problem {cfg.problem}` first")  # fmt: skip
+            f"`python -m dbsope.experiments.ope_benchmark --problem {cfg.problem} --profile paper --train-if-missing` "
+            "first (hours; --backend processes/dask to scale out)")  # fmt: skip
     if gt_missing or data_missing:
         ensure_controllers(cfg, store)
 
