@@ -221,3 +221,15 @@ def test_process_pool_gives_the_in_process_result(micro_run, tmp_path: Path, mon
         other = ob.run_benchmark(small, data_dir=tmp_path, executor=ex)
     np.testing.assert_array_equal(other.truths, res.truths)
     np.testing.assert_array_equal(other.estimates["pdwis"][:, 0], res.estimates["pdwis"][:, 0])
+
+
+def test_command_line_reuses_the_stored_stages(micro_run, monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    cfg, data, res = micro_run
+    monkeypatch.setenv("DBSOPE_DATA_DIR", str(data))
+    monkeypatch.setenv(cache.CACHED_ONLY_ENV, "1")  # everything must come from the micro run's artifacts
+    rc = ob.main(["--problem", "frequency", "--profile", "smoke", "--data-dir", str(data),
+                  "-p", 'families=["is", "dlmdp"]', "-p", "data_sizes=[1, 3]"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert rc == 0 and f"ground truth mean {res.ground_truth_summary['targets']['mean']:.3f}" in out
+    assert "DL-MDP RMSE < PDWIS RMSE at every data size" in out

@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import dataclasses
 import functools
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -490,18 +491,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--n-threads", type=int, default=1, help="threads per task")
     ap.add_argument("--batch-size", type=int, default=8, help="brains per simulator call")
     ap.add_argument("--data-dir", default=None)
+    ap.add_argument("-p", "--set", action="append", default=[], metavar="FIELD=JSON",
+                    help="override a config field, e.g. -p behaviour_episode=5 -p 'families=[\"is\",\"dlmdp\"]'")
     args = ap.parse_args(argv)
+    overrides: dict[str, Any] = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"-p needs FIELD=JSON, got {item!r}")
+        try:
+            overrides[name] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[name] = value
     problems = tr.PROBLEMS if args.problem == "both" else (args.problem,)
     with parallel.make_executor(args.backend, args.workers, args.scheduler, n_threads=args.n_threads) as ex:
         for p in problems:
             t0 = time.perf_counter()
-            cfg = benchmark_config(p, args.profile, train_if_missing=args.train_if_missing or None)
+            cfg = benchmark_config(p, args.profile, **{"train_if_missing": args.train_if_missing or None, **overrides})
             res = run_benchmark(cfg, args.data_dir, ex, batch_size=args.batch_size)
             gt = res.ground_truth_summary["targets"]
             print(f"{p}: ground truth mean {gt['mean']:.3f} (max {gt['max']:.3f}, min {gt['min']:.3f}, std "
                   f"{gt['std']:.3f}); {time.perf_counter() - t0:.0f} s")  # fmt: skip
             for c in res.claims:
                 print(f"  {c['claim']}: {verdict(c['holds'])}")
+            print(f"  targets span a wide range (std >= range / 3): {res.ground_truth_summary['wide_range']}")
     return 0
 
 
