@@ -22,7 +22,9 @@ local processes, Dask: the data directory must then be shared). One call runs a 
     result = run_benchmark(benchmark_config("pattern", "paper"), executor=ex)     # hours at the paper profile
     result.tables["methods"]["dlmdp"]["rmse"]["mean"]                              # one value per data size
 
-or from a shell: ``python -m dbsope.experiments.ope_benchmark --problem pattern --profile paper --backend dask``.
+or from a shell: ``python -m dbsope.experiments.ope_benchmark --problem both --profile paper --train-if-missing
+--backend dask --scheduler tcp://host:8786`` (``-p FIELD=JSON`` overrides a config field, e.g. ``-p
+behaviour_episode=5`` if the targets' true values do not spread widely enough; the run prints that check).
 """
 
 from __future__ import annotations
