@@ -46,6 +46,7 @@ from dbsope import cache, parallel, paths
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
 from dbsope.config import resolve, to_dict
+from dbsope.envs.core import resolved_reward
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
 from dbsope.ope import metrics
@@ -227,6 +228,7 @@ class BenchmarkResult:
             "estimates_axes": ["repetition", "data size", "target"], "tables": self.tables,
             "ground_truth_summary": self.ground_truth_summary, "paper_claims": self.claims, "costs": self.costs,
             "artifact_keys": self.keys,
+            "reward_in_force": dataclasses.asdict(resolved_reward(ground_truth_env(self.config))),
             "units": "returns: raw discounted sums sum_t gamma^t r_t (gamma 0.5), never per-step normalised",
         }  # fmt: skip
 
