@@ -189,6 +189,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
             os.replace(running, failed)
         if isinstance(e, PapermillExecutionError) and (e.ename == "ArtifactMissing" or
                                                        (cached_only and e.ename == "CacheMiss")):
+            with contextlib.suppress(FileNotFoundError):
+                failed.unlink()  # nothing failed: the figure was not asked to be computed
             raise NotebookSkipped(f"{source.name}: {e.evalue}") from e
         if isinstance(e, PapermillExecutionError):
             raise NotebookError(f"{source.name} failed in cell index {e.cell_index} of the executed notebook with {e.ename}: {e.evalue}; "
@@ -200,6 +202,7 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
             raise NotebookError(f"{source.name}: the kernel died ({e}); executed notebook: {failed}", failed) from e
         raise
     wall_s = time.perf_counter() - t0
+    _drop_timings(running)
     os.replace(running, final)
     with contextlib.suppress(FileNotFoundError):
         failed.unlink()
@@ -256,6 +259,23 @@ def check_source_notebook(path: str | os.PathLike[str]) -> list[str]:
     except ValueError as e:
         problems.append(str(e))
     return problems
+
+
+_VOLATILE = ("start_time", "end_time", "duration")
+
+
+def _drop_timings(path: Path) -> None:
+    """Remove papermill's timestamps, durations and random cell id from an executed notebook, so a re-run that computes the same
+    outputs writes the same file (readers find the run time in ``dbsope figures``' report instead)."""
+    nb = nbformat.read(str(path), as_version=4)
+    for meta in [nb.metadata, *(c.metadata for c in nb.cells)]:
+        for key in _VOLATILE:
+            meta.get("papermill", {}).pop(key, None)
+        meta.pop("execution", None)
+    for cell in nb.cells:
+        if "injected-parameters" in cell.metadata.get("tags", []):
+            cell["id"] = "injected-parameters"  # papermill draws a random id
+    nbformat.write(nb, str(path))
 
 
 def _identity(path: Path) -> tuple[int, int, int] | None:
