@@ -202,7 +202,7 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
             raise NotebookError(f"{source.name}: the kernel died ({e}); executed notebook: {failed}", failed) from e
         raise
     wall_s = time.perf_counter() - t0
-    _drop_timings(running)
+    _drop_timings(running, final)
     os.replace(running, final)
     with contextlib.suppress(FileNotFoundError):
         failed.unlink()
@@ -264,7 +264,7 @@ def check_source_notebook(path: str | os.PathLike[str]) -> list[str]:
 _VOLATILE = ("start_time", "end_time", "duration")
 
 
-def _drop_timings(path: Path) -> None:
+def _drop_timings(path: Path, final: Path) -> None:
     """Remove papermill's timestamps, durations and random cell id from an executed notebook, so a re-run that computes the same
     outputs writes the same file (readers find the run time in ``dbsope figures``' report instead)."""
     nb = nbformat.read(str(path), as_version=4)
@@ -272,6 +272,8 @@ def _drop_timings(path: Path) -> None:
         for key in _VOLATILE:
             meta.get("papermill", {}).pop(key, None)
         meta.pop("execution", None)
+    if "papermill" in nb.metadata:
+        nb.metadata.papermill["output_path"] = str(final)  # not the temporary name it was written under
     for cell in nb.cells:
         if "injected-parameters" in cell.metadata.get("tags", []):
             cell["id"] = "injected-parameters"  # papermill draws a random id
