@@ -72,6 +72,30 @@ def check_same(a: Trajectories, b: Trajectories, what: str) -> None:
             raise AssertionError(f"{what}: {name} differs from the in-process baseline")
 
 
+def spin(seconds: float) -> int:
+    """Pure-Python CPU work for ``seconds``: the iterations one core delivers."""
+    t_end, n = time.perf_counter() + seconds, 0
+    while time.perf_counter() < t_end:
+        n += 1
+    return n
+
+
+def core_ceiling(seconds: float = 2.0, repeats: int = 3) -> float:
+    """What 2 cores deliver here against 1: two processes spinning at once vs one alone (1 is the ideal 2.0 / 2).
+
+    On a VM whose two vCPUs share a physical core, or with a busy neighbour, this is well below 2, and no executor
+    can beat it; the speed-ups below are to be read against it."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(spin, [0.2, 0.2])  # start both workers
+        alone, both = 0, 0
+        for _ in range(repeats):  # alternate, best of each: load changes hit both alike
+            alone = max(alone, spin(seconds))
+            both = max(both, sum(pool.map(spin, [seconds, seconds])))
+    return both / alone
+
+
 def _autogroup() -> str:
     try:
         with open("/proc/sys/kernel/sched_autogroup_enabled") as f:
@@ -102,6 +126,8 @@ def main() -> None:
         "load_avg_before": [round(x, 2) for x in os.getloadavg()], "sched_autogroup_enabled": _autogroup(),
     }  # fmt: skip
 
+    out["machine_2core_ceiling"] = round(core_ceiling(), 2)
+
     with make_executor("inprocess", n_threads=1) as ex:
         warm_up(0.0)
         runs = [run_stage(ex, chunks) for _ in range(args.repeats)]
@@ -130,6 +156,7 @@ def main() -> None:
             out[f"{backend}_{workers}w_utilisation"] = round(cpu / (wall * workers), 2)
             out[f"{backend}_{workers}w_workers_used"] = used
         out[f"{backend}_speedup_2w_over_1w"] = round(best[1][0] / best[2][0], 2)
+        out[f"{backend}_speedup_over_machine_ceiling"] = round(best[1][0] / best[2][0] / out["machine_2core_ceiling"], 2)  # type: ignore[operator]
         out[f"{backend}_1w_over_inprocess"] = round(best[1][0] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
     starved = sorted(k for k, v in out.items() if k.endswith("_utilisation") and float(v) < 0.9)  # type: ignore
