@@ -36,13 +36,14 @@ Runtime switch: ``DBSOPE_QUIET=1`` silences progress bars (``progress``) -- ``ma
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from typing import Any, Literal, TypeVar, Union
 
 import numpy as np
@@ -230,3 +231,18 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         raise TypeError(f"{where} must be str, got {type(value).__name__} {value!r}")
     raise TypeError(f"{where} has an annotation dbsope.config does not check: {_type_name(tp)} (use bool, int, float, "
                     "str, Literal, X | None, tuple[...] or a nested dataclass)")
+
+
+@contextlib.contextmanager
+def environ(values: Mapping[str, str]) -> Iterator[None]:
+    """Set environment variables (for this process and the processes it starts) and restore them afterwards."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

@@ -33,7 +33,7 @@ import ast
 import contextlib
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,7 +41,7 @@ from typing import Any
 import nbformat
 
 from dbsope import paths
-from dbsope.config import PROFILE_NAMES
+from dbsope.config import PROFILE_NAMES, environ
 from dbsope.io import atomic_write_text
 from dbsope.plotting import FIGURE_SUFFIXES
 
@@ -179,7 +179,7 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     t0 = time.perf_counter()
     try:
         env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data), CACHED_ONLY_ENV: "1" if cached_only else "0"}
-        with _environment(env):
+        with environ(env):
             papermill.execute_notebook(
                 str(source), str(running), parameters=all_parameters, kernel_name=kernel_name,
                 progress_bar=False, log_output=log_output, cwd=str(source.parent), execution_timeout=timeout_s,
@@ -288,17 +288,3 @@ def _identity(path: Path) -> tuple[int, int, int] | None:
         return None
     return (st.st_ino, st.st_mtime_ns, st.st_size)
 
-
-@contextlib.contextmanager
-def _environment(values: Mapping[str, str]) -> Iterator[None]:
-    """Set environment variables for the kernel this process starts, restoring the previous values afterwards."""
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v

@@ -56,6 +56,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from dbsope import cache, paths
+from dbsope.config import environ
 
 if TYPE_CHECKING:
     from dbsope.data import Trajectories
@@ -200,25 +201,11 @@ class InProcessExecutor(Executor):
 
     def _map(self, fn: Callable[[T], R], tasks: list[T], bar: _Progress) -> list[R]:
         results = []
-        with _environ(self.env):
+        with environ(self.env):
             for i, task in enumerate(tasks):
                 results.append(fn(task))
                 bar.done(i)
         return results
-
-
-@contextlib.contextmanager
-def _environ(env: Mapping[str, str]) -> Iterator[None]:
-    saved = {name: os.environ.get(name) for name in env}
-    os.environ.update(env)
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
 
 
 class ProcessExecutor(Executor):
