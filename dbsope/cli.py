@@ -1,7 +1,7 @@
 """The ``dbsope`` command line (console script ``dbsope.cli:main``)::
 
     dbsope figures [--profile paper] [--only fig02 fig05 ...] [--timeout-s S]   # every notebooks/fig*.ipynb
-    dbsope notebook fig02_bgm [-p n_brains=2 -p seed=3] [--profile smoke]       # one notebook
+    dbsope notebook fig02_neuron_activity [-p seed=3] [--profile smoke]             # one notebook
     dbsope simulate ...                                                          # the simulator (dbsope.bgm.cli)
     dbsope reproduce --profile {smoke,paper} [--fresh] [--only fig09] [--workers N | --scheduler ADDR]
     dbsope check-notebooks [--strip]                                             # source-notebook hygiene
@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_figures)
 
     p = sub.add_parser("notebook", help="run one notebook with parameters")
-    p.add_argument("name", help="a notebook name (fig02_bgm) or path")
+    p.add_argument("name", help="a notebook name (fig02_neuron_activity) or path")
     p.add_argument("-p", "--parameter", action="append", type=parse_assignment, default=[], metavar="KEY=VALUE",
                    help="a notebook parameter (repeatable); values are Python literals or strings")
     _add_run_options(p, default_timeout_s=None)

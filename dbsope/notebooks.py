@@ -16,7 +16,7 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
 3. The notebook then builds its config with ``dbsope.config.resolve(Cfg, PROFILES, profile, overrides={...})``
    (mistyped values fail loudly), gets its artifacts from ``dbsope.cache`` and writes each figure with
    ``dbsope.plotting.save_figure(fig, name, sidecar, figures_dir)``.
-4. The figures it writes are declared in the notebook metadata, ``{"dbsope": {"figures": ["fig02_bgm", ...]}}``;
+4. The figures it writes are declared in the notebook metadata, ``{"dbsope": {"figures": ["fig02_neuron_activity", ...]}}``;
    without that entry a notebook declares one figure named after itself. The runner checks that each declared
    figure's ``.png``, ``.pdf`` and ``.json`` exist after the run.
 5. Source notebooks keep no outputs or execution counts (``strip_outputs``; ``check_source_notebook``).
@@ -78,7 +78,7 @@ def list_notebooks(notebooks_dir: str | os.PathLike[str] | None = None) -> list[
 
 
 def find_notebook(name_or_path: str | os.PathLike[str], notebooks_dir: str | os.PathLike[str] | None = None) -> Path:
-    """A notebook path from a path, a file name or a bare name (``fig02_bgm``) looked up in ``notebooks_dir``."""
+    """A notebook path from a path, a file name or a bare name (``fig02_neuron_activity``) looked up in ``notebooks_dir``."""
     candidate = Path(name_or_path)
     if candidate.is_file():
         return candidate.resolve()

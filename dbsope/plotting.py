@@ -8,7 +8,7 @@ version strings in the PNG/PDF metadata, so re-running a notebook gives identica
     plotting.apply_style()
     fig, ax = plt.subplots()
     ax.plot(t_ms, ei)
-    plotting.save_figure(fig, "fig02_bgm", {"config": to_dict(cfg), "t_ms": t_ms, "ei": ei}, figures_dir)
+    plotting.save_figure(fig, "fig02_neuron_activity", {"config": to_dict(cfg), "t_ms": t_ms, "ei": ei}, figures_dir)
 
 Outside a Jupyter kernel with the inline backend, importing this module selects the non-interactive Agg backend.
 """
