@@ -21,23 +21,7 @@ import torch
 
 from dbsope.agents import training as tr
 from dbsope.envs import core
-
-
-class TimedSim:
-    """Wraps a simulator and accumulates the wall time of its ``run`` calls."""
-
-    def __init__(self, sim) -> None:
-        self.sim, self.seconds = sim, 0.0
-
-    def __getattr__(self, name):
-        return getattr(self.sim, name)
-
-    def run(self, *args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return self.sim.run(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - t0
+from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def loop_costs(problem: str, horizon: int, brains: int, n_threads: int | None, xi_beta: float) -> dict[str, float]:

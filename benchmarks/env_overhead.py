@@ -18,23 +18,7 @@ from dbsope.agents import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
 from dbsope.policy import project_scores
 from dbsope.envs import core
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, rollout
-
-
-class TimedSim:
-    """Wraps a simulator and accumulates the wall time of its ``run`` calls."""
-
-    def __init__(self, sim) -> None:
-        self.sim, self.seconds = sim, 0.0
-
-    def __getattr__(self, name):
-        return getattr(self.sim, name)
-
-    def run(self, *args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return self.sim.run(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - t0
+from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def measure(env, policy, n_brains: int, n_windows: int) -> dict[str, float]:
