@@ -92,11 +92,13 @@ def test_resume_after_interruption_equals_uninterrupted(problem: str, tmp_path: 
 
 def test_resume_needs_the_matching_learner_state(tmp_path: Path) -> None:
     """The learner state is one file per run: a stale one (crash between checkpoint and learner write) resumes
-    from its own episode; a missing one retrains from 0; both reproduce the uninterrupted run exactly."""
+    from its own episode; a missing one retrains from 0; both reproduce the uninterrupted run exactly. A finished
+    run (final checkpoint stored) is loaded without its learner state, never retrained."""
     import shutil
 
     names = ["dqn_aq1e-3"]
     full = tr.TrainingConfig(n_episodes=3, horizon=30, simulator="synthetic", xi_beta_mv2=5.0)
+    two = tr.TrainingConfig(n_episodes=2, horizon=30, simulator="synthetic", xi_beta_mv2=5.0)
     one = tr.TrainingConfig(n_episodes=1, horizon=30, simulator="synthetic", xi_beta_mv2=5.0)
     straight = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=tmp_path / "a")
     d = tmp_path / "b"
@@ -105,13 +107,25 @@ def test_resume_needs_the_matching_learner_state(tmp_path: Path) -> None:
     assert [p.suffix for p in learner] == [".pt", ".json"]
     saved = tmp_path / "saved"
     shutil.copytree(d / "rl_learner", saved)
-    tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
+    tr.train_controllers("frequency", names, seed=6, training=two, data_dir=d)
     shutil.rmtree(d / "rl_learner")
-    shutil.copytree(saved, d / "rl_learner")  # stale: episode 1 while checkpoints 1..3 exist
+    shutil.copytree(saved, d / "rl_learner")  # stale: episode 1 while checkpoints 1..2 exist
     stale = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
     assert stale[names[0]].resumed_from == 1
     assert_same_runs(straight, stale)
-    shutil.rmtree(d / "rl_learner")
+
+    shutil.rmtree(d / "rl_learner")  # finished run, learner state gone: loaded as it is
+    final_dir = cache.Cache(d).artifact_dir(tr.ARTIFACT_KIND, stale[names[0]].checkpoint_keys[-1])
+    mtime = (final_dir / "policy.pt").stat().st_mtime_ns
+    done = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
+    assert done[names[0]].resumed_from == 3 and done[names[0]].checkpoint_keys == straight[names[0]].checkpoint_keys
+    assert (final_dir / "policy.pt").stat().st_mtime_ns == mtime
+    for k, v in done[names[0]].agent.weights()["q"].items():
+        assert torch.equal(v, straight[names[0]].agent.weights()["q"][k])
+    np.testing.assert_array_equal(done[names[0]].curve["reward_mean"], straight[names[0]].curve["reward_mean"])
+
+    shutil.rmtree(final_dir)  # unfinished run, learner state gone: retrained from episode 0
+    cache.Cache(d).rebuild_manifest()
     missing = tr.train_controllers("frequency", names, seed=6, training=full, data_dir=d)
     assert missing[names[0]].resumed_from == 0
     assert_same_runs(straight, missing)
@@ -181,3 +195,36 @@ def test_evaluate_controllers_is_a_cached_table_next_to_the_baselines(tmp_path: 
     again = tr.evaluate_controllers("frequency", seed=4, evaluation=ev, training=SYNTH, data_dir=tmp_path)
     assert again == table
     assert len(list((tmp_path / "rl_evaluation").iterdir())) == 1
+
+
+def test_best_controller_is_the_argmax_of_the_held_out_evaluation(tmp_path: Path) -> None:
+    tr.train_controllers("frequency", seed=4, training=SYNTH, data_dir=tmp_path)
+    ev = tr.EvaluationConfig(n_episodes=2, n_steps=3, batch_size=2)
+    rows = tr.evaluate_controllers("frequency", seed=4, evaluation=ev, training=SYNTH, data_dir=tmp_path)["rows"]
+    best = tr.best_controller("frequency", seed=4, evaluation=ev, training=SYNTH, data_dir=tmp_path)
+    assert best in tr.config_names("frequency")
+    assert rows[best]["return_discounted"] == max(rows[n]["return_discounted"] for n in tr.config_names("frequency"))
+
+
+def test_prune_keeps_the_behaviour_and_final_checkpoints_and_a_consistent_manifest(tmp_path: Path) -> None:
+    synth3 = tr.TrainingConfig(n_episodes=3, horizon=2, simulator="synthetic", xi_beta_mv2=5.0)
+    with pytest.raises(cache.CacheMiss, match="finish training"):
+        tr.prune_checkpoints("frequency", seed=1, keep_episodes=(1,), training=synth3, data_dir=tmp_path)
+    runs = tr.train_controllers("frequency", seed=1, training=synth3, data_dir=tmp_path)
+    store = cache.Cache(tmp_path)
+    assert len(list((tmp_path / tr.ARTIFACT_KIND).iterdir())) == 4 * 3
+    removed = tr.prune_checkpoints("frequency", seed=1, keep_episodes=(1,), training=synth3, data_dir=tmp_path)
+    assert sorted(removed) == sorted(r.checkpoint_keys[1] for r in runs.values())
+    assert len(list((tmp_path / tr.ARTIFACT_KIND).iterdir())) == 4 * 2
+    assert store.verify() == []
+    assert not list((tmp_path / "rl_learner").glob("*.pt"))
+    for name, run in runs.items():
+        for ep in (1, 3):
+            agent, art = tr.load_checkpoint("frequency", name, ep, seed=1, training=synth3, data_dir=tmp_path)
+            assert art.key == run.checkpoint_keys[ep - 1]
+    again = tr.train_controllers("frequency", seed=1, training=synth3, data_dir=tmp_path)  # loaded, not retrained
+    assert all(r.resumed_from == 3 for r in again.values())
+    assert len(list((tmp_path / tr.ARTIFACT_KIND).iterdir())) == 4 * 2
+    final, _ = tr.load_checkpoint("frequency", "dqn_aq1e-3", seed=1, training=synth3, data_dir=tmp_path)
+    for k, v in final.weights()["q"].items():
+        assert torch.equal(v, runs["dqn_aq1e-3"].agent.weights()["q"][k])

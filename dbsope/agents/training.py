@@ -229,7 +229,10 @@ def train_controllers(
 def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training: TrainingConfig, seed: int,
              fresh: bool) -> _Controller:
     """A controller at its last resumable episode (≤ n_episodes), the replay buffer rebuilt from the stored
-    episodes: the last episode j whose checkpoint is stored and matches the run's learner state, else 0."""
+    episodes: the last episode j whose checkpoint is stored and matches the run's learner state, else 0.
+
+    A run whose final checkpoint is stored is finished even without a matching learner state (data/ copied or
+    pruned by ``prune_checkpoints``): it is loaded, not retrained, and its agent holds the policy weights only."""
     agent = new_agent(problem, name, seed, state_scale_of(env.reward_config))
     keys: list[str] = []
     if not fresh:
@@ -249,6 +252,17 @@ def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training:
         curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
         for key in keys[:start]:
             _observe_episode(agent, store.load_key(ARTIFACT_KIND, key).arrays("episode.npz"))
+    elif not fresh:
+        final_cfg = checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller,
+                                      seed, training.n_episodes)  # fmt: skip
+        if store.exists(ARTIFACT_KIND, final_cfg):
+            art = store.load(ARTIFACT_KIND, final_cfg)
+            agent.load_weights(_load_weights(art))
+            curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
+            all_keys = [store.key(ARTIFACT_KIND, checkpoint_config(
+                problem, name, env.config, env.reward_config, training.brains_per_controller, seed, ep))
+                for ep in range(1, training.n_episodes + 1)]  # fmt: skip
+            return _Controller(name, agent, curve, training.n_episodes, all_keys)
     return _Controller(name, agent, curve, start, keys[:start])
 
 
@@ -535,13 +549,27 @@ class EvaluationConfig:
     batch_size: int = 10
 
 
+EVALUATION_PROFILES = {
+    "smoke": {"n_episodes": 1, "n_steps": 1, "batch_size": 1},
+    "paper": {},
+}
+"""Evaluation sizes per training profile (paper: the ``EvaluationConfig`` defaults)."""
+
+
+def evaluation_config(profile: str) -> EvaluationConfig:
+    """The evaluation sizes that go with a training profile (the defaults for a profile not listed)."""
+    if profile not in EVALUATION_PROFILES:
+        return EvaluationConfig()
+    return resolve(EvaluationConfig, EVALUATION_PROFILES, profile)
+
+
 def evaluate_controllers(problem: str, profile: str = "smoke", seed: int = 0, episode: int | None = None, *,
                          evaluation: EvaluationConfig | None = None, training: TrainingConfig | None = None,
                          data_dir: str | Path | None = None, fresh: bool = False) -> dict[str, Any]:
     """Mean return, mean pulse frequency, ē and β̄ of each of the problem's four stored controllers (target
     form) next to no DBS, periodic 45 Hz and 180 Hz, on the same evaluation brains; a cached ``rl_evaluation``
     artifact (``evaluation.json``) whose config names the evaluated checkpoints."""
-    evaluation = evaluation or EvaluationConfig()
+    evaluation = evaluation or evaluation_config(profile)
     training = training or training_config(profile)
     env_cfg = env_config(problem, training)
     names = config_names(problem)
@@ -575,6 +603,67 @@ def evaluate_controllers(problem: str, profile: str = "smoke", seed: int = 0, ep
     return art.json("evaluation.json")
 
 
+def controllers_stored(problem: str, profile: str = "smoke", seed: int = 0, episode: int | None = None,
+                       names: Sequence[str] | None = None, *, data_dir: str | Path | None = None) -> bool:
+    """Whether the checkpoints of ``names`` (default: the problem's four) after ``episode`` are all stored."""
+    try:
+        for name in names or config_names(problem):
+            load_checkpoint(problem, name, episode, profile, seed, data_dir=data_dir)
+    except cache.CacheMiss:
+        return False
+    return True
+
+
+def best_controller(problem: str, profile: str = "smoke", seed: int = 0, episode: int | None = None, *,
+                    evaluation: EvaluationConfig | None = None, training: TrainingConfig | None = None,
+                    data_dir: str | Path | None = None) -> str:
+    """The config name of the problem's stored controller with the largest held-out discounted return
+    (``evaluate_controllers``: evaluation brains never used in training, so no selection on training data)."""
+    rows = evaluate_controllers(problem, profile, seed, episode, evaluation=evaluation, training=training,
+                                data_dir=data_dir)["rows"]  # fmt: skip
+    return max(config_names(problem), key=lambda n: rows[n]["return_discounted"])
+
+
+def prune_checkpoints(problem: str, profile: str = "smoke", seed: int = 0, keep_episodes: Sequence[int] = (10,),
+                      *, training: TrainingConfig | None = None, data_dir: str | Path | None = None) -> list[str]:
+    """Delete the problem's stored per-episode checkpoints except ``keep_episodes`` and the last one, and the
+    runs' learner states; returns the removed artifact keys.
+
+    What the figures and Experiment 5.1 read is the behaviour checkpoint (episode 10) and the final controller;
+    the other 2 × 48 checkpoints of a paper run (~200 MB, mostly ``policy.pt`` and ``episode.npz``) only serve to
+    resume or extend training. After pruning, ``train_controllers`` on the same run retrains from episode 0 (and,
+    being deterministic, rewrites the same checkpoints). Completeness is checked first: nothing is deleted unless
+    every controller has all its ``n_episodes`` checkpoints.
+    """
+    import shutil
+
+    training = training or training_config(profile)
+    keep = {int(e) for e in keep_episodes} | {training.n_episodes}
+    env_cfg = env_config(problem, training)
+    from dbsope.envs.core import resolved_reward
+
+    reward = resolved_reward(env_cfg)
+    store = cache.Cache(data_dir)
+    doomed: list[str] = []
+    for name in config_names(problem):
+        for ep in range(1, training.n_episodes + 1):
+            cfg = checkpoint_config(problem, name, env_cfg, reward, training.brains_per_controller, seed, ep)
+            if not store.exists(ARTIFACT_KIND, cfg):
+                raise cache.CacheMiss(f"{problem} {name}: checkpoint of episode {ep} is not stored; finish training "
+                                      f"before pruning (train_controllers({problem!r}, profile={profile!r}))")
+            if ep not in keep:
+                doomed.append(store.key(ARTIFACT_KIND, cfg))
+    env = make_env(env_cfg)
+    for name in config_names(problem):
+        path = learner_path(store, problem, name, env, training, seed)
+        for f in (path, path.with_name(path.name + ".json")):
+            f.unlink(missing_ok=True)
+    for key in doomed:
+        shutil.rmtree(store.artifact_dir(ARTIFACT_KIND, key))
+    store.rebuild_manifest()
+    return doomed
+
+
 def _finite_rows(rows: dict[str, Any]) -> dict[str, Any]:
     return {k: {f: (None if isinstance(v, float) and not math.isfinite(v) else v) for f, v in r.items()}
             for k, r in rows.items()}  # fmt: skip
@@ -593,6 +682,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--n-threads", type=int, default=None, help="simulator threads")
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--no-eval", action="store_true")
+    ap.add_argument("--prune", action="store_true",
+                    help="after training, delete the per-episode checkpoints except episode 10 and the last")
     args = ap.parse_args(argv)
     for problem in args.problem or list(PROBLEMS):
         t0 = time.perf_counter()
@@ -606,6 +697,9 @@ def main(argv: Sequence[str] | None = None) -> None:
             for name, row in table["rows"].items():
                 print(f"  {name:18s} return {row['return_discounted']:6.2f}  pulses {row['pulse_hz_mean']:6.1f} Hz  "
                       f"ē {row['e_bar_mean']:.3f}  β̄ {row['beta_bar_mean_mv2']:.2f} mV²")
+        if args.prune and args.config is None:
+            removed = prune_checkpoints(problem, args.profile, args.seed, data_dir=args.data_dir)
+            print(f"{problem}: pruned {len(removed)} intermediate checkpoints")
 
 
 if __name__ == "__main__":

@@ -35,8 +35,10 @@ class ControlledActivityConfig:
     """Train the two controllers at ``training_profile`` when their checkpoints are not stored (else an error)."""
     duration_ms: float = 4000.0
     """Controlled span shown (paper: 4 s = two 2-s windows), after the warm-up window."""
-    pattern_config: str = "ac_au5e-5_ac5e-4"
-    frequency_config: str = "dqn_aq1e-3"
+    pattern_config: str | None = None
+    """Actor-critic config name; None: the one with the best held-out return (``training.best_controller``)."""
+    frequency_config: str | None = None
+    """DQN config name; None: the one with the best held-out return."""
     episode: int | None = None
     """Checkpoint after this many training episodes; None: the profile's last."""
     train_seed: int = 0
@@ -64,22 +66,32 @@ PROFILES = {
 }
 
 
-def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None) -> dict[str, dict[str, Any]]:
-    """The two controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows."""
+def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
+                     ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """The controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows, and for
+    each problem whose controller is not stored (and not trained here) the reason, so a figure drawn from a partial
+    ``data/`` keeps the rows it has."""
     out: dict[str, dict[str, Any]] = {}
+    missing: dict[str, str] = {}
     for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
         try:
+            needed = None if name is None else [name]
+            if cfg.train_if_missing and not tr.controllers_stored(problem, cfg.training_profile, cfg.train_seed,
+                                                                  cfg.episode, needed, data_dir=data_dir):
+                tr.train_controllers(problem, needed, cfg.training_profile, cfg.train_seed,
+                                     data_dir=data_dir)  # fmt: skip
+            if name is None:
+                name = tr.best_controller(problem, cfg.training_profile, cfg.train_seed, cfg.episode,
+                                          data_dir=data_dir)  # fmt: skip
             agent, art = tr.load_checkpoint(problem, name, cfg.episode, cfg.training_profile, cfg.train_seed,
                                             data_dir=data_dir)  # fmt: skip
-        except cache.CacheMiss:
-            if not cfg.train_if_missing:
-                raise
-            tr.train_controllers(problem, [name], cfg.training_profile, cfg.train_seed, data_dir=data_dir)
-            agent, art = tr.load_checkpoint(problem, name, cfg.episode, cfg.training_profile, cfg.train_seed,
-                                            data_dir=data_dir)  # fmt: skip
+        except (cache.CacheMiss, cache.ArtifactMissing) as e:
+            missing[problem] = (f"not stored ({type(e).__name__}); train with `python -m dbsope.agents.training "
+                                f"--profile {cfg.training_profile} --problem {problem}`")
+            continue
         out[problem] = {"policy": agent.policy("target"), "config_name": name, "checkpoint_key": art.key,
                         "episode": art.config["episode"], "curve": art.arrays("curve.npz")}  # fmt: skip
-    return out
+    return out, missing
 
 
 def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig) -> dict[str, Any]:
@@ -133,13 +145,19 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
     }  # fmt: skip
 
 
-def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | None = None) -> dict[str, Any]:
-    """Per row of Fig. 7 (pattern, frequency): the controller's identity and its simulated activity."""
-    ctrls = load_controllers(cfg, data_dir)
+def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | None = None
+                                 ) -> tuple[dict[str, Any], dict[str, str]]:
+    """Per row of Fig. 7 (pattern, frequency) whose controller is stored: the controller's identity and its
+    simulated activity; and the rows left out, with why. Raises ``CacheMiss`` when neither controller is stored."""
+    ctrls, missing = load_controllers(cfg, data_dir)
+    if not ctrls:
+        raise cache.CacheMiss("no RL controller is stored: " + "; ".join(f"{k}: {v}" for k, v in missing.items()))
     out: dict[str, Any] = {}
     for problem, label in ROWS:
+        if problem not in ctrls:
+            continue
         c = ctrls[problem]
         sim = simulate_controlled(problem, c["policy"], cfg)
         out[problem] = {"label": label, "config_name": c["config_name"], "episode": c["episode"],
                         "checkpoint_key": c["checkpoint_key"], "curve": c["curve"], **sim}  # fmt: skip
-    return out
+    return out, missing

@@ -8,7 +8,8 @@ Stages (each a set of ``dbsope.cache`` artifacts, so an interrupted run resumes 
 stage               what                                                   needs               figures
 ==================  =====================================================  ==================  =================
 controllers         4 actor-critic + 4 DQN controllers, 50 episodes each   —                   fig05–07, 09, 10
-                    (paper §5.1; one task per problem)
+                    (paper §5.1; one task per problem), and their
+                    held-out evaluation (the figures show the best)
 ope_pattern         Experiment 5.1, pattern control (behaviour data,       controllers         fig09
                     ground truth, every estimator, metric tables)
 ope_frequency       Experiment 5.1, frequency control                      controllers         fig10
@@ -53,6 +54,7 @@ def train_problem(task: TrainingTask) -> str:
     from dbsope.agents import training
 
     training.train_controllers(task.problem, profile=task.profile, seed=task.seed, data_dir=task.data_dir)
+    training.evaluate_controllers(task.problem, task.profile, task.seed, data_dir=task.data_dir)
     return task.problem
 
 

@@ -1,0 +1,97 @@
+"""Closed-loop runs of the trained RL controllers measured window by window: the RL rows of Figs. 5 and 6.
+
+The paper's Figs. 5-6 draw EI and β over time for the open-loop runs *and* for the RL pattern and RL frequency
+controllers. ``controller_series`` runs a stored controller (``dbsope.agents.training``, target form: the DQN
+greedy, the actor Gaussian-smoothed as in every evaluation, mdp.md §5) on the same PD brains as the open-loop
+runs of ``dbsope.envs.openloop_runs`` (``episode_seeds(cfg.seed, cfg.n_brains)``): the MDP's warm-up window without
+DBS, then ``cfg.n_windows`` windows of closed-loop control. The result is a ``WindowSeries`` like the open-loop
+ones, stored as a ``dbsope.cache`` artifact of kind ``closed_loop_biomarkers`` keyed by the figure config and the
+controller's checkpoint key.
+
+Which controller: ``config_name=None`` picks the problem's controller with the best held-out return
+(``training.best_controller``), so the figure shows the trained controller a user would deploy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dbsope import cache
+from dbsope.agents import training as tr
+from dbsope.config import to_dict
+from dbsope.envs.core import PatternEnv, make_env
+from dbsope.envs.fingerprint import simulated_code_version
+from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries
+from dbsope.envs.rollout import rollout
+
+ARTIFACT_KIND = "closed_loop_biomarkers"
+RL_ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+"""(problem, label) of the RL rows of Figs. 5-6."""
+
+
+def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | None = None,
+                      training_profile: str = "paper", train_seed: int = 0, episode: int | None = None, *,
+                      data_dir: str | Path | None = None, train_if_missing: bool = False,
+                      fresh: bool = False) -> tuple[WindowSeries, dict[str, Any]]:
+    """The biomarker windows of one trained controller on the figure's PD brains, and what identifies it
+    (config name, episode, checkpoint key, mean pulse rate in Hz, thresholds in force).
+
+    Raises ``dbsope.cache.CacheMiss`` when the controller is not stored and ``train_if_missing`` is False.
+    """
+    if train_if_missing and not tr.controllers_stored(problem, training_profile, train_seed, episode,
+                                                      data_dir=data_dir):
+        tr.train_controllers(problem, None, training_profile, train_seed, data_dir=data_dir)
+    name = config_name or tr.best_controller(problem, training_profile, train_seed, episode, data_dir=data_dir)
+    agent, art = tr.load_checkpoint(problem, name, episode, training_profile, train_seed, data_dir=data_dir)
+    training = tr.training_config(training_profile)
+    env_cfg = dataclasses.replace(tr.env_config(problem, training), horizon=fig.n_windows, window_ms=fig.window_ms,
+                                  state_period_ms=fig.state_period_ms, impl=fig.impl)  # fmt: skip
+    key_cfg = {"figure": to_dict(fig), "problem": problem, "checkpoint": art.key, "form": "target"}
+
+    def compute(out: Path) -> dict[str, Any]:
+        env = make_env(env_cfg)
+        data = rollout(env, agent.policy("target"), fig.n_brains, seed=fig.seed, batch_size=fig.n_brains)
+        if isinstance(env, PatternEnv):
+            assert data.env_actions is not None
+            pulses = data.env_actions.sum(axis=-1).astype(np.float64)
+        else:
+            pulses = np.asarray(env.config.freqs_hz, dtype=np.float64)[data.actions] * fig.window_ms / 1000.0
+        cache.save_arrays(out / "series.npz", {
+            "states": data.next_states, "warmup_states": data.states[:, 0], "seeds": data.seeds,
+            "pulses_per_window": pulses, "rewards": data.rewards,
+        })  # fmt: skip
+        return {"simulated_brain_s": fig.n_brains * (fig.n_windows + env_cfg.warmup_windows) * fig.window_ms / 1e3}
+
+    stored = cache.get_or_compute(ARTIFACT_KIND, key_cfg, compute, fresh=fresh, data_dir=data_dir,
+                                  code_version=simulated_code_version("bgm"))  # fmt: skip
+    a = stored.arrays("series.npz")
+    pulse_hz = float(a["pulses_per_window"].mean() / (fig.window_ms / 1000.0))
+    series = WindowSeries("pd", pulse_hz, a["seeds"], a["states"], a["warmup_states"], fig.window_ms,
+                          fig.state_period_ms)  # fmt: skip
+    info = {"problem": problem, "config_name": name, "episode": art.config["episode"], "checkpoint_key": art.key,
+            "training_profile": training_profile, "pulse_hz_mean": pulse_hz,
+            "return_discounted_mean": float((a["rewards"] * 0.5 ** np.arange(a["rewards"].shape[1])).sum(1).mean()),
+            "reward_in_force": art.json("summary.json")["reward_in_force"]}  # fmt: skip
+    return series, info
+
+
+def controller_rows(fig: OpenLoopFigConfig, training_profile: str, *, train_seed: int = 0,
+                    data_dir: str | Path | None = None, train_if_missing: bool = False
+                    ) -> tuple[dict[str, tuple[WindowSeries, dict[str, Any]]], dict[str, str]]:
+    """The RL rows of Figs. 5-6 that can be drawn, and for each missing one why (e.g. the training command):
+    a figure drawn from a partial ``data/`` keeps its open-loop rows and names what it lacks."""
+    rows: dict[str, tuple[WindowSeries, dict[str, Any]]] = {}
+    missing: dict[str, str] = {}
+    for problem, _ in RL_ROWS:
+        try:
+            rows[problem] = controller_series(fig, problem, None, training_profile, train_seed, data_dir=data_dir,
+                                              train_if_missing=train_if_missing)  # fmt: skip
+        except (cache.CacheMiss, cache.ArtifactMissing) as e:
+            missing[problem] = (f"not stored ({type(e).__name__}); train with `python -m dbsope.agents.training "
+                                f"--profile {training_profile} --problem {problem}`")
+    return rows, missing
+
