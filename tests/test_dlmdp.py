@@ -254,6 +254,23 @@ def test_model_selection_uses_the_kappa_weighted_objective(discrete_problem: dic
     assert fit.best_step == h.step[int(np.argmax(h.heldout_objective))]
 
 
+def test_patience_stops_early_on_the_same_path(discrete_problem: dict) -> None:
+    """Early stopping follows the full run's exact path (same minibatch stream) and stops at the first point where
+    ``patience`` evaluations in a row have not beaten the best; the kept model is the best seen."""
+    traj = discrete_problem["traj"].select(slice(0, 20))
+    cfg = dataclasses.replace(discrete_problem["cfg"], n_steps=2000, eval_every=20, hidden_units=(64, 32))
+    full = fit_dlmdp(traj, cfg, progress=False)
+    early = fit_dlmdp(traj, dataclasses.replace(cfg, patience=2), progress=False)
+    n = len(early.history.step)
+    last = int(early.history.step[-1])
+    assert last < cfg.n_steps, "the held-out objective never stalled for 2 evaluations in 2000 steps"
+    np.testing.assert_array_equal(early.history.heldout_objective, full.history.heldout_objective[:n])
+    assert early.best_step == early.history.step[int(np.argmax(early.history.heldout_objective))]
+    assert last - early.best_step == 2 * cfg.eval_every
+    with pytest.raises(ValueError, match="patience"):
+        dataclasses.replace(cfg, patience=0)
+
+
 def test_checkpoint_roundtrip_is_exact(discrete_problem: dict, tmp_path) -> None:
     fit = discrete_problem["fit"]
     path = save_checkpoint(fit, tmp_path / "dlmdp.pt")

@@ -63,6 +63,11 @@ class EstimatorSettings:
     dlmdp_steps: int = 80_000
     dlmdp_batch_size: int = 256
     dlmdp_eval_every: int = 500
+    dlmdp_patience: int = 20
+    """Stop a DL-MDP / feed-forward fit after this many held-out evaluations (× ``dlmdp_eval_every`` steps) without
+    improvement; the best held-out model is kept either way (``DLMDPConfig.patience``). The paper runs all 80 000
+    steps; the held-out objective peaks within a few thousand (pattern actions overfit within hundreds), so the
+    remaining steps would only be discarded by the selection. Never tuned on ground truth."""
     model_rollouts: int = 50
     deis_steps: int = 1500
     deis_batch_size: int = 256
@@ -203,7 +208,8 @@ def _model(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajector
     from dbsope.ope.feedforward import FeedForwardConfig, fit_feedforward
 
     common = dict(action=action_encoding(env), n_steps=params["dlmdp_steps"], batch_size=params["dlmdp_batch_size"],
-                  eval_every=min(params["dlmdp_eval_every"], params["dlmdp_steps"]), seed=seed)  # fmt: skip
+                  eval_every=min(params["dlmdp_eval_every"], params["dlmdp_steps"]), seed=seed,
+                  patience=params["dlmdp_patience"])  # fmt: skip
     t0 = time.perf_counter()
     if family == "dlmdp":
         fit = fit_dlmdp(traj, DLMDPConfig(**common))  # type: ignore[arg-type]
@@ -214,6 +220,7 @@ def _model(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajector
                                                                     horizon=horizon, seed=seed))  # fmt: skip
     return {"values": {family: [e.value for e in est]},
             "diagnostics": {"model_stderr": [e.stderr for e in est], "best_step": int(fit.best_step),
+                            "steps_run": int(fit.history.step[-1]),
                             "fit_s": fit_s, "rollout_s": time.perf_counter() - t0 - fit_s}}  # fmt: skip
 
 

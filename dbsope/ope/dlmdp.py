@@ -107,6 +107,9 @@ class DLMDPConfig:
     ``latent_dim`` (d) is not given in the paper (ope.md §2 fixes 16). ``batch_size`` is not given either; the run
     profile sets it with ``n_steps`` (paper: 80 000 steps). ``heldout_fraction`` of the episodes (at least one) is
     held out; every ``eval_every`` steps the held-out ELBO is computed and the best parameters are kept.
+    ``patience`` (None: train all ``n_steps``, as the paper) stops training once that many consecutive held-out
+    evaluations have not improved on the best; the kept parameters are the best seen either way, so early stopping
+    only saves the steps that the selection would have discarded unless the objective recovers later.
     ``min_std`` floors every Gaussian standard deviation (standardised units).
     """
 
@@ -121,6 +124,7 @@ class DLMDPConfig:
     eval_every: int = 500
     min_std: float = 1e-3
     seed: int = 0
+    patience: int | None = None
 
     def __post_init__(self) -> None:
         _check_training_fields(self)
@@ -150,6 +154,8 @@ def _check_training_fields(cfg: Any) -> None:
         raise ValueError(f"heldout_fraction must be in (0, 1), got {cfg.heldout_fraction}")
     if cfg.learning_rate <= 0 or cfg.min_std <= 0:
         raise ValueError(f"learning_rate and min_std must be > 0, got {cfg.learning_rate}, {cfg.min_std}")
+    if cfg.patience is not None and cfg.patience < 1:
+        raise ValueError(f"patience must be None (no early stopping) or >= 1 evaluations, got {cfg.patience}")
 
 
 @dataclass(frozen=True)
@@ -482,6 +488,8 @@ def train_model(model: LearnedMDP, traj: Trajectories, streams: list[np.random.S
             if objective > best_objective:
                 best_objective, best_step, best_state = objective, step, copy.deepcopy(model.state_dict())
             bar.set_postfix(loss=f"{tr_loss:.3f}", kl=f"{tr_kl:.3f}", heldout_elbo=f"{-(h_kl + h_nll):.3f}")
+            if cfg.patience is not None and (step - best_step) >= cfg.patience * cfg.eval_every:
+                break
         bar.update(1)
     bar.close()
     model.load_state_dict(best_state)

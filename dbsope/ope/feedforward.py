@@ -41,6 +41,8 @@ class FeedForwardConfig:
     eval_every: int = 500
     min_std: float = 1e-3
     seed: int = 0
+    patience: int | None = None
+    """Early stopping after this many held-out evaluations without improvement (``DLMDPConfig.patience``)."""
 
     def __post_init__(self) -> None:
         _check_training_fields(self)
