@@ -43,7 +43,6 @@ them over any ``dbsope.parallel`` executor::
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import io
 import math
 import shutil
@@ -586,12 +585,17 @@ def _load_resume(path: Path, state: _State) -> None:
 # ---------------------------------------------------------------------------------------------------- cache
 
 
+ALGORITHM_VERSION = "fa88bcb11ea3ff38"
+"""Version of the Algorithm 1 loop in the run keys. Bump it (any new string) when an edit of this module changes
+what a run computes; edits that do not (documentation, analysis functions) keep the stored runs valid. The value
+is the sha256 prefix of this module as it was when the paper-profile runs in data/ were made."""
+
+
 def code_version(cfg: OpeRLConfig) -> str:
-    """The simulator fingerprint (``simulated_code_version``) + a hash of this module. The candidates' agent
+    """The simulator fingerprint (``simulated_code_version``) + ``ALGORITHM_VERSION``. The candidates' agent
     configs and the environment are in the key itself; edits of the agent or DL-MDP code do not invalidate runs
     (as for ``rl_checkpoint``) -- pass ``fresh=True`` after such a change."""
-    h = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
-    return f"{simulated_code_version(cfg.simulator)}+alg1.{h}"
+    return f"{simulated_code_version(cfg.simulator)}+alg1.{ALGORITHM_VERSION}"
 
 
 def run_key_config(cfg: OpeRLConfig, method: str, seed: int) -> dict[str, Any]:
