@@ -46,6 +46,7 @@ import torch
 from dbsope import cache
 from dbsope.agents import actor_critic, dqn
 from dbsope.config import resolve, to_dict
+from dbsope.data import Trajectories
 from dbsope.envs.core import DBSEnv, EnvConfig, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, make_env
 from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
 from dbsope.io import ChecksumError, atomic_write_bytes, atomic_write_json, read_verified, sha256_bytes
@@ -234,11 +235,11 @@ def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training:
     A run whose final checkpoint is stored is finished even without a matching learner state (data/ copied or
     pruned by ``prune_checkpoints``): it is loaded, not retrained, and its agent holds the policy weights only."""
     agent = new_agent(problem, name, seed, state_scale_of(env.reward_config))
+    cfgs = [checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller, seed, ep)
+            for ep in range(1, training.n_episodes + 1)]  # fmt: skip
     keys: list[str] = []
     if not fresh:
-        for ep in range(1, training.n_episodes + 1):
-            cfg = checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller,
-                                    seed, ep)  # fmt: skip
+        for cfg in cfgs:
             if not store.exists(ARTIFACT_KIND, cfg):
                 break
             keys.append(store.key(ARTIFACT_KIND, cfg))
@@ -252,17 +253,11 @@ def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training:
         curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
         for key in keys[:start]:
             _observe_episode(agent, store.load_key(ARTIFACT_KIND, key).arrays("episode.npz"))
-    elif not fresh:
-        final_cfg = checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller,
-                                      seed, training.n_episodes)  # fmt: skip
-        if store.exists(ARTIFACT_KIND, final_cfg):
-            art = store.load(ARTIFACT_KIND, final_cfg)
-            agent.load_weights(_load_weights(art))
-            curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
-            all_keys = [store.key(ARTIFACT_KIND, checkpoint_config(
-                problem, name, env.config, env.reward_config, training.brains_per_controller, seed, ep))
-                for ep in range(1, training.n_episodes + 1)]  # fmt: skip
-            return _Controller(name, agent, curve, training.n_episodes, all_keys)
+    elif not fresh and store.exists(ARTIFACT_KIND, cfgs[-1]):
+        art = store.load(ARTIFACT_KIND, cfgs[-1])
+        agent.load_weights(_load_weights(art))
+        curve = {k: v.tolist() for k, v in art.arrays("curve.npz").items()}
+        return _Controller(name, agent, curve, training.n_episodes, [store.key(ARTIFACT_KIND, c) for c in cfgs])
     return _Controller(name, agent, curve, start, keys[:start])
 
 
@@ -512,11 +507,7 @@ def evaluate_policy(env: DBSEnv, policy: Policy, n_episodes: int, seed: int, n_s
     data = rollout(env, policy, n_episodes, seed=seed, batch_size=batch_size, n_steps=n_steps)
     e_bar, beta_bar = window_means(data.next_states)
     qoc = qoc_reward(e_bar, beta_bar, env.reward_config)
-    if isinstance(env, PatternEnv):
-        pulses = data.executed_actions.sum(axis=-1)
-    else:
-        freqs = np.asarray(env.config.freqs_hz)[data.actions]  # type: ignore[attr-defined]
-        pulses = freqs * env.config.window_ms / 1000.0
+    pulses = pulses_per_window(env, data)
     return {
         "return_discounted": float(data.episode_returns().mean()),
         "return_discounted_std": float(data.episode_returns().std()),
@@ -527,6 +518,14 @@ def evaluate_policy(env: DBSEnv, policy: Policy, n_episodes: int, seed: int, n_s
         "frac_r_a": float(np.mean(qoc == env.reward_config.r_a)), "n_episodes": n_episodes,
         "n_steps": int(data.horizon),
     }  # fmt: skip
+
+
+def pulses_per_window(env: DBSEnv, data: Trajectories) -> np.ndarray:
+    """(episodes, steps): the DBS pulses each window of a rollout delivered."""
+    if isinstance(env, PatternEnv):
+        return data.executed_actions.sum(axis=-1)
+    freqs = np.asarray(env.config.freqs_hz)[data.actions]  # type: ignore[attr-defined]
+    return freqs * env.config.window_ms / 1000.0
 
 
 def baseline_policies() -> dict[str, Policy]:
@@ -614,6 +613,24 @@ def controllers_stored(problem: str, profile: str = "smoke", seed: int = 0, epis
     return True
 
 
+def train_command(problem: str, profile: str) -> str:
+    """The shell command that trains (resuming) a problem's four controllers at a profile."""
+    return f"python -m dbsope.agents.training --profile {profile} --problem {problem}"
+
+
+def resolve_controller(problem: str, config_name: str | None = None, profile: str = "smoke", seed: int = 0,
+                       episode: int | None = None, *, data_dir: str | Path | None = None,
+                       train_if_missing: bool = False) -> tuple[Agent, cache.Artifact]:
+    """The stored controller ``config_name`` (None: ``best_controller``) and its checkpoint artifact, trained first
+    when missing and ``train_if_missing`` (all four configs when the best one is asked for). Raises
+    ``CacheMiss`` (or ``ArtifactMissing`` in cached-only mode) when it is not stored and not trained here."""
+    needed = None if config_name is None else [config_name]
+    if train_if_missing and not controllers_stored(problem, profile, seed, episode, needed, data_dir=data_dir):
+        train_controllers(problem, needed, profile, seed, data_dir=data_dir)
+    name = config_name or best_controller(problem, profile, seed, episode, data_dir=data_dir)
+    return load_checkpoint(problem, name, episode, profile, seed, data_dir=data_dir)
+
+
 def best_controller(problem: str, profile: str = "smoke", seed: int = 0, episode: int | None = None, *,
                     evaluation: EvaluationConfig | None = None, training: TrainingConfig | None = None,
                     data_dir: str | Path | None = None) -> str:
@@ -631,9 +648,10 @@ def prune_checkpoints(problem: str, profile: str = "smoke", seed: int = 0, keep_
 
     What the figures and Experiment 5.1 read is the behaviour checkpoint (episode 10) and the final controller;
     the other 2 × 48 checkpoints of a paper run (~200 MB, mostly ``policy.pt`` and ``episode.npz``) only serve to
-    resume or extend training. After pruning, ``train_controllers`` on the same run retrains from episode 0 (and,
-    being deterministic, rewrites the same checkpoints). Completeness is checked first: nothing is deleted unless
-    every controller has all its ``n_episodes`` checkpoints.
+    resume or extend training. After pruning, ``train_controllers`` on the same run loads the final checkpoint
+    instead of training; extending the run to more episodes retrains from episode 0 (deterministically, so the
+    same checkpoints). Completeness is checked first: nothing is deleted unless every controller has all its
+    ``n_episodes`` checkpoints.
     """
     import shutil
 

@@ -75,22 +75,15 @@ def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
     missing: dict[str, str] = {}
     for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
         try:
-            needed = None if name is None else [name]
-            if cfg.train_if_missing and not tr.controllers_stored(problem, cfg.training_profile, cfg.train_seed,
-                                                                  cfg.episode, needed, data_dir=data_dir):
-                tr.train_controllers(problem, needed, cfg.training_profile, cfg.train_seed,
-                                     data_dir=data_dir)  # fmt: skip
-            if name is None:
-                name = tr.best_controller(problem, cfg.training_profile, cfg.train_seed, cfg.episode,
-                                          data_dir=data_dir)  # fmt: skip
-            agent, art = tr.load_checkpoint(problem, name, cfg.episode, cfg.training_profile, cfg.train_seed,
-                                            data_dir=data_dir)  # fmt: skip
+            agent, art = tr.resolve_controller(problem, name, cfg.training_profile, cfg.train_seed, cfg.episode,
+                                               data_dir=data_dir, train_if_missing=cfg.train_if_missing)  # fmt: skip
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with `python -m dbsope.agents.training "
-                                f"--profile {cfg.training_profile} --problem {problem}`")
+            missing[problem] = (f"not stored ({type(e).__name__}); train with "
+                                f"`{tr.train_command(problem, cfg.training_profile)}`")
             continue
-        out[problem] = {"policy": agent.policy("target"), "config_name": name, "checkpoint_key": art.key,
-                        "episode": art.config["episode"], "curve": art.arrays("curve.npz")}  # fmt: skip
+        out[problem] = {"policy": agent.policy("target"), "config_name": art.config["config_name"],
+                        "checkpoint_key": art.key, "episode": art.config["episode"],
+                        "curve": art.arrays("curve.npz")}  # fmt: skip
     return out, missing
 
 

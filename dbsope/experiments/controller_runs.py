@@ -23,9 +23,10 @@ import numpy as np
 from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.config import to_dict
-from dbsope.envs.core import PatternEnv, make_env
+from dbsope.envs.core import make_env
 from dbsope.envs.fingerprint import simulated_code_version
-from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries
+from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries, biomarker_table
+from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.rollout import rollout
 
 ARTIFACT_KIND = "closed_loop_biomarkers"
@@ -42,11 +43,9 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
 
     Raises ``dbsope.cache.CacheMiss`` when the controller is not stored and ``train_if_missing`` is False.
     """
-    if train_if_missing and not tr.controllers_stored(problem, training_profile, train_seed, episode,
-                                                      data_dir=data_dir):
-        tr.train_controllers(problem, None, training_profile, train_seed, data_dir=data_dir)
-    name = config_name or tr.best_controller(problem, training_profile, train_seed, episode, data_dir=data_dir)
-    agent, art = tr.load_checkpoint(problem, name, episode, training_profile, train_seed, data_dir=data_dir)
+    agent, art = tr.resolve_controller(problem, config_name, training_profile, train_seed, episode,
+                                       data_dir=data_dir, train_if_missing=train_if_missing)  # fmt: skip
+    name = art.config["config_name"]
     training = tr.training_config(training_profile)
     env_cfg = dataclasses.replace(tr.env_config(problem, training), horizon=fig.n_windows, window_ms=fig.window_ms,
                                   state_period_ms=fig.state_period_ms, impl=fig.impl)  # fmt: skip
@@ -55,14 +54,9 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
     def compute(out: Path) -> dict[str, Any]:
         env = make_env(env_cfg)
         data = rollout(env, agent.policy("target"), fig.n_brains, seed=fig.seed, batch_size=fig.n_brains)
-        if isinstance(env, PatternEnv):
-            assert data.env_actions is not None
-            pulses = data.env_actions.sum(axis=-1).astype(np.float64)
-        else:
-            pulses = np.asarray(env.config.freqs_hz, dtype=np.float64)[data.actions] * fig.window_ms / 1000.0
         cache.save_arrays(out / "series.npz", {
             "states": data.next_states, "warmup_states": data.states[:, 0], "seeds": data.seeds,
-            "pulses_per_window": pulses, "rewards": data.rewards,
+            "pulses_per_window": tr.pulses_per_window(env, data).astype(np.float64), "rewards": data.rewards,
         })  # fmt: skip
         return {"simulated_brain_s": fig.n_brains * (fig.n_windows + env_cfg.warmup_windows) * fig.window_ms / 1e3}
 
@@ -74,7 +68,8 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
                           fig.state_period_ms)  # fmt: skip
     info = {"problem": problem, "config_name": name, "episode": art.config["episode"], "checkpoint_key": art.key,
             "training_profile": training_profile, "pulse_hz_mean": pulse_hz,
-            "return_discounted_mean": float((a["rewards"] * 0.5 ** np.arange(a["rewards"].shape[1])).sum(1).mean()),
+            "return_discounted_mean": float((a["rewards"] * env_cfg.gamma ** np.arange(a["rewards"].shape[1])).sum(1)
+                                            .mean()),
             "reward_in_force": art.json("summary.json")["reward_in_force"]}  # fmt: skip
     return series, info
 
@@ -91,7 +86,16 @@ def controller_rows(fig: OpenLoopFigConfig, training_profile: str, *, train_seed
             rows[problem] = controller_series(fig, problem, None, training_profile, train_seed, data_dir=data_dir,
                                               train_if_missing=train_if_missing)  # fmt: skip
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with `python -m dbsope.agents.training "
-                                f"--profile {training_profile} --problem {problem}`")
+            missing[problem] = (f"not stored ({type(e).__name__}); train with "
+                                f"`{tr.train_command(problem, training_profile)}`")
     return rows, missing
+
+
+def rl_biomarker_table(rows: dict[str, tuple[WindowSeries, dict[str, Any]]], reward: RewardConfig
+                       ) -> list[dict[str, float | str | int]]:
+    """``biomarker_table`` of the RL rows, each labelled with its problem, config and mean pulse rate."""
+    table = biomarker_table([series for series, _ in rows.values()], reward)
+    for row, (problem, (series, info)) in zip(table, rows.items()):
+        row["condition"] = f"PD + RL {problem} ({info['config_name']}, {series.dbs_hz:.0f} Hz mean)"
+    return table
 
