@@ -165,6 +165,28 @@ def test_trained_targets_value_equals_ground_truth_rollout_mean(micro_run) -> No
     assert res.behaviour_truths[0] == pytest.approx(traj.episode_returns().mean(), abs=1e-12)
 
 
+def test_behaviour_exploration_sets_mu_and_the_mixtures_but_not_the_targets(micro_run) -> None:
+    """The paper-profile frequency run logs μ_i at ε = 1 (PROBLEM_SETTINGS); π_i stays greedy; π_{i,c} mixes
+    π_i with that μ_i, so its action probabilities are c·π_i + (1 − c)/13."""
+    cfg, data, _ = micro_run
+    assert paper("frequency").behaviour_exploration == 1.0 and paper("pattern").behaviour_exploration is None
+    explored = dataclasses.replace(cfg, behaviour_exploration=1.0)
+    targets, behaviours = ob.policy_specs(explored, data)
+    assert all(b.name.endswith("(mu,eps=1)") for b in behaviours)
+    assert targets[0].behaviour_exploration is None and targets[4].behaviour_exploration == 1.0
+    states = np.random.default_rng(0).uniform(0.0, 1.0, (5, 2, 20))
+    mu, pi = tg.build_policy(behaviours[0], data), tg.build_policy(targets[0], data)
+    np.testing.assert_allclose(mu.probs(states), 1.0 / 13.0)
+    mix = tg.build_policy(targets[5], data)
+    np.testing.assert_allclose(mix.probs(states), targets[5].c * pi.probs(states) + (1 - targets[5].c) / 13.0)
+    plain, _ = ob.policy_specs(cfg, data)
+    assert ob.behaviour_data_tasks(cfg, plain)[0] != ob.behaviour_data_tasks(explored, behaviours)[0]
+    with pytest.raises(ValueError, match="behaviour_exploration"):
+        dataclasses.replace(cfg, behaviour_exploration=1.5)
+    with pytest.raises(ValueError, match="exploration applies"):
+        tr.new_agent("frequency", targets[0].config_name, 0, (1.0, 1.0)).policy("target", 0.5)
+
+
 def test_pdwis_of_a_behaviour_on_its_own_data_is_the_on_policy_mean(micro_run) -> None:
     """ope.md §7: with π = μ every ratio is 1 and PDWIS is the Monte-Carlo mean of the logged returns."""
     cfg, data, _ = micro_run

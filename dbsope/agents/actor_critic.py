@@ -272,11 +272,15 @@ class ActorCriticAgent:
         self.n_updates = 0
 
     # -- acting
-    def policy(self, form: str = "behaviour") -> ScoresPolicy:
-        """The Gaussian-smoothed actor; both forms are σ = cfg.sigma (mdp.md §5), "deterministic" is σ = 0."""
+    def policy(self, form: str = "behaviour", exploration: float | None = None) -> ScoresPolicy:
+        """The Gaussian-smoothed actor; both forms are σ = cfg.sigma (mdp.md §5), "deterministic" is σ = 0;
+        ``exploration``: another σ for the "behaviour" form."""
         if form not in ("behaviour", "target", "deterministic"):
             raise ValueError(f"form must be 'behaviour', 'target' or 'deterministic', got {form!r}")
-        return ScoresPolicy(self.actor, self.state_scale, 0.0 if form == "deterministic" else self.cfg.sigma)
+        if form != "behaviour" and exploration is not None:
+            raise ValueError(f"exploration applies to the 'behaviour' form only, got form {form!r}")
+        sigma = 0.0 if form == "deterministic" else self.cfg.sigma if exploration is None else exploration
+        return ScoresPolicy(self.actor, self.state_scale, sigma)
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Exploratory scores and their log-density (the behaviour of eq. 9)."""

@@ -176,11 +176,14 @@ class DQNAgent:
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.state_dim, (), np.int64)
         self.n_updates = 0
 
-    def policy(self, form: str = "behaviour") -> EpsilonGreedyPolicy:
-        """ε-greedy (ε = cfg.epsilon) for "behaviour", greedy for "target" (mdp.md §5)."""
+    def policy(self, form: str = "behaviour", exploration: float | None = None) -> EpsilonGreedyPolicy:
+        """ε-greedy for "behaviour" (ε = ``exploration``, default cfg.epsilon), greedy for "target" (mdp.md §5)."""
         if form not in ("behaviour", "target"):
             raise ValueError(f"form must be 'behaviour' or 'target', got {form!r}")
-        return EpsilonGreedyPolicy(self.q, self.state_scale, self.cfg.epsilon if form == "behaviour" else 0.0)
+        if form == "target" and exploration is not None:
+            raise ValueError("exploration applies to the 'behaviour' form only (the target form is greedy)")
+        eps = (self.cfg.epsilon if exploration is None else exploration) if form == "behaviour" else 0.0
+        return EpsilonGreedyPolicy(self.q, self.state_scale, eps)
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         return self.policy("behaviour").act(states, rng)

@@ -80,6 +80,9 @@ class OPEBenchmarkConfig:
     """μ_i = the checkpoint after this many training episodes (paper: 10)."""
     target_episode: int | None = None
     """π_i = the checkpoint after this many episodes; None: the training run's last (paper: 50)."""
+    behaviour_exploration: float | None = None
+    """μ_i's exploration: ε of the ε-greedy DQN (frequency) or σ of the actor's score noise (pattern); None: the
+    agents' own (0.1, mdp.md §5). The paper-profile frequency run sets ε = 1 (``PROFILES``, README "Constants")."""
     mixture_weights: tuple[float, ...] = MIXTURE_WEIGHTS
     n_repetitions: int = 3
     n_behaviour_episodes: int = 15
@@ -115,6 +118,7 @@ class OPEBenchmarkConfig:
                              f"{self.n_behaviour_episodes}], got {self.data_sizes}")  # fmt: skip
         for f in self.families:
             est.check_family(f)
+        tg.check_exploration(self.problem, self.behaviour_exploration)
         if not self.gt_tolerance > 0:
             raise ValueError(f"gt_tolerance must be > 0, got {self.gt_tolerance}")
 
@@ -141,9 +145,19 @@ PROFILES = {
 """``smoke``: the whole pipeline in seconds on the synthetic stand-in simulator (tiny sizes); ``paper``: mdp.md §6."""
 
 
+PROBLEM_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {"paper": {"frequency": {"behaviour_exploration": 1.0}}}
+"""Per-(profile, problem) settings on top of ``PROFILES``. Frequency at the paper profile logs its behaviour data with
+ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a in > 90 % of windows) from its first
+episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets (8-episode preview: μ 1.11-1.34, π
+1.20-1.43, se ≈ 0.15) and the 20 targets would not spread; at ε = 1, π_{i,c} = the ε-greedy π_i with ε = 1 − c."""
+
+
 def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> OPEBenchmarkConfig:
-    """The config of ``problem`` at ``profile`` with per-field overrides (None: from the profile)."""
-    return resolve(OPEBenchmarkConfig, PROFILES, profile, overrides={"problem": problem, **overrides})
+    """The config of ``problem`` at ``profile`` with per-field overrides (None: from the profile and
+    ``PROBLEM_SETTINGS``)."""
+    settings = PROBLEM_SETTINGS.get(profile, {}).get(problem, {})
+    return resolve(OPEBenchmarkConfig, PROFILES, profile, overrides={**settings, "problem": problem,
+                                                                      **{k: v for k, v in overrides.items() if v is not None}})
 
 
 # ---------------------------------------------------------------------------------------------------- stage tasks
@@ -165,7 +179,7 @@ def policy_specs(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None
                  ) -> tuple[list[tg.PolicySpec], list[tg.PolicySpec]]:
     """(20 targets, 4 behaviours) of the problem."""
     return tg.policy_specs(cfg.problem, cfg.training, cfg.train_seed, cfg.last_episode, cfg.behaviour_episode,
-                           cfg.mixture_weights, data_dir)  # fmt: skip
+                           cfg.mixture_weights, data_dir, cfg.behaviour_exploration)  # fmt: skip
 
 
 def behaviour_data_tasks(cfg: OPEBenchmarkConfig, behaviours: Sequence[tg.PolicySpec]) -> list[tg.BehaviourDataTask]:

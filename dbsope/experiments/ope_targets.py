@@ -7,7 +7,7 @@ built from, so a task can be shipped to a worker and its cache key changes when 
 - the trained target π_i: the actor-critic / DQN of config i after ``target_episode`` training episodes, target
   form (greedy DQN; Gaussian-smoothed actor, σ = 0.1) — ``c = 1``;
 - the behaviour μ_i: the same run's checkpoint after ``behaviour_episode`` episodes, behaviour form (ε-greedy,
-  ε = 0.1; actor + N(0, 0.1²I)) — ``c = 0``;
+  ε = 0.1; actor + N(0, 0.1²I)) — ``c = 0``; ``behaviour_exploration`` sets another ε (DQN) or σ (actor) for μ_i;
 - the synthetic target π_{i,c} = c·π_i + (1 − c)·μ_i (eq. 26), c ∈ {.2, .4, .6, .8}.
 
 Two simulation stages, each a list of independent tasks (``dbsope.parallel.map_cached``, one cache artifact each):
@@ -69,10 +69,13 @@ class PolicySpec:
     c: float
     target_key: str
     behaviour_key: str
+    behaviour_exploration: float | None = None
+    """μ_i's ε (frequency, ε-greedy DQN) or σ (pattern, Gaussian score noise); None: the agent's (0.1, mdp.md §5)."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.c <= 1.0:
             raise ValueError(f"PolicySpec.c must be in [0, 1], got {self.c}")
+        check_exploration(self.problem, self.behaviour_exploration)
         if not 1 <= self.behaviour_episode <= self.target_episode:
             raise ValueError("PolicySpec needs 1 <= behaviour_episode <= target_episode, got "
                              f"{self.behaviour_episode} and {self.target_episode}")  # fmt: skip
@@ -86,8 +89,21 @@ class PolicySpec:
         if self.role == "target":
             return f"{self.config_name}@{self.target_episode}"
         if self.role == "behaviour":
-            return f"{self.config_name}@{self.behaviour_episode}(mu)"
+            if self.behaviour_exploration is None:
+                return f"{self.config_name}@{self.behaviour_episode}(mu)"
+            symbol = "eps" if self.problem == "frequency" else "sigma"
+            return f"{self.config_name}@{self.behaviour_episode}(mu,{symbol}={self.behaviour_exploration:g})"
         return f"{self.config_name}_c{self.c:g}"
+
+
+def check_exploration(problem: str, exploration: float | None) -> None:
+    """``behaviour_exploration``: None, an ε in [0, 1] (frequency) or a σ > 0 (pattern)."""
+    if exploration is None:
+        return
+    if problem == "frequency" and not 0.0 <= exploration <= 1.0:
+        raise ValueError(f"behaviour_exploration (the DQN behaviour's epsilon) must be in [0, 1], got {exploration}")
+    if problem == "pattern" and not exploration > 0.0:
+        raise ValueError(f"behaviour_exploration (the actor's score noise sigma) must be > 0, got {exploration}")
 
 
 def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, train_seed: int, episode: int,
@@ -101,9 +117,10 @@ def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, 
 
 def policy_specs(problem: Literal["pattern", "frequency"], training: tr.TrainingConfig, train_seed: int,
                  target_episode: int, behaviour_episode: int, mixture_weights: tuple[float, ...],
-                 data_dir: str | Path | None = None) -> tuple[list[PolicySpec], list[PolicySpec]]:
+                 data_dir: str | Path | None = None, behaviour_exploration: float | None = None
+                 ) -> tuple[list[PolicySpec], list[PolicySpec]]:
     """(targets, behaviours): the 4 trained targets, then for each i its synthetic targets in ``mixture_weights``
-    order (4 + 16 = 20 at the paper's settings); and μ_1..μ_4 (§5.1, eq. 26)."""
+    order (4 + 16 = 20 at the paper's settings); and μ_1..μ_4 (§5.1, eq. 26), μ_i with ``behaviour_exploration``."""
     if any(not 0.0 < c < 1.0 for c in mixture_weights):
         raise ValueError(f"mixture_weights must lie strictly in (0, 1), got {mixture_weights}")
     names = tr.config_names(problem)
@@ -111,7 +128,8 @@ def policy_specs(problem: Literal["pattern", "frequency"], training: tr.Training
                 checkpoint_key(problem, n, training, train_seed, behaviour_episode, data_dir)) for n in names}
 
     def spec(n: str, c: float) -> PolicySpec:
-        return PolicySpec(problem, training, train_seed, n, target_episode, behaviour_episode, c, *keys[n])
+        return PolicySpec(problem, training, train_seed, n, target_episode, behaviour_episode, c, *keys[n],
+                          behaviour_exploration=None if c == 1.0 else behaviour_exploration)
 
     targets = [spec(n, 1.0) for n in names] + [spec(n, c) for n in names for c in mixture_weights]
     return targets, [spec(n, 0.0) for n in names]
@@ -122,26 +140,28 @@ def build_policy(spec: PolicySpec, data_dir: str | Path | None = None) -> Policy
     root = str(paths.data_dir(data_dir))
     if spec.role == "behaviour":
         return _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
-                                  spec.behaviour_episode, spec.behaviour_key, "behaviour", root)  # fmt: skip
+                                  spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
+                                  spec.behaviour_exploration)  # fmt: skip
     target = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name, spec.target_episode,
                                 spec.target_key, "target", root)  # fmt: skip
     if spec.role == "target":
         return target
     behaviour = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
-                                   spec.behaviour_episode, spec.behaviour_key, "behaviour", root)  # fmt: skip
+                                   spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
+                                   spec.behaviour_exploration)  # fmt: skip
     return MixturePolicy(target, behaviour, spec.c, name=spec.name)
 
 
 @functools.lru_cache(maxsize=64)
 def _checkpoint_policy(problem: str, training: tr.TrainingConfig, train_seed: int, config_name: str, episode: int,
-                       key: str, form: str, data_dir: str) -> Policy:
+                       key: str, form: str, data_dir: str, exploration: float | None = None) -> Policy:
     """One stored controller as a Policy (memoised per process: policies are stateless, randomness is passed in)."""
     agent, art = tr.load_checkpoint(problem, config_name, episode, seed=train_seed, training=training,
                                     data_dir=data_dir)  # fmt: skip
     if art.key != key:
         raise ValueError(f"checkpoint {config_name}@{episode} has key {art.key[:12]}, the spec expects {key[:12]}: "
                          "rebuild the specs with policy_specs")  # fmt: skip
-    pol = agent.policy(form)
+    pol = agent.policy(form, exploration)
     pol.name = f"{config_name}@{episode}"
     return pol
 
