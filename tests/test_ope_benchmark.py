@@ -146,10 +146,22 @@ def test_micro_run_has_every_number(micro_run) -> None:
     for m, e in res.estimates.items():
         assert e.shape == (cfg.n_repetitions, 2, 20) and np.all(np.isfinite(e)), m
     assert res.ground_truth_summary["T_gt"] == ob.gt_steps(cfg)
+    assert res.ground_truth_summary["ranking_reliability"]["n_pairs"] == 190
     assert res.costs["ground_truth"]["brain_seconds"] == pytest.approx(24 * 2 * (1 + ob.gt_steps(cfg)) * 2.0)
     side = res.sidecar()
     assert side["tables"]["methods"]["pdwis"]["rmse"]["mean"][0] is not None
     assert len(side["estimates"]["dlmdp"][0][1]) == 20
+
+
+def test_ranking_reliability_of_known_returns() -> None:
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 0.1, (1, 400))
+    apart = np.arange(5.0)[:, None] + noise + rng.normal(0.0, 0.01, (5, 400))
+    out = ob.ranking_reliability(apart)
+    assert out["pairs_resolved_2se"] == 1.0 and out["n_pairs"] == 10 and out["split_half_spearman"] == pytest.approx(1.0)
+    same = rng.normal(0.0, 1.0, (6, 400))
+    out = ob.ranking_reliability(same)
+    assert out["pairs_resolved_2se"] <= 0.2, "6 equal policies: 2-se differences are rare (seed 3, 15 pairs)"
 
 
 def test_trained_targets_value_equals_ground_truth_rollout_mean(micro_run) -> None:

@@ -359,7 +359,8 @@ def _assemble(cfg: OPEBenchmarkConfig, store: cache.Cache, targets: list[tg.Poli
 
     met = cache.get_or_compute(METRICS_KIND, metric_cfg, compute, data_dir=store.root).json(METRICS_FILE)
     gt_env = ground_truth_env(cfg)
-    summary = {**met["ground_truth_summary"], "T_gt": gt_env.horizon, "tail_bound": tg.tail_bound(gt_env, gt_env.horizon),
+    returns = np.stack([a.arrays(tg.GROUND_TRUTH_FILE)["returns_discounted"] for a in gt_arts[:K]])
+    summary = {**met["ground_truth_summary"], "ranking_reliability": ranking_reliability(returns), "T_gt": gt_env.horizon, "tail_bound": tg.tail_bound(gt_env, gt_env.horizon),
                "n_gt_episodes": cfg.n_gt_episodes,
                "truncation_note": (f"ground-truth rollouts stop at T_gt = {gt_env.horizon} steps: the discounted tail "
                                    f"gamma^T max|r|/(1-gamma) <= {tg.tail_bound(gt_env, gt_env.horizon):.2g} "
@@ -455,6 +456,26 @@ def ground_truth_summary(problem: str, truths: np.ndarray, behaviour_truths: np.
     return {"targets": t, "behaviours": value_summary(behaviour_truths), "paper": PAPER_GROUND_TRUTH[problem],
             "wide_range": bool(t["range"] > 0 and t["std"] >= t["range"] / 3.0),
             "std_convention": "sample std (ddof 1); the paper does not say which"}  # fmt: skip
+
+
+def ranking_reliability(returns: np.ndarray) -> dict[str, Any]:
+    """How well the ground truth itself ranks the targets, from their per-episode returns (K, n) on common brains:
+    the share of target pairs whose paired mean difference exceeds 2 standard errors, and the Spearman ρ between
+    the values of the first and the second half of the episodes (split-half: how far a perfect estimator's ρ
+    against this ground truth is limited by its own noise)."""
+    K, n = returns.shape
+    resolved, pairs = 0, 0
+    for i in range(K):
+        for j in range(i + 1, K):
+            d = returns[i] - returns[j]
+            se = d.std(ddof=1) / math.sqrt(n)
+            resolved += bool(abs(d.mean()) > 2.0 * se)
+            pairs += 1
+    half = n // 2
+    rho = metrics.spearman(returns[:, :half].mean(axis=1), returns[:, half:2 * half].mean(axis=1))[0] if half >= 2 \
+        else float("nan")
+    return {"pairs_resolved_2se": resolved / pairs if pairs else float("nan"), "n_pairs": pairs,
+            "split_half_spearman": rho if math.isfinite(rho) else None, "n_episodes": n}  # fmt: skip
 
 
 def stage_costs(cfg: OPEBenchmarkConfig, store: cache.Cache, data_tasks: list[tg.BehaviourDataTask],
