@@ -55,3 +55,19 @@ def test_fig07_draws_the_rows_it_has(tmp_path: Path) -> None:
     rows, missing = ca.simulate_controlled_activity(cfg, data_dir=str(tmp_path))
     assert set(rows) == {"frequency"} and set(missing) == {"pattern"}
     assert rows["frequency"]["config_name"] == "dqn_aq1e-4" and len(rows["frequency"]["window_e_bar"]) == 1
+
+
+def test_training_summaries_give_every_curve_and_the_evaluation(tmp_path: Path) -> None:
+    from dbsope.agents import training as tr
+    from dbsope.experiments.controller_runs import CURVE_FIELDS, training_summaries
+
+    empty, missing = training_summaries("smoke", data_dir=tmp_path)
+    assert empty == {} and "--problem frequency" in missing["frequency"]
+    tr.train_controllers("frequency", None, "smoke", data_dir=tmp_path)
+    summaries, missing = training_summaries("smoke", data_dir=tmp_path)
+    assert set(summaries) == {"frequency"} and set(missing) == {"pattern"}
+    s = summaries["frequency"]
+    assert set(s["curves"]) == set(tr.config_names("frequency")) and s["best"] in s["curves"]
+    for curve in s["curves"].values():
+        assert set(CURVE_FIELDS) <= set(curve) and all(len(v) == 2 for v in curve.values())
+    assert set(s["evaluation"]) == {*tr.config_names("frequency"), *tr.baseline_policies()}

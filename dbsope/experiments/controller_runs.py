@@ -99,3 +99,33 @@ def rl_biomarker_table(rows: dict[str, tuple[WindowSeries, dict[str, Any]]], rew
         row["condition"] = f"PD + RL {problem} ({info['config_name']}, {series.dbs_hz:.0f} Hz mean)"
     return table
 
+
+
+CURVE_FIELDS: tuple[str, ...] = ("return_discounted", "return_undiscounted", "frac_r_a", "pulse_hz_mean",
+                                 "e_bar_mean", "beta_bar_mean_mv2", "wall_s", "env_s")
+"""The per-episode learning-curve fields shown and stored by Fig. 7's companion figure."""
+
+
+def training_summaries(training_profile: str, *, train_seed: int = 0, data_dir: str | Path | None = None,
+                       train_if_missing: bool = False) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """Per problem that is stored: the learning curves of its four configs (``CURVE_FIELDS`` per training
+    episode) and the held-out evaluation of the final controllers next to the baselines
+    (``training.evaluate_controllers``); and, per problem that is not, why."""
+    out: dict[str, dict[str, Any]] = {}
+    missing: dict[str, str] = {}
+    for problem, _ in RL_ROWS:
+        try:
+            if train_if_missing and not tr.controllers_stored(problem, training_profile, train_seed,
+                                                              data_dir=data_dir):  # fmt: skip
+                tr.train_controllers(problem, None, training_profile, train_seed, data_dir=data_dir)
+            curves = {}
+            for name in tr.config_names(problem):
+                curve = tr.learning_curve(problem, name, None, training_profile, train_seed, data_dir=data_dir)
+                curves[name] = {f: np.asarray(curve[f], dtype=np.float64).tolist() for f in CURVE_FIELDS if f in curve}
+            evaluation = tr.evaluate_controllers(problem, training_profile, train_seed, data_dir=data_dir)
+            out[problem] = {"curves": curves, "evaluation": evaluation["rows"],
+                            "best": tr.best_controller(problem, training_profile, train_seed, data_dir=data_dir)}
+        except (cache.CacheMiss, cache.ArtifactMissing) as e:
+            missing[problem] = (f"not stored ({type(e).__name__}); train with "
+                                f"`{tr.train_command(problem, training_profile)}`")
+    return out, missing
