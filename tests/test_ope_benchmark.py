@@ -158,7 +158,8 @@ def test_ranking_reliability_of_known_returns() -> None:
     noise = rng.normal(0.0, 0.1, (1, 400))
     apart = np.arange(5.0)[:, None] + noise + rng.normal(0.0, 0.01, (5, 400))
     out = ob.ranking_reliability(apart)
-    assert out["pairs_resolved_2se"] == 1.0 and out["n_pairs"] == 10 and out["split_half_spearman"] == pytest.approx(1.0)
+    assert out["pairs_resolved_2se"] == 1.0 and out["n_pairs"] == 10
+    assert out["split_half_spearman"] == pytest.approx(1.0)
     same = rng.normal(0.0, 1.0, (6, 400))
     out = ob.ranking_reliability(same)
     assert out["pairs_resolved_2se"] <= 0.2, "6 equal policies: 2-se differences are rare (seed 3, 15 pairs)"

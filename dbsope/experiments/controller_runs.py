@@ -86,9 +86,12 @@ def controller_rows(fig: OpenLoopFigConfig, training_profile: str, *, train_seed
             rows[problem] = controller_series(fig, problem, None, training_profile, train_seed, data_dir=data_dir,
                                               train_if_missing=train_if_missing)  # fmt: skip
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with "
-                                f"`{tr.train_command(problem, training_profile)}`")
+            missing[problem] = _not_stored(problem, training_profile, e)
     return rows, missing
+
+
+def _not_stored(problem: str, training_profile: str, error: Exception) -> str:
+    return f"not stored ({type(error).__name__}); train with `{tr.train_command(problem, training_profile)}`"
 
 
 def rl_biomarker_table(rows: dict[str, tuple[WindowSeries, dict[str, Any]]], reward: RewardConfig
@@ -98,7 +101,6 @@ def rl_biomarker_table(rows: dict[str, tuple[WindowSeries, dict[str, Any]]], rew
     for row, (problem, (series, info)) in zip(table, rows.items()):
         row["condition"] = f"PD + RL {problem} ({info['config_name']}, {series.dbs_hz:.0f} Hz mean)"
     return table
-
 
 
 CURVE_FIELDS: tuple[str, ...] = ("return_discounted", "return_undiscounted", "frac_r_a", "pulse_hz_mean",
@@ -126,6 +128,5 @@ def training_summaries(training_profile: str, *, train_seed: int = 0, data_dir: 
             out[problem] = {"curves": curves, "evaluation": evaluation["rows"],
                             "best": tr.best_controller(problem, training_profile, train_seed, data_dir=data_dir)}
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with "
-                                f"`{tr.train_command(problem, training_profile)}`")
+            missing[problem] = _not_stored(problem, training_profile, e)
     return out, missing

@@ -82,7 +82,8 @@ class OPEBenchmarkConfig:
     """π_i = the checkpoint after this many episodes; None: the training run's last (paper: 50)."""
     behaviour_exploration: float | None = None
     """μ_i's exploration: ε of the ε-greedy DQN (frequency) or σ of the actor's score noise (pattern); None: the
-    agents' own (0.1, mdp.md §5). The paper-profile frequency run sets ε = 1 (``PROFILES``, README "Constants")."""
+    agents' own (0.1, mdp.md §5). The paper-profile frequency run sets ε = 1 (``PROBLEM_SETTINGS``, README
+    "Constants")."""
     mixture_weights: tuple[float, ...] = MIXTURE_WEIGHTS
     n_repetitions: int = 3
     n_behaviour_episodes: int = 15
@@ -146,8 +147,8 @@ PROFILES = {
 
 
 PROBLEM_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {"paper": {"frequency": {"behaviour_exploration": 1.0}}}
-"""Per-(profile, problem) settings on top of ``PROFILES``. Frequency at the paper profile logs its behaviour data with
-ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a in > 90 % of windows) from its first
+"""Per-(profile, problem) settings on top of ``PROFILES``. Frequency at the paper profile logs its behaviour data
+with ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a in > 90 % of windows) from its first
 episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets (8-episode preview: μ 1.11-1.34, π
 1.20-1.43, se ≈ 0.15) and the 20 targets would not spread; at ε = 1, π_{i,c} = the ε-greedy π_i with ε = 1 − c."""
 
@@ -155,9 +156,9 @@ episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets (
 def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> OPEBenchmarkConfig:
     """The config of ``problem`` at ``profile`` with per-field overrides (None: from the profile and
     ``PROBLEM_SETTINGS``)."""
+    given = {k: v for k, v in overrides.items() if v is not None}  # None must not hide a PROBLEM_SETTINGS value
     settings = PROBLEM_SETTINGS.get(profile, {}).get(problem, {})
-    return resolve(OPEBenchmarkConfig, PROFILES, profile, overrides={**settings, "problem": problem,
-                                                                      **{k: v for k, v in overrides.items() if v is not None}})
+    return resolve(OPEBenchmarkConfig, PROFILES, profile, overrides={**settings, **given, "problem": problem})
 
 
 # ---------------------------------------------------------------------------------------------------- stage tasks
@@ -360,7 +361,8 @@ def _assemble(cfg: OPEBenchmarkConfig, store: cache.Cache, targets: list[tg.Poli
     met = cache.get_or_compute(METRICS_KIND, metric_cfg, compute, data_dir=store.root).json(METRICS_FILE)
     gt_env = ground_truth_env(cfg)
     returns = np.stack([a.arrays(tg.GROUND_TRUTH_FILE)["returns_discounted"] for a in gt_arts[:K]])
-    summary = {**met["ground_truth_summary"], "ranking_reliability": ranking_reliability(returns), "T_gt": gt_env.horizon, "tail_bound": tg.tail_bound(gt_env, gt_env.horizon),
+    summary = {**met["ground_truth_summary"], "ranking_reliability": ranking_reliability(returns),
+               "T_gt": gt_env.horizon, "tail_bound": tg.tail_bound(gt_env, gt_env.horizon),
                "n_gt_episodes": cfg.n_gt_episodes,
                "truncation_note": (f"ground-truth rollouts stop at T_gt = {gt_env.horizon} steps: the discounted tail "
                                    f"gamma^T max|r|/(1-gamma) <= {tg.tail_bound(gt_env, gt_env.horizon):.2g} "

@@ -70,7 +70,8 @@ class PolicySpec:
     target_key: str
     behaviour_key: str
     behaviour_exploration: float | None = None
-    """μ_i's ε (frequency, ε-greedy DQN) or σ (pattern, Gaussian score noise); None: the agent's (0.1, mdp.md §5)."""
+    """μ_i's ε (frequency, ε-greedy DQN) or σ (pattern, Gaussian score noise); None: the agent's (0.1,
+    mdp.md §5)."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.c <= 1.0:
