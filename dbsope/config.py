@@ -51,6 +51,11 @@ import numpy as np
 PROFILE_NAMES: tuple[str, ...] = ("smoke", "paper")
 """The run profiles every figure and experiment declares (a subset of them)."""
 
+KEY_NEUTRAL: Mapping[str, bool] = types.MappingProxyType({"key_neutral": True})
+"""Field metadata (``dataclasses.field(default=..., metadata=KEY_NEUTRAL)``) for a field added to a config after
+artifacts were stored under it: while the field holds its default it is left out of ``canonical`` (and so of
+``to_dict`` and ``config_hash``), so those artifacts keep their keys; ``from_dict`` restores the default."""
+
 Profiles = Mapping[str, Mapping[str, Any]]
 T = TypeVar("T")
 
@@ -94,7 +99,8 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 def canonical(obj: Any) -> Any:
     """``obj`` as plain JSON types (dict with str keys, list, str, int, float, bool, None); raises on anything else."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {name: canonical(getattr(obj, name)) for name in sorted(f.name for f in dataclasses.fields(obj))}
+        kept = [f.name for f in dataclasses.fields(obj) if not _neutral_default(obj, f)]
+        return {name: canonical(getattr(obj, name)) for name in sorted(kept)}
     if isinstance(obj, Mapping):
         bad = [k for k in obj if not isinstance(k, str)]
         if bad:
@@ -145,6 +151,10 @@ def progress(iterable: Iterable[T] | None = None, **tqdm_kwargs: Any) -> Any:
 def _require_dataclass(cls: Any) -> None:
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise TypeError(f"expected a dataclass type, got {cls!r}")
+
+
+def _neutral_default(obj: Any, f: dataclasses.Field[Any]) -> bool:
+    return bool(f.metadata.get("key_neutral")) and f.default is not dataclasses.MISSING and getattr(obj, f.name) == f.default
 
 
 def _init_fields(cls: type) -> list[dataclasses.Field[Any]]:

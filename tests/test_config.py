@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Optional
 
 import numpy as np
 import pytest
 
-from dbsope.config import PROFILE_NAMES, canonical_json, config_hash, from_dict, progress, quiet, resolve, to_dict
+from dbsope.config import KEY_NEUTRAL, PROFILE_NAMES, canonical_json, config_hash, from_dict, progress, quiet, resolve, to_dict
 
 
 @dataclass(frozen=True)
@@ -160,3 +160,30 @@ def test_paths_follow_overrides_then_env_then_repo(tmp_path, monkeypatch: pytest
     monkeypatch.delenv("DBSOPE_DATA_DIR")
     monkeypatch.delenv("DBSOPE_NOTEBOOKS_DIR", raising=False)
     assert paths.data_dir() == root / "data" and paths.notebooks_dir() == root / "notebooks"
+
+
+@dataclass(frozen=True)
+class Fig02ConfigGrown:
+    """Fig02Config with a field added later, key-neutral at its default."""
+
+    duration_ms: float
+    n_brains: int
+    seed: int = 0
+    mode: Literal["pattern", "frequency"] = "pattern"
+    freqs_hz: tuple[float, ...] = (15.0, 30.0)
+    pair: tuple[int, str] = (1, "a")
+    limit: Optional[int] = None
+    verbose: bool = False
+    inner: Inner = Inner()
+    jitter_ms: float = field(default=0.0, metadata=KEY_NEUTRAL)
+
+
+def test_a_key_neutral_field_at_its_default_keeps_the_old_key() -> None:
+    old = resolve(Fig02Config, PROFILES, "smoke")
+    grown = resolve(Fig02ConfigGrown, PROFILES, "smoke")
+    assert "jitter_ms" not in to_dict(grown) and to_dict(grown) == to_dict(old)
+    assert config_hash(grown, "0.1.0") == config_hash(old, "0.1.0")
+    assert from_dict(Fig02ConfigGrown, to_dict(old)) == grown  # the default comes back
+    moved = resolve(Fig02ConfigGrown, PROFILES, "smoke", overrides={"jitter_ms": 0.5})
+    assert to_dict(moved)["jitter_ms"] == 0.5 and config_hash(moved, "0.1.0") != config_hash(old, "0.1.0")
+    assert from_dict(Fig02ConfigGrown, to_dict(moved)) == moved

@@ -15,6 +15,7 @@ import torch
 
 from dbsope import cache
 from dbsope.agents import training as tr
+from dbsope.config import to_dict
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
@@ -198,6 +199,42 @@ def test_behaviour_exploration_sets_mu_and_the_mixtures_but_not_the_targets(micr
         dataclasses.replace(cfg, behaviour_exploration=1.5)
     with pytest.raises(ValueError, match="exploration applies"):
         tr.new_agent("frequency", targets[0].config_name, 0, (1.0, 1.0)).policy("target", 0.5)
+
+
+def test_periodic_weight_mixes_the_periodic_pattern_into_mu_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    """Pattern μ_i = w·(periodic 45 Hz + N(0, σ²)) + (1 − w)·checkpoint with exact mixture propensities; the targets
+    π_i are unchanged, π_{i,c} mixes π_i with that μ_i; the default w = 0 leaves every key as it was."""
+    assert paper("pattern").behaviour_periodic_weight == 0.8 and paper("frequency").behaviour_periodic_weight == 0.0
+    monkeypatch.setenv("DBSOPE_DATA_DIR", str(tmp_path))  # the ξ_β calibration goes to the default data dir
+    cfg = ob.benchmark_config("pattern", "smoke", behaviour_periodic_weight=0.5)
+    ob.ensure_controllers(cfg, cache.Cache(tmp_path))
+    targets, behaviours = ob.policy_specs(cfg, tmp_path)
+    assert all(b.name.endswith("(mu,periodic=0.5)") for b in behaviours)
+    assert targets[0].behaviour_periodic_weight == 0.0 and targets[4].behaviour_periodic_weight == 0.5
+    plain_targets, plain_behaviours = ob.policy_specs(dataclasses.replace(cfg, behaviour_periodic_weight=0.0), tmp_path)
+    assert tg.PolicySpec.__dataclass_fields__["behaviour_periodic_weight"].metadata["key_neutral"]
+    assert "behaviour_periodic_weight" not in to_dict(plain_behaviours[0])
+    assert cache.Cache(tmp_path).key("x", targets[0]) == cache.Cache(tmp_path).key("x", plain_targets[0])
+    assert cache.Cache(tmp_path).key("x", behaviours[0]) != cache.Cache(tmp_path).key("x", plain_behaviours[0])
+
+    rng = np.random.default_rng(3)
+    states = rng.uniform(0.0, 1.0, (64, 2, 20))
+    mu, plain_mu = tg.build_policy(behaviours[0], tmp_path), tg.build_policy(plain_behaviours[0], tmp_path)
+    periodic = np.zeros(200)
+    periodic[(np.arange(90) * 200) // 90] = 1.0
+    actions, logp = mu.act(states, rng)
+    near_periodic = np.abs(actions - periodic).max(axis=1) < 0.6  # σ = 0.1: the periodic draws stay within 6 σ
+    assert 0.3 < near_periodic.mean() < 0.7  # w = 0.5, n = 64
+    np.testing.assert_allclose(mu.log_prob(states, actions), logp, rtol=0, atol=1e-9)
+    z = (actions - periodic) / 0.1
+    lp_periodic = -0.5 * (z * z).sum(1) - 200 * (np.log(0.1) + 0.5 * np.log(2 * np.pi))
+    expected = np.logaddexp(np.log(0.5) + lp_periodic, np.log(0.5) + plain_mu.log_prob(states, actions))
+    np.testing.assert_allclose(logp, expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="pattern problem only"):
+        micro(behaviour_periodic_weight=0.5)
+    with pytest.raises(ValueError, match="behaviour_periodic_weight must be in"):
+        dataclasses.replace(cfg, behaviour_periodic_weight=1.5)
 
 
 def test_pdwis_of_a_behaviour_on_its_own_data_is_the_on_policy_mean(micro_run) -> None:

@@ -45,7 +45,7 @@ import numpy as np
 from dbsope import cache, parallel, paths
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
-from dbsope.config import resolve, to_dict
+from dbsope.config import KEY_NEUTRAL, resolve, to_dict
 from dbsope.envs.core import resolved_reward
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
@@ -85,6 +85,9 @@ class OPEBenchmarkConfig:
     agents' own (0.1, mdp.md §5). The paper-profile frequency run sets ε = 1 (``PROBLEM_SETTINGS``, README
     "Constants")."""
     mixture_weights: tuple[float, ...] = MIXTURE_WEIGHTS
+    behaviour_periodic_weight: float = field(default=0.0, metadata=KEY_NEUTRAL)
+    """Pattern only: μ_i = w·(periodic 45 Hz + score noise) + (1 − w)·checkpoint (``tg.PolicySpec``); 0: the
+    checkpoint alone. The paper-profile pattern run sets w = 0.8 (``PROBLEM_SETTINGS``, README "Constants")."""
     n_repetitions: int = 3
     n_behaviour_episodes: int = 15
     behaviour_horizon: int = 200
@@ -120,6 +123,7 @@ class OPEBenchmarkConfig:
         for f in self.families:
             est.check_family(f)
         tg.check_exploration(self.problem, self.behaviour_exploration)
+        tg.check_periodic_weight(self.problem, self.behaviour_periodic_weight)
         if not self.gt_tolerance > 0:
             raise ValueError(f"gt_tolerance must be > 0, got {self.gt_tolerance}")
 
@@ -146,11 +150,20 @@ PROFILES = {
 """``smoke``: the whole pipeline in seconds on the synthetic stand-in simulator (tiny sizes); ``paper``: mdp.md §6."""
 
 
-PROBLEM_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {"paper": {"frequency": {"behaviour_exploration": 1.0}}}
-"""Per-(profile, problem) settings on top of ``PROFILES``. Frequency at the paper profile logs its behaviour data
-with ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a in > 90 % of windows) from its first
-episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets (8-episode preview: μ 1.11-1.34, π
-1.20-1.43, se ≈ 0.15) and the 20 targets would not spread; at ε = 1, π_{i,c} = the ε-greedy π_i with ε = 1 − c."""
+PROBLEM_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {"frequency": {"behaviour_exploration": 1.0}, "pattern": {"behaviour_periodic_weight": 0.8}},
+}  # fmt: skip
+"""Per-(profile, problem) settings on top of ``PROFILES``; at the paper profile the checkpoints' own behaviour
+forms would leave the 20 targets within noise of each other (README "Constants"), so:
+
+- frequency logs its behaviour data with ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a
+  in > 90 % of windows) from its first episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets
+  (8-episode preview: μ 1.11-1.34, π 1.20-1.43, se ≈ 0.15); at ε = 1, π_{i,c} = the ε-greedy π_i with ε = 1 − c;
+- pattern mixes the periodic 45 Hz pattern into μ_i with weight 0.8: every stochastic 90-pulse policy of the
+  checkpoints scores the same here (8-episode preview: π_i −0.62 to −0.73, μ_i at σ = 0.1 −0.45 to −0.80, μ_i at
+  σ = 1 −0.76, se 0.14-0.21), and periodic 45 Hz is the one clearly worse policy of the action space (−1.73); with
+  w = 0.8, μ_i −1.64 and π_{i,c} −1.22 (c = 0.2) to −0.99 (c = 0.6), while the data still hold checkpoint actions
+  in a fifth of the steps."""
 
 
 def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> OPEBenchmarkConfig:
@@ -180,7 +193,8 @@ def policy_specs(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None
                  ) -> tuple[list[tg.PolicySpec], list[tg.PolicySpec]]:
     """(20 targets, 4 behaviours) of the problem."""
     return tg.policy_specs(cfg.problem, cfg.training, cfg.train_seed, cfg.last_episode, cfg.behaviour_episode,
-                           cfg.mixture_weights, data_dir, cfg.behaviour_exploration)  # fmt: skip
+                           cfg.mixture_weights, data_dir, cfg.behaviour_exploration,
+                           cfg.behaviour_periodic_weight)  # fmt: skip
 
 
 def behaviour_data_tasks(cfg: OPEBenchmarkConfig, behaviours: Sequence[tg.PolicySpec]) -> list[tg.BehaviourDataTask]:

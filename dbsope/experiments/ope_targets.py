@@ -7,7 +7,8 @@ built from, so a task can be shipped to a worker and its cache key changes when 
 - the trained target π_i: the actor-critic / DQN of config i after ``target_episode`` training episodes, target
   form (greedy DQN; Gaussian-smoothed actor, σ = 0.1) — ``c = 1``;
 - the behaviour μ_i: the same run's checkpoint after ``behaviour_episode`` episodes, behaviour form (ε-greedy,
-  ε = 0.1; actor + N(0, 0.1²I)) — ``c = 0``; ``behaviour_exploration`` sets another ε (DQN) or σ (actor) for μ_i;
+  ε = 0.1; actor + N(0, 0.1²I)) — ``c = 0``; ``behaviour_exploration`` sets another ε (DQN) or σ (actor) for μ_i,
+  ``behaviour_periodic_weight`` w mixes the periodic 45 Hz pattern (same σ) into a pattern μ_i per step;
 - the synthetic target π_{i,c} = c·π_i + (1 − c)·μ_i (eq. 26), c ∈ {.2, .4, .6, .8}.
 
 Two simulation stages, each a list of independent tasks (``dbsope.parallel.map_cached``, one cache artifact each):
@@ -37,8 +38,10 @@ from typing import Any, Literal, Union
 import numpy as np
 
 from dbsope import cache, paths
+from dbsope.config import KEY_NEUTRAL
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MixturePolicy
+from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
 from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env, resolved_reward
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.rollout import rollout
@@ -72,11 +75,15 @@ class PolicySpec:
     behaviour_exploration: float | None = None
     """μ_i's ε (frequency, ε-greedy DQN) or σ (pattern, Gaussian score noise); None: the agent's (0.1,
     mdp.md §5)."""
+    behaviour_periodic_weight: float = dataclasses.field(default=0.0, metadata=KEY_NEUTRAL)
+    """w (pattern only): μ_i = w·(periodic 45 Hz pattern + the same score noise) + (1 − w)·(the checkpoint's
+    behaviour form), a per-step mixture with exact propensities; 0: the checkpoint alone."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.c <= 1.0:
             raise ValueError(f"PolicySpec.c must be in [0, 1], got {self.c}")
         check_exploration(self.problem, self.behaviour_exploration)
+        check_periodic_weight(self.problem, self.behaviour_periodic_weight)
         if not 1 <= self.behaviour_episode <= self.target_episode:
             raise ValueError("PolicySpec needs 1 <= behaviour_episode <= target_episode, got "
                              f"{self.behaviour_episode} and {self.target_episode}")  # fmt: skip
@@ -90,10 +97,11 @@ class PolicySpec:
         if self.role == "target":
             return f"{self.config_name}@{self.target_episode}"
         if self.role == "behaviour":
-            if self.behaviour_exploration is None:
-                return f"{self.config_name}@{self.behaviour_episode}(mu)"
             symbol = "eps" if self.problem == "frequency" else "sigma"
-            return f"{self.config_name}@{self.behaviour_episode}(mu,{symbol}={self.behaviour_exploration:g})"
+            extras = [] if self.behaviour_exploration is None else [f"{symbol}={self.behaviour_exploration:g}"]
+            if self.behaviour_periodic_weight > 0:
+                extras.append(f"periodic={self.behaviour_periodic_weight:g}")
+            return f"{self.config_name}@{self.behaviour_episode}(mu{''.join(',' + e for e in extras)})"
         return f"{self.config_name}_c{self.c:g}"
 
 
@@ -107,6 +115,14 @@ def check_exploration(problem: str, exploration: float | None) -> None:
         raise ValueError(f"behaviour_exploration (the actor's score noise sigma) must be > 0, got {exploration}")
 
 
+def check_periodic_weight(problem: str, weight: float) -> None:
+    """``behaviour_periodic_weight``: 0 (any problem) or a w in (0, 1] (pattern only)."""
+    if not 0.0 <= weight <= 1.0:
+        raise ValueError(f"behaviour_periodic_weight must be in [0, 1], got {weight}")
+    if weight > 0 and problem != "pattern":
+        raise ValueError(f"behaviour_periodic_weight applies to the pattern problem only, got {weight} for {problem!r}")
+
+
 def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, train_seed: int, episode: int,
                    data_dir: str | Path | None = None) -> str:
     """The cache key of a training checkpoint (computed from its config; the artifact need not exist)."""
@@ -118,10 +134,11 @@ def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, 
 
 def policy_specs(problem: Literal["pattern", "frequency"], training: tr.TrainingConfig, train_seed: int,
                  target_episode: int, behaviour_episode: int, mixture_weights: tuple[float, ...],
-                 data_dir: str | Path | None = None, behaviour_exploration: float | None = None
-                 ) -> tuple[list[PolicySpec], list[PolicySpec]]:
+                 data_dir: str | Path | None = None, behaviour_exploration: float | None = None,
+                 behaviour_periodic_weight: float = 0.0) -> tuple[list[PolicySpec], list[PolicySpec]]:
     """(targets, behaviours): the 4 trained targets, then for each i its synthetic targets in ``mixture_weights``
-    order (4 + 16 = 20 at the paper's settings); and μ_1..μ_4 (§5.1, eq. 26), μ_i with ``behaviour_exploration``."""
+    order (4 + 16 = 20 at the paper's settings); and μ_1..μ_4 (§5.1, eq. 26), μ_i with ``behaviour_exploration``
+    and ``behaviour_periodic_weight``."""
     if any(not 0.0 < c < 1.0 for c in mixture_weights):
         raise ValueError(f"mixture_weights must lie strictly in (0, 1), got {mixture_weights}")
     names = tr.config_names(problem)
@@ -130,7 +147,8 @@ def policy_specs(problem: Literal["pattern", "frequency"], training: tr.Training
 
     def spec(n: str, c: float) -> PolicySpec:
         return PolicySpec(problem, training, train_seed, n, target_episode, behaviour_episode, c, *keys[n],
-                          behaviour_exploration=None if c == 1.0 else behaviour_exploration)
+                          behaviour_exploration=None if c == 1.0 else behaviour_exploration,
+                          behaviour_periodic_weight=0.0 if c == 1.0 else behaviour_periodic_weight)
 
     targets = [spec(n, 1.0) for n in names] + [spec(n, c) for n in names for c in mixture_weights]
     return targets, [spec(n, 0.0) for n in names]
@@ -140,17 +158,27 @@ def build_policy(spec: PolicySpec, data_dir: str | Path | None = None) -> Policy
     """The ``dbsope.policy`` Policy of ``spec``, loaded from its checkpoints (which must match the spec's keys)."""
     root = str(paths.data_dir(data_dir))
     if spec.role == "behaviour":
-        return _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
-                                  spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
-                                  spec.behaviour_exploration)  # fmt: skip
+        return _behaviour_policy(spec, root)
     target = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name, spec.target_episode,
                                 spec.target_key, "target", root)  # fmt: skip
     if spec.role == "target":
         return target
-    behaviour = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
-                                   spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
-                                   spec.behaviour_exploration)  # fmt: skip
-    return MixturePolicy(target, behaviour, spec.c, name=spec.name)
+    return MixturePolicy(target, _behaviour_policy(spec, root), spec.c, name=spec.name)
+
+
+def _behaviour_policy(spec: PolicySpec, root: str) -> Policy:
+    """μ_i: the checkpoint's behaviour form, mixed with the periodic pattern when ``behaviour_periodic_weight`` > 0."""
+    checkpoint = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
+                                    spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
+                                    spec.behaviour_exploration)  # fmt: skip
+    w = spec.behaviour_periodic_weight
+    if w == 0:
+        return checkpoint
+    env = tr.env_config(spec.problem, spec.training)
+    assert isinstance(env, PatternEnvConfig)
+    pattern = evenly_spaced_pattern(env.n_pulses, env.n_slots)
+    periodic = FixedPattern(pattern, sigma=checkpoint.sigma)  # type: ignore[attr-defined]
+    return MixturePolicy(periodic, checkpoint, w, name=spec.name)
 
 
 @functools.lru_cache(maxsize=64)
