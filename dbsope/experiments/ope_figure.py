@@ -54,7 +54,8 @@ def draw_benchmark(fig: Figure, result: Any) -> np.ndarray:
         axes[row, 1].legend(fontsize=6.5, loc="lower right")
     axes[0, 0].set_title("paper's estimators: RMSE", fontsize=9)
     axes[0, 1].set_title("paper's estimators: rank correlation", fontsize=9)
-    axes[1, 0].set_title("project's extras (DL-MDP dashed): RMSE", fontsize=9)
+    axes[1, 0].set_yscale("log", nonpositive="clip")  # the unweighted IS estimators are 10-50x off
+    axes[1, 0].set_title("project's extras (DL-MDP dashed): RMSE, log scale", fontsize=9)
     axes[1, 1].set_title("project's extras: rank correlation", fontsize=9)
     gt = result.ground_truth_summary["targets"]
     fig.suptitle(f"{PROBLEM_TITLES[result.config.problem]}: OPE of {len(result.truths)} targets "
