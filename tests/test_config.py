@@ -163,18 +163,9 @@ def test_paths_follow_overrides_then_env_then_repo(tmp_path, monkeypatch: pytest
 
 
 @dataclass(frozen=True)
-class Fig02ConfigGrown:
+class Fig02ConfigGrown(Fig02Config):
     """Fig02Config with a field added later, key-neutral at its default."""
 
-    duration_ms: float
-    n_brains: int
-    seed: int = 0
-    mode: Literal["pattern", "frequency"] = "pattern"
-    freqs_hz: tuple[float, ...] = (15.0, 30.0)
-    pair: tuple[int, str] = (1, "a")
-    limit: Optional[int] = None
-    verbose: bool = False
-    inner: Inner = Inner()
     jitter_ms: float = field(default=0.0, metadata=KEY_NEUTRAL)
 
 
