@@ -154,7 +154,9 @@ def _require_dataclass(cls: Any) -> None:
 
 
 def _neutral_default(obj: Any, f: dataclasses.Field[Any]) -> bool:
-    return bool(f.metadata.get("key_neutral")) and f.default is not dataclasses.MISSING and getattr(obj, f.name) == f.default
+    if not f.metadata.get("key_neutral") or f.default is dataclasses.MISSING:
+        return False
+    return bool(getattr(obj, f.name) == f.default)
 
 
 def _init_fields(cls: type) -> list[dataclasses.Field[Any]]:

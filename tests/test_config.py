@@ -8,7 +8,8 @@ from typing import Literal, Optional
 import numpy as np
 import pytest
 
-from dbsope.config import KEY_NEUTRAL, PROFILE_NAMES, canonical_json, config_hash, from_dict, progress, quiet, resolve, to_dict
+from dbsope.config import (KEY_NEUTRAL, PROFILE_NAMES, canonical_json, config_hash, from_dict, progress, quiet,
+                           resolve, to_dict)
 
 
 @dataclass(frozen=True)

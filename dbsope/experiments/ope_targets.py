@@ -38,10 +38,10 @@ from typing import Any, Literal, Union
 import numpy as np
 
 from dbsope import cache, paths
-from dbsope.config import KEY_NEUTRAL
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MixturePolicy
 from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env, resolved_reward
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.rollout import rollout
@@ -101,7 +101,7 @@ class PolicySpec:
             extras = [] if self.behaviour_exploration is None else [f"{symbol}={self.behaviour_exploration:g}"]
             if self.behaviour_periodic_weight > 0:
                 extras.append(f"periodic={self.behaviour_periodic_weight:g}")
-            return f"{self.config_name}@{self.behaviour_episode}(mu{''.join(',' + e for e in extras)})"
+            return f"{self.config_name}@{self.behaviour_episode}({','.join(['mu', *extras])})"
         return f"{self.config_name}_c{self.c:g}"
 
 
