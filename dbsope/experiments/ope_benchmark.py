@@ -153,17 +153,10 @@ PROFILES = {
 PROBLEM_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {"frequency": {"behaviour_exploration": 1.0}, "pattern": {"behaviour_periodic_weight": 0.8}},
 }  # fmt: skip
-"""Per-(profile, problem) settings on top of ``PROFILES``; at the paper profile the checkpoints' own behaviour
-forms would leave the 20 targets within noise of each other (README "Constants"), so:
-
-- frequency logs its behaviour data with ε = 1 (uniformly random frequencies): every DQN here works (≥ 66 Hz, r_a
-  in > 90 % of windows) from its first episodes, so the 10-episode checkpoints at ε = 0.1 are as good as the targets
-  (8-episode preview: μ 1.11-1.34, π 1.20-1.43, se ≈ 0.15); at ε = 1, π_{i,c} = the ε-greedy π_i with ε = 1 − c;
-- pattern mixes the periodic 45 Hz pattern into μ_i with weight 0.8: every stochastic 90-pulse policy of the
-  checkpoints scores the same here (8-episode preview: π_i −0.62 to −0.73, μ_i at σ = 0.1 −0.45 to −0.80, μ_i at
-  σ = 1 −0.76, se 0.14-0.21), and periodic 45 Hz is the one clearly worse policy of the action space (−1.73); with
-  w = 0.8, μ_i −1.64 and π_{i,c} −1.22 (c = 0.2) to −0.99 (c = 0.6), while the data still hold checkpoint actions
-  in a fifth of the steps."""
+"""Per-(profile, problem) settings on top of ``PROFILES``. At the paper profile the checkpoints' own behaviour forms
+would leave the 20 targets within noise of each other, so frequency logs its behaviour data with ε = 1 (then
+π_{i,c} is the ε-greedy π_i with ε = 1 − c) and pattern mixes the periodic 45 Hz pattern into μ_i with weight 0.8.
+The previews behind both choices are in the README (its section "Constants the paper does not give")."""
 
 
 def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> OPEBenchmarkConfig:
