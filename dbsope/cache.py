@@ -15,8 +15,9 @@ every artifact file with its sha256 and size, deterministically (sorted keys, no
     art = cache.get_or_compute("bgm_traces", cfg, simulate)   # cfg: a config dataclass or a mapping
     arrays = art.arrays("traces.npz")                        # verified against meta.json, never unpickled
 
-The code version defaults to ``dbsope.__version__``. A producer whose output changes without a package release
-passes its own, e.g. ``code_version=f"{dbsope.__version__}+bgm3"``, so old artifacts are never reused by mistake.
+The code version defaults to ``dbsope.versions.BASE``. A stage whose output depends on more passes its own literal
+from ``dbsope.versions`` (e.g. ``versions.simulated("bgm")``), bumped when its output changes, so old artifacts are
+never reused by mistake.
 
 Guarantees:
 
@@ -97,10 +98,10 @@ class ArtifactChecksumError(ChecksumError, CacheError):
 
 
 def default_code_version() -> str:
-    """The default code version of an artifact: the dbsope package version."""
-    from dbsope import __version__
+    """The default code version of an artifact: ``dbsope.versions.BASE``."""
+    from dbsope import versions
 
-    return __version__
+    return versions.BASE
 
 
 def save_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:

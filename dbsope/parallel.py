@@ -603,11 +603,10 @@ TRAJECTORIES_FILE = "trajectories.npz"
 
 
 def rollout_code_version(chunk: RolloutChunk) -> str:
-    """The package version plus the simulator fingerprint: a changed simulator makes new chunk artifacts."""
-    from dbsope import __version__
-    from dbsope.envs.calibration import simulator_fingerprint
+    """The simulator's version (``dbsope.versions.simulated``): a changed simulator makes new chunk artifacts."""
+    from dbsope import versions
 
-    return f"{__version__}+sim.{simulator_fingerprint(chunk.env.simulator)[:16]}"
+    return versions.simulated(chunk.env.simulator)
 
 
 def produce_rollout_chunk(chunk: RolloutChunk, out: Path) -> dict[str, Any]:

@@ -19,14 +19,13 @@ estimators have fixed hyperparameters. The data of a task is the first k episode
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 
-from dbsope import __version__, cache, paths
+from dbsope import cache, paths, versions
 from dbsope.data import Trajectories
 from dbsope.experiments.ope_targets import (BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy,
                                            load_behaviour_data, task_threads)
@@ -48,11 +47,6 @@ METHOD_LABELS: dict[str, str] = {
     "dlmdp": "DL-MDP (ours, paper)", "deis": "DEIS [32]", "pdwis": "IS (step-wise WIS [40])", "pdis": "PDIS",
     "tis": "trajectory IS", "wis": "WIS", "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model",
 }  # fmt: skip
-_SOURCES: dict[str, tuple[str, ...]] = {
-    "dlmdp": ("ope/dlmdp.py",), "is": ("ope/importance.py",), "deis": ("ope/deis.py", "ope/fqe.py", "ope/importance.py"),
-    "fqe": ("ope/fqe.py", "ope/dr.py", "ope/importance.py"), "feedforward": ("ope/feedforward.py", "ope/dlmdp.py"),
-}  # fmt: skip
-STAGE_VERSION = "est1"
 
 
 @dataclass(frozen=True)
@@ -98,12 +92,9 @@ def check_family(family: str) -> None:
 
 
 def estimator_code_version(family: str) -> str:
-    """Package version + this stage's version + a hash of the estimator sources the family runs."""
+    """The code version of ``family``'s estimate artifacts (``dbsope.versions.ESTIMATORS``)."""
     check_family(family)
-    h = hashlib.sha256()
-    for name in (*_SOURCES[family], "experiments/ope_estimates.py"):
-        h.update(name.encode() + b"\0" + (paths.repo_root() / "dbsope" / name).read_bytes())
-    return f"{__version__}+{STAGE_VERSION}+src.{h.hexdigest()[:12]}"
+    return versions.estimator(family)
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 import torch
 
-from dbsope import cache, paths
+from dbsope import cache, paths, versions
 from dbsope.agents import actor_critic, dqn
 from dbsope.agents import training as tr
 from dbsope.config import resolve, to_dict
@@ -585,10 +585,9 @@ def _load_resume(path: Path, state: _State) -> None:
 # ---------------------------------------------------------------------------------------------------- cache
 
 
-ALGORITHM_VERSION = "fa88bcb11ea3ff38"
-"""Version of the Algorithm 1 loop in the run keys. Bump it (any new string) when an edit of this module changes
-what a run computes; edits that do not (documentation, analysis functions) keep the stored runs valid. The value
-is the sha256 prefix of this module as it was when the paper-profile runs in data/ were made."""
+ALGORITHM_VERSION = versions.ALGORITHM1
+"""Version of the Algorithm 1 loop in the run keys (``dbsope.versions.ALGORITHM1``): bumped when an edit changes what
+a run computes."""
 
 
 def code_version(cfg: OpeRLConfig) -> str:

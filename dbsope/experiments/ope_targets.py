@@ -37,7 +37,7 @@ from typing import Any, Literal, Union
 
 import numpy as np
 
-from dbsope import cache, paths
+from dbsope import cache, paths, versions
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MixturePolicy
 from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
@@ -52,8 +52,8 @@ BEHAVIOUR_DATA_KIND = "ope_behaviour_data"
 GROUND_TRUTH_KIND = "ope_ground_truth"
 TRAJECTORIES_FILE = "trajectories.npz"
 GROUND_TRUTH_FILE = "ground_truth.npz"
-STAGE_VERSION = "ope1"
-"""Bump when this module's simulated output changes (the simulator fingerprint is added automatically)."""
+STAGE_VERSION = versions.OPE_SIMULATION_STAGE
+"""Bumped in ``dbsope.versions`` when this module's simulated output changes (the simulator's version is added)."""
 
 Role = Literal["target", "synthetic", "behaviour"]
 

@@ -1,0 +1,69 @@
+"""Code versions of the stored artifacts: one literal per stage (docs/architecture.md §Versions).
+
+An artifact's cache key hashes its kind, its config and its code version (``dbsope.config.config_hash``). The code
+version names what the artifact's numbers depend on beyond the config. It is semantic: bump the literal (any new
+string) when an edit changes what the stage computes; an edit that changes nothing computed (documentation, error
+messages, a refactor) keeps it, so the stored artifacts in ``data/`` stay valid. The values below are the ones the
+stored paper-profile artifacts were made with; ``tests/test_versions.py`` checks that every artifact in ``data/``
+carries one of them and is found under the key the code derives.
+
+The simulator is guarded twice: ``SIMULATOR_SOURCES_DIGEST`` records the sha256 of the sources behind each
+simulator version, and a test fails when those sources change until either the version is bumped (outputs change)
+or the new digest is recorded as output-neutral.
+"""
+
+from __future__ import annotations
+
+BASE = "0.1.0"
+"""Prefix of every stored code version, and the version of the stages without one of their own (controllers,
+their evaluation, metrics). Deliberately not ``dbsope.__version__``: a release does not orphan stored artifacts."""
+
+SIMULATOR: dict[str, str] = {"bgm": "2298872a98424e16", "synthetic": "bbe93afb1209e358"}
+"""Version of each simulator ("bgm", the basal-ganglia model; "synthetic", the smoke stand-in) together with the
+biomarker, state and reward code every simulated artifact depends on."""
+
+SIMULATOR_SOURCES: dict[str, tuple[str, ...]] = {
+    "bgm": ("bgm/params.py", "bgm/stimulus.py", "bgm/batch.py", "bgm/kernel.py", "bgm/kernel.c", "bgm/reference.py"),
+    "synthetic": ("envs/synthetic.py",),
+}
+STATE_SOURCES: tuple[str, ...] = ("bgm/biomarkers.py", "envs/state.py", "envs/rewards.py")
+"""Sources (under ``dbsope/``) behind every simulated artifact, whatever the simulator."""
+
+SIMULATOR_SOURCES_DIGEST: dict[str, dict[str, tuple[str, ...]]] = {
+    "bgm": {"2298872a98424e16": ("5a768ef4dd1e9f8305db85565f2ebb08adf47dafbce9861cb1a48e3bee33998b",)},
+    "synthetic": {"bbe93afb1209e358": ("36ea6aaf36466b565733c93575848acc338338b3dc74b8309df488dfd18a39cc",)},
+}
+"""simulator → version → the source digests (``dbsope.envs.fingerprint.simulator_sources_digest``) known to give
+that version's outputs. Add a digest here only for an edit that provably changes no simulated number."""
+
+OPE_SIMULATION_STAGE = "ope1"
+"""Experiment 5.1's simulated stages (behaviour data, ground truth), on top of the simulator's version."""
+
+ALGORITHM1 = "fa88bcb11ea3ff38"
+"""The Algorithm 1 loop (``dbsope.experiments.ope_rl``), on top of the simulator's version."""
+
+ESTIMATOR_STAGE = "est1"
+ESTIMATORS: dict[str, str] = {
+    "dlmdp": "src.8703a427f705",
+    "is": "src.d0b9250f28a5",
+    "deis": "src.048fdc365ef8",
+    "fqe": "src.ff499b9bafef",
+    "feedforward": "src.4182279b4cb0",
+}
+"""Experiment 5.1 estimator families (``dbsope.experiments.ope_estimates``). The stored values are the sha256
+prefixes of the sources as they were when the paper-profile estimates were made; from now on they are bumped by
+hand."""
+
+
+def simulated(simulator: str) -> str:
+    """The code version of an artifact simulated with ``simulator`` ("bgm" or "synthetic")."""
+    if simulator not in SIMULATOR:
+        raise ValueError(f"simulator must be one of {sorted(SIMULATOR)}, got {simulator!r}")
+    return f"{BASE}+sim.{SIMULATOR[simulator]}"
+
+
+def estimator(family: str) -> str:
+    """The code version of an Experiment 5.1 estimate artifact of ``family``."""
+    if family not in ESTIMATORS:
+        raise ValueError(f"estimator family must be one of {sorted(ESTIMATORS)}, got {family!r}")
+    return f"{BASE}+{ESTIMATOR_STAGE}+{ESTIMATORS[family]}"
