@@ -52,7 +52,7 @@ def loop_costs(problem: str, horizon: int, brains: int, n_threads: int | None, x
 def update_cost(problem: str, n_reps: int) -> float:
     """Seconds for one env step's agent work per controller at a full buffer: act + observe + updates_per_step."""
     name = tr.config_names(problem)[0]
-    agent = tr.new_agent(problem, name, 0, (0.1, 10.0))
+    agent = tr.new_agent(problem, name, 0, (0.1, 10.0), env_gamma=tr.env_config(problem, tr.training_config()).gamma)
     rng = np.random.default_rng(0)
     s = np.stack([rng.uniform(0, 0.4, (512, 20)), rng.uniform(0, 20, (512, 20))], 1).astype(np.float32)
     a, _ = agent.act(s, rng)

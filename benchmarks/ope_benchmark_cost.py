@@ -52,10 +52,10 @@ def kind_bytes(data: Path, kind: str) -> tuple[int, int]:
 def paper_brain_seconds(problem: str) -> dict[str, float]:
     cfg = ob.benchmark_config(problem, "paper")
     targets, behaviours = ob.policy_specs(cfg)
-    env = ob.behaviour_env(cfg)
+    env = ob.behaviour_env(cfg, None)
     train = 4 * tg.brain_seconds(env, cfg.training.n_episodes, cfg.training.horizon)
-    data = sum(t.brain_seconds for t in ob.behaviour_data_tasks(cfg, behaviours))
-    gt = sum(t.brain_seconds for t in ob.ground_truth_tasks(cfg, [*targets, *behaviours]))
+    data = sum(t.brain_seconds for t in ob.behaviour_data_tasks(cfg, behaviours, None))
+    gt = sum(t.brain_seconds for t in ob.ground_truth_tasks(cfg, [*targets, *behaviours], None))
     return {"training": train, "behaviour_data": data, "ground_truth": gt}
 
 

@@ -2,7 +2,9 @@
 
 ``data/`` and ``figures/`` can be redirected with the environment variables ``DBSOPE_DATA_DIR`` and
 ``DBSOPE_FIGURES_DIR`` (the tests point them at temporary directories); ``notebooks/`` with
-``DBSOPE_NOTEBOOKS_DIR``. Every function also takes an explicit override, which wins over the environment::
+``DBSOPE_NOTEBOOKS_DIR``. When the package is not a source checkout (a wheel in site-packages), the defaults are
+under the user cache ``$XDG_CACHE_HOME/dbsope`` (``~/.cache/dbsope``), never inside the installed package. Every
+function also takes an explicit override, which wins over the environment::
 
     from dbsope import paths
     out = paths.figures_dir(figures_dir)   # a notebook's ``figures_dir`` parameter ("" means the default)
@@ -19,8 +21,28 @@ NOTEBOOKS_DIR_ENV = "DBSOPE_NOTEBOOKS_DIR"
 
 
 def repo_root() -> Path:
-    """The repository checkout that holds the ``dbsope`` package (the package is installed editable)."""
+    """The directory that holds the ``dbsope`` package: the repository checkout for an editable install."""
     return Path(__file__).resolve().parent.parent
+
+
+def is_checkout(root: Path | None = None) -> bool:
+    """Whether ``root`` (default ``repo_root()``) is a source checkout of dbsope: it holds the project's
+    ``pyproject.toml`` (a site-packages directory does not)."""
+    project = (root or repo_root()) / "pyproject.toml"
+    return project.is_file() and 'name = "dbsope"' in project.read_text(encoding="utf-8", errors="replace")
+
+
+def user_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/dbsope``, else ``~/.cache/dbsope``: the default home of data and figures when the
+    package is installed from a wheel."""
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(base).expanduser() if base else Path.home() / ".cache") / "dbsope"
+
+
+def default_root(root: Path | None = None) -> Path:
+    """Where the default ``data/`` and ``figures/`` live: the checkout, else the user cache."""
+    root = root or repo_root()
+    return root if is_checkout(root) else user_cache_dir()
 
 
 def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str) -> Path:
@@ -29,16 +51,17 @@ def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str)
     from_env = os.environ.get(env_var, "")
     if from_env:
         return Path(from_env).expanduser().resolve()
-    return repo_root() / default
+    return default_root() / default
 
 
 def data_dir(override: str | os.PathLike[str] | None = None) -> Path:
-    """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<repo>/data``."""
+    """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<repo>/data`` (``default_root``)."""
     return _choose(override, DATA_DIR_ENV, "data")
 
 
 def figures_dir(override: str | os.PathLike[str] | None = None) -> Path:
-    """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else ``<repo>/figures``."""
+    """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else
+    ``<repo>/figures`` (``default_root``)."""
     return _choose(override, FIGURES_DIR_ENV, "figures")
 
 

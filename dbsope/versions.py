@@ -14,6 +14,8 @@ or the new digest is recorded as output-neutral.
 
 from __future__ import annotations
 
+from typing import Callable
+
 BASE = "0.1.0"
 """Prefix of every stored code version, and the version of the stages without one of their own (controllers,
 their evaluation, metrics). Deliberately not ``dbsope.__version__``: a release does not orphan stored artifacts."""
@@ -49,6 +51,7 @@ ESTIMATORS: dict[str, str] = {
     "deis": "src.048fdc365ef8",
     "fqe": "src.ff499b9bafef",
     "feedforward": "src.4182279b4cb0",
+    "tpdis": "tpdis.1",
 }
 """Experiment 5.1 estimator families (``dbsope.experiments.ope_estimates``). The stored values are the sha256
 prefixes of the sources as they were when the paper-profile estimates were made; from now on they are bumped by
@@ -67,3 +70,54 @@ def estimator(family: str) -> str:
     if family not in ESTIMATORS:
         raise ValueError(f"estimator family must be one of {sorted(ESTIMATORS)}, got {family!r}")
     return f"{BASE}+{ESTIMATOR_STAGE}+{ESTIMATORS[family]}"
+
+
+def base() -> str:
+    """The code version of the stages without one of their own (controllers, their evaluation, metric tables)."""
+    return BASE
+
+
+def ope_simulation(simulator: str) -> str:
+    """The code version of Experiment 5.1's simulated stages (behaviour data, ground truth)."""
+    return f"{simulated(simulator)}+{OPE_SIMULATION_STAGE}"
+
+
+def algorithm1(simulator: str) -> str:
+    """The code version of an Algorithm 1 run (``dbsope.experiments.ope_rl``)."""
+    return f"{simulated(simulator)}+alg1.{ALGORITHM1}"
+
+
+ARTIFACT_VERSIONS: dict[str, Callable[..., str]] = {
+    "rl_checkpoint": base,
+    "rl_evaluation": base,
+    "ope_metrics": base,
+    "xi_beta_calibration": simulated,
+    "open_loop_biomarkers": simulated,
+    "closed_loop_biomarkers": simulated,
+    "rollout_chunk": simulated,
+    "ope_behaviour_data": ope_simulation,
+    "ope_ground_truth": ope_simulation,
+    "ope_rl_run": algorithm1,
+    "ope_estimates": estimator,
+}
+"""Every artifact kind the package writes → the function of its code version; its argument is what the version
+depends on: nothing (``base``), the simulator ("bgm", "synthetic") or the estimator family."""
+
+VERSION_ARGUMENTS: dict[Callable[..., str], tuple[tuple[str, ...], ...]] = {
+    base: ((),), simulated: tuple((s,) for s in SIMULATOR), ope_simulation: tuple((s,) for s in SIMULATOR),
+    algorithm1: tuple((s,) for s in SIMULATOR), estimator: tuple((f,) for f in ESTIMATORS),
+}  # fmt: skip
+"""The arguments each version function takes, for the versions the code can produce."""
+
+
+def artifact_version(kind: str, *args: str) -> str:
+    """The code version of an artifact of ``kind`` (``ARTIFACT_VERSIONS``)."""
+    if kind not in ARTIFACT_VERSIONS:
+        raise ValueError(f"artifact kind must be one of {sorted(ARTIFACT_VERSIONS)}, got {kind!r}")
+    return ARTIFACT_VERSIONS[kind](*args)
+
+
+def known_versions(kind: str) -> set[str]:
+    """Every code version the code can produce for artifacts of ``kind``."""
+    fn = ARTIFACT_VERSIONS[kind]
+    return {fn(*a) for a in VERSION_ARGUMENTS[fn]}

@@ -9,6 +9,7 @@ from dbsope import cache
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig
 from dbsope.envs import calibration as cal_mod
 from dbsope.envs.calibration import CalibrationConfig, calibrated_xi_beta, load_or_calibrate
+from dbsope.envs.core import resolved_reward
 from dbsope.io import ChecksumError
 
 CFG = CalibrationConfig(n_brains=5, n_windows=4, simulator="synthetic", seed=3)
@@ -37,12 +38,14 @@ def test_tampered_artifact_is_detected(tmp_path) -> None:
         load_or_calibrate(CFG, data_dir=tmp_path)
 
 
-def test_env_fills_xi_beta_from_calibration(tmp_path, monkeypatch) -> None:
-    monkeypatch.setenv("DBSOPE_DATA_DIR", str(tmp_path))
+def test_env_takes_xi_beta_resolved_at_the_edge(tmp_path) -> None:
+    """An environment never calibrates: a NaN ξ_β is an error until the caller resolves it with its data dir."""
     cfg = FrequencyEnvConfig(simulator="synthetic")
-    env = FrequencyEnv(cfg)
+    with pytest.raises(ValueError, match="xi_beta_mv2 is NaN"):
+        FrequencyEnv(cfg)
+    env = FrequencyEnv(cfg, resolved_reward(cfg, tmp_path))
     assert np.isfinite(env.reward_config.xi_beta_mv2)
-    assert env.reward_config.xi_beta_mv2 == calibrated_xi_beta(cfg)
+    assert env.reward_config.xi_beta_mv2 == calibrated_xi_beta(cfg, tmp_path)
 
 
 def test_needs_twenty_windows() -> None:

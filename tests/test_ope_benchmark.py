@@ -49,8 +49,8 @@ def test_paper_profile_matches_the_protocol() -> None:
     for problem in tr.PROBLEMS:
         c = paper(problem)
         assert ob.gt_steps(c) == 15, "mdp.md §6: T_gt = 15 at gamma 0.5 for both problems"
-        assert tg.tail_bound(ob.ground_truth_env(c), 15) <= 1e-4
-    freq = ob.behaviour_env(paper("frequency"))
+        assert tg.tail_bound(ob.ground_truth_env(c, None), 15) <= 1e-4
+    freq = ob.behaviour_env(paper("frequency"), None)
     assert tg.reward_bound(freq) == pytest.approx(1.0 + 0.002 * 180.0)
 
 
@@ -83,13 +83,13 @@ def test_policy_specs_are_four_targets_sixteen_mixtures_and_four_behaviours(tmp_
     assert [t.c for t in targets[4:8]] == [0.2, 0.4, 0.6, 0.8]
     assert all(t.target_key != t.behaviour_key for t in targets)
     assert len({t.target_key for t in targets}) == 4 and len({b.behaviour_key for b in behaviours}) == 4
-    tasks = ob.behaviour_data_tasks(cfg, behaviours)
+    tasks = ob.behaviour_data_tasks(cfg, behaviours, tmp_path)
     assert len(tasks) == 12 and len({t.seed for t in tasks}) == 12, "3 repetitions x 4 behaviours, own brains"
-    gt = ob.ground_truth_tasks(cfg, [*targets, *behaviours])
+    gt = ob.ground_truth_tasks(cfg, [*targets, *behaviours], tmp_path)
     assert len({t.seed for t in gt}) == 1, "every policy on the same ground-truth brains"
     assert sum(t.brain_seconds for t in tasks) == pytest.approx(3 * 4 * 15 * 201 * 2.0)
     keys = [[f"k{r}{i}" for i in range(4)] for r in range(3)]
-    assert len(ob.estimate_tasks(cfg, targets, keys)) == 5 * 3 * 5
+    assert len(ob.estimate_tasks(cfg, targets, keys, tmp_path)) == len(est.FAMILIES) * 3 * 5
     pickle.dumps((tasks, gt))
 
 
@@ -173,7 +173,7 @@ def test_trained_targets_value_equals_ground_truth_rollout_mean(micro_run) -> No
     from dbsope.envs.rollout import rollout
 
     targets, behaviours = ob.policy_specs(cfg, data)
-    task = ob.ground_truth_tasks(cfg, behaviours)[0]
+    task = ob.ground_truth_tasks(cfg, behaviours, data)[0]
     traj = rollout(make_env(task.env), tg.build_policy(behaviours[0], data), task.n_episodes, seed=task.seed,
                    n_steps=task.n_steps)  # fmt: skip
     assert res.behaviour_truths[0] == pytest.approx(traj.episode_returns().mean(), abs=1e-12)
@@ -194,11 +194,11 @@ def test_behaviour_exploration_sets_mu_and_the_mixtures_but_not_the_targets(micr
     mix = tg.build_policy(targets[5], data)
     np.testing.assert_allclose(mix.probs(states), targets[5].c * pi.probs(states) + (1 - targets[5].c) / 13.0)
     plain, _ = ob.policy_specs(cfg, data)
-    assert ob.behaviour_data_tasks(cfg, plain)[0] != ob.behaviour_data_tasks(explored, behaviours)[0]
+    assert ob.behaviour_data_tasks(cfg, plain, data)[0] != ob.behaviour_data_tasks(explored, behaviours, data)[0]
     with pytest.raises(ValueError, match="behaviour_exploration"):
         dataclasses.replace(cfg, behaviour_exploration=1.5)
     with pytest.raises(ValueError, match="exploration applies"):
-        tr.new_agent("frequency", targets[0].config_name, 0, (1.0, 1.0)).policy("target", 0.5)
+        tr.new_agent("frequency", targets[0].config_name, 0, (1.0, 1.0), env_gamma=0.5).policy("target", 0.5)
 
 
 def test_periodic_weight_mixes_the_periodic_pattern_into_mu_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -241,7 +241,7 @@ def test_pdwis_of_a_behaviour_on_its_own_data_is_the_on_policy_mean(micro_run) -
     """ope.md §7: with π = μ every ratio is 1 and PDWIS is the Monte-Carlo mean of the logged returns."""
     cfg, data, _ = micro_run
     _, behaviours = ob.policy_specs(cfg, data)
-    task = ob.behaviour_data_tasks(cfg, behaviours)[0]
+    task = ob.behaviour_data_tasks(cfg, behaviours, data)[0]
     store = cache.Cache(data)
     traj = tg.load_behaviour_data(store.load(tg.BEHAVIOUR_DATA_KIND, task, tg.simulation_code_version(task.env)))
     out = est.run_family("is", {}, task.env, traj, [tg.build_policy(behaviours[0], data)], 15, 0)

@@ -126,7 +126,7 @@ def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path:
         ope_rl.run_experiment(cfg, data_dir=data)
     resume = list((data / ope_rl.RESUME_DIR / ope_rl.ARTIFACT_KIND).glob("*/state.pt"))
     assert len(resume) == 1, "the first visit block was saved"
-    assert not cache.Cache(data).exists(ope_rl.ARTIFACT_KIND, ope_rl.run_key_config(cfg, "ope", 0),
+    assert not cache.Cache(data).exists(ope_rl.ARTIFACT_KIND, ope_rl.run_key_config(cfg, "ope", 0, data),
                                         ope_rl.code_version(cfg))  # fmt: skip
 
     calls: list[int] = []

@@ -47,7 +47,8 @@ from dbsope import cache
 from dbsope.agents import actor_critic, dqn
 from dbsope.config import resolve, to_dict
 from dbsope.data import Trajectories
-from dbsope.envs.core import DBSEnv, EnvConfig, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, make_env
+from dbsope.envs.core import (DBSEnv, EnvConfig, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, make_env,
+                              resolved_reward)
 from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
 from dbsope.io import ChecksumError, atomic_write_bytes, atomic_write_json, read_verified, sha256_bytes
 from dbsope.policy import Policy, project_scores
@@ -138,10 +139,21 @@ def exploration_rng(seed: int, config_name: str, episode: int) -> np.random.Gene
                                                                          episode)))
 
 
-def new_agent(problem: str, config_name: str, seed: int, state_scale: tuple[float, float]) -> Agent:
-    """A fresh agent for a named config; weights and minibatches from SeedSequence(seed, (torch, tag))."""
+def new_agent(problem: str, config_name: str, seed: int, state_scale: tuple[float, float], *,
+              env_gamma: float) -> Agent:
+    """A fresh agent for a named config; weights and minibatches from SeedSequence(seed, (torch, tag)). The agent
+    discounts as the environment it acts in (``env_gamma``, ``check_gamma``)."""
+    cfg = agent_config(problem, config_name)
+    check_gamma(cfg, env_gamma, config_name)
     ss = np.random.SeedSequence(seed, spawn_key=(_TORCH, controller_tag(config_name)))
-    return _module(problem).make_agent(agent_config(problem, config_name), state_scale, ss)
+    return _module(problem).make_agent(cfg, state_scale, ss)
+
+
+def check_gamma(agent_cfg: Any, env_gamma: float, name: str) -> None:
+    """The agent's TD targets must discount with the MDP's γ (paper §3: γ = 0.5), else its values mean nothing."""
+    if agent_cfg.gamma != env_gamma:
+        raise ValueError(f"agent config {name!r} has gamma={agent_cfg.gamma}, the environment's gamma is {env_gamma}; "
+                         "they must be equal")
 
 
 def state_scale_of(reward: RewardConfig) -> tuple[float, float]:
@@ -213,7 +225,8 @@ def train_controllers(
         agent_config(problem, n)
     if len(set(names)) != len(names):
         raise ValueError(f"config names must be distinct, got {names}")
-    env = make_env(env_config(problem, training, n_threads))
+    env_cfg = env_config(problem, training, n_threads)
+    env = make_env(env_cfg, resolved_reward(env_cfg, data_dir))
     store = cache.Cache(data_dir)
     ctrls = [_restore(store, problem, n, env, training, seed, fresh) for n in names]
     for start in sorted({c.start for c in ctrls}):
@@ -234,7 +247,7 @@ def _restore(store: cache.Cache, problem: str, name: str, env: DBSEnv, training:
 
     A run whose final checkpoint is stored is finished even without a matching learner state (data/ copied or
     pruned by ``prune_checkpoints``): it is loaded, not retrained, and its agent holds the policy weights only."""
-    agent = new_agent(problem, name, seed, state_scale_of(env.reward_config))
+    agent = new_agent(problem, name, seed, state_scale_of(env.reward_config), env_gamma=env.config.gamma)
     cfgs = [checkpoint_config(problem, name, env.config, env.reward_config, training.brains_per_controller, seed, ep)
             for ep in range(1, training.n_episodes + 1)]  # fmt: skip
     keys: list[str] = []
@@ -450,9 +463,7 @@ def load_checkpoint(problem: str, config_name: str, episode: int | None = None, 
     if not 1 <= ep:
         raise ValueError(f"episode must be >= 1, got {episode}")
     env_cfg = env_config(problem, training)
-    from dbsope.envs.core import resolved_reward
-
-    reward = resolved_reward(env_cfg)
+    reward = resolved_reward(env_cfg, data_dir)
     cfg = checkpoint_config(problem, config_name, env_cfg, reward, training.brains_per_controller, seed, ep)
     store = cache.Cache(data_dir)
     try:
@@ -460,7 +471,7 @@ def load_checkpoint(problem: str, config_name: str, episode: int | None = None, 
     except cache.CacheMiss as e:
         raise cache.CacheMiss(f"{e}; train it with train_controllers({problem!r}, [{config_name!r}], "
                               f"profile={profile!r}, seed={seed})") from None
-    agent = new_agent(problem, config_name, seed, state_scale_of(reward))
+    agent = new_agent(problem, config_name, seed, state_scale_of(reward), env_gamma=env_cfg.gamma)
     agent.load_weights(_load_weights(art))
     return agent, art
 
@@ -580,9 +591,10 @@ def evaluate_controllers(problem: str, profile: str = "smoke", seed: int = 0, ep
     key_cfg = {"problem": problem, "checkpoints": keys, "evaluation": to_dict(evaluation)}
 
     def compute(out: Path) -> dict[str, Any]:
-        env = make_env(dataclasses.replace(env_cfg, horizon=max(env_cfg.horizon, evaluation.n_steps)))
-        freq_env = make_env(dataclasses.replace(env_config("frequency", training),
-                                                horizon=max(env_cfg.horizon, evaluation.n_steps)))
+        horizon = max(env_cfg.horizon, evaluation.n_steps)
+        env = make_env(dataclasses.replace(env_cfg, horizon=horizon), resolved_reward(env_cfg, data_dir))
+        freq_cfg = dataclasses.replace(env_config("frequency", training), horizon=horizon)
+        freq_env = make_env(freq_cfg, resolved_reward(freq_cfg, data_dir))
         rows: dict[str, Any] = {}
         for name, pol in policies.items():
             rows[name] = evaluate_policy(env, pol, evaluation.n_episodes, evaluation.seed, evaluation.n_steps,
@@ -658,9 +670,7 @@ def prune_checkpoints(problem: str, profile: str = "smoke", seed: int = 0, keep_
     training = training or training_config(profile)
     keep = {int(e) for e in keep_episodes} | {training.n_episodes}
     env_cfg = env_config(problem, training)
-    from dbsope.envs.core import resolved_reward
-
-    reward = resolved_reward(env_cfg)
+    reward = resolved_reward(env_cfg, data_dir)
     store = cache.Cache(data_dir)
     doomed: list[str] = []
     for name in config_names(problem):
@@ -671,7 +681,7 @@ def prune_checkpoints(problem: str, profile: str = "smoke", seed: int = 0, keep_
                                       f"before pruning (train_controllers({problem!r}, profile={profile!r}))")
             if ep not in keep:
                 doomed.append(store.key(ARTIFACT_KIND, cfg))
-    env = make_env(env_cfg)
+    env = make_env(env_cfg, reward)
     for name in config_names(problem):
         path = learner_path(store, problem, name, env, training, seed)
         for f in (path, path.with_name(path.name + ".json")):

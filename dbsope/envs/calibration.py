@@ -10,6 +10,7 @@ simulator is recalibrated automatically.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -17,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 
 from dbsope import cache, paths
+from dbsope.config import quiet as config_quiet
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.fingerprint import simulated_code_version, simulator_fingerprint
 from dbsope.envs.openloop_runs import run_open_loop
@@ -72,11 +74,24 @@ class Calibration:
         }
 
 
-def calibrate(cfg: CalibrationConfig) -> Calibration:
-    """Run both groups (no DBS) and take the midpoint of their mean window β̄ (mdp.md §4)."""
+def brain_seconds(cfg: CalibrationConfig) -> float:
+    """Simulated brain-seconds of a calibration: two groups × n_brains × (warm-up + n_windows) windows."""
+    return 2 * cfg.n_brains * (1 + cfg.n_windows) * cfg.window_ms / 1000.0
+
+
+def calibrate(cfg: CalibrationConfig, progress: bool | None = None) -> Calibration:
+    """Run both groups (no DBS) and take the midpoint of their mean window β̄ (mdp.md §4); a progress bar in
+    simulated brain-seconds unless ``progress`` is False (None: unless ``DBSOPE_QUIET``)."""
+    from dbsope.config import progress as bar
+
     env_cfg = cfg.env_config()
-    h = run_open_loop(env_cfg, "healthy", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
-    p = run_open_loop(env_cfg, "pd", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
+    per_group = brain_seconds(cfg) / 2
+    with bar(total=2 * per_group, desc=f"calibrating ξ_β ({cfg.simulator})", unit="brain-s",
+             **({} if progress is None else {"disable": not progress})) as pbar:  # fmt: skip
+        h = run_open_loop(env_cfg, "healthy", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
+        pbar.update(per_group)
+        p = run_open_loop(env_cfg, "pd", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
+        pbar.update(per_group)
     xi = 0.5 * (float(h.beta_bar.mean()) + float(p.beta_bar.mean()))
     return Calibration(xi, h.beta_bar, p.beta_bar, h.e_bar, p.e_bar, cfg, simulator_fingerprint(cfg.simulator))
 
@@ -103,6 +118,11 @@ def load_or_calibrate(
         return _MEMO[memo_key]
 
     def compute(out: Path) -> dict[str, Any]:
+        if not config_quiet():
+            print(f"dbsope: ξ_β is not calibrated for this environment ({cfg.simulator} simulator, "
+                  f"{cfg.window_ms:g} ms windows); simulating {brain_seconds(cfg):g} brain-seconds once and storing "
+                  f"the result in {cache.Cache(data_dir).root} (pass data_dir or set {paths.DATA_DIR_ENV} to choose "
+                  "where)", file=sys.stderr, flush=True)  # fmt: skip
         cal = calibrate(cfg)
         cache.save_arrays(out / "windows.npz", {"healthy_beta_bar": cal.healthy_beta_bar, "pd_beta_bar": cal.pd_beta_bar,
                                                 "healthy_e_bar": cal.healthy_e_bar, "pd_e_bar": cal.pd_e_bar})  # fmt: skip
@@ -118,6 +138,7 @@ def load_or_calibrate(
     return cal
 
 
-def calibrated_xi_beta(config: EnvConfig, data_dir: str | Path | None = None) -> float:
-    """ξ_β (mV²) for an environment config: the default calibration for its window, simulator and implementation."""
+def calibrated_xi_beta(config: EnvConfig, data_dir: str | Path | None) -> float:
+    """ξ_β (mV²) for an environment config: the default calibration for its window, simulator and implementation,
+    loaded from (or computed into) ``data_dir`` (None: ``dbsope.paths.data_dir()``)."""
     return load_or_calibrate(CalibrationConfig.for_env(config), data_dir).xi_beta_mv2

@@ -8,6 +8,7 @@ s_0 is the state of the last warm-up window. ``step(actions)`` stimulates every 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol, Sequence
 
@@ -32,7 +33,9 @@ class EnvConfig:
     horizon: int = 200
     gamma: float = 0.5
     reward: RewardConfig = field(default_factory=RewardConfig)
-    """ξ_β NaN means: use the calibrated value (``dbsope.envs.calibration.calibrated_xi_beta``)."""
+    """ξ_β NaN means "the calibrated value": the pipeline edge resolves it once, with its data directory
+    (``resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
+    environment never calibrates by itself."""
     simulator: Literal["bgm", "synthetic"] = "bgm"
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
     impl: Literal["kernel", "reference"] = "kernel"
@@ -122,13 +125,31 @@ def make_simulator(config: EnvConfig, seeds: Sequence[int], condition: str | Non
     return BrainBatch(cond, [int(s) for s in seeds], impl=config.impl, n_threads=config.n_threads)
 
 
-def resolved_reward(config: EnvConfig) -> RewardConfig:
-    """The config's reward settings with ξ_β filled in from the calibration when it is NaN."""
+def resolved_reward(config: EnvConfig, data_dir: str | os.PathLike[str] | None) -> RewardConfig:
+    """The config's reward settings with ξ_β filled in from the calibration artifact in ``data_dir`` (None: the
+    default, ``dbsope.paths.data_dir``) when it is NaN; computed and stored there when missing (mdp.md §4)."""
     if np.isfinite(config.reward.xi_beta_mv2):
         return config.reward
     from dbsope.envs.calibration import calibrated_xi_beta
 
-    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config))
+    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config, data_dir))
+
+
+def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConfig:
+    """The reward an environment runs with: ``reward`` (a config whose ξ_β is NaN takes its calibrated value from
+    the caller), else the config's own, which must then be finite."""
+    own = config.reward
+    if reward is None:
+        if not np.isfinite(own.xi_beta_mv2):
+            raise ValueError("config.reward.xi_beta_mv2 is NaN (\"calibrate\"): resolve it where the data directory "
+                             "is known and pass reward=resolved_reward(config, data_dir)")
+        return own
+    if not np.isfinite(reward.xi_beta_mv2):
+        raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
+    if replace(reward, xi_beta_mv2=0.0) != replace(own, xi_beta_mv2=0.0) or (
+            np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2):
+        raise ValueError(f"reward {reward} is not config.reward {own} with its ξ_β resolved")
+    return reward
 
 
 @dataclass
@@ -146,9 +167,9 @@ class DBSEnv:
 
     kind: ActionKind
 
-    def __init__(self, config: EnvConfig) -> None:
+    def __init__(self, config: EnvConfig, reward: RewardConfig | None = None) -> None:
         self.config = config
-        self.reward_config = resolved_reward(config)
+        self.reward_config = checked_reward(config, reward)
         self.sim: Simulator | None = None
         self.tracker: StateTracker | None = None
         self.t = 0
@@ -214,8 +235,8 @@ class PatternEnv(DBSEnv):
     kind: ActionKind = "scores"
     config: PatternEnvConfig
 
-    def __init__(self, config: PatternEnvConfig | None = None) -> None:
-        super().__init__(config or PatternEnvConfig())
+    def __init__(self, config: PatternEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
+        super().__init__(config or PatternEnvConfig(), reward)
         if not isinstance(self.config, PatternEnvConfig):
             raise TypeError(f"PatternEnv needs a PatternEnvConfig, got {type(self.config).__name__}")
 
@@ -255,8 +276,8 @@ class FrequencyEnv(DBSEnv):
     kind: ActionKind = "discrete"
     config: FrequencyEnvConfig
 
-    def __init__(self, config: FrequencyEnvConfig | None = None) -> None:
-        super().__init__(config or FrequencyEnvConfig())
+    def __init__(self, config: FrequencyEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
+        super().__init__(config or FrequencyEnvConfig(), reward)
         if not isinstance(self.config, FrequencyEnvConfig):
             raise TypeError(f"FrequencyEnv needs a FrequencyEnvConfig, got {type(self.config).__name__}")
         self.freqs_hz = np.asarray(self.config.freqs_hz, dtype=np.float64)
@@ -298,10 +319,10 @@ def frequency_action(freq_hz: float, freqs_hz: Sequence[float] = FREQUENCIES_HZ)
     return matches[0]
 
 
-def make_env(config: EnvConfig) -> DBSEnv:
-    """The batched environment for a config: PatternEnv or FrequencyEnv."""
+def make_env(config: EnvConfig, reward: RewardConfig | None = None) -> DBSEnv:
+    """The batched environment for a config: PatternEnv or FrequencyEnv (``reward``: ``checked_reward``)."""
     if isinstance(config, PatternEnvConfig):
-        return PatternEnv(config)
+        return PatternEnv(config, reward)
     if isinstance(config, FrequencyEnvConfig):
-        return FrequencyEnv(config)
+        return FrequencyEnv(config, reward)
     raise TypeError(f"config must be a PatternEnvConfig or FrequencyEnvConfig, got {type(config).__name__}")

@@ -3,7 +3,16 @@
 Each wraps the batched environment with B = 1. ``reset(seed=...)`` draws the brain seed from the env's
 ``np_random`` (or takes ``options={"brain_seed": n}``); episodes end by truncation after ``horizon`` steps.
 Pattern actions are score vectors in [0, 1]^n_slots, executed as their top-n_pulses projection (mdp.md §5).
-Keyword arguments are fields of the config (``PatternEnvConfig`` / ``FrequencyEnvConfig``), or pass ``config``.
+Keyword arguments are fields of the config (``PatternEnvConfig`` / ``FrequencyEnvConfig``), or pass ``config``;
+``data_dir`` names where the ξ_β calibration is read from or, the first time, written to (default
+``dbsope.paths.data_dir()``: ``$DBSOPE_DATA_DIR``, the checkout's ``data/``, or ``~/.cache/dbsope/data`` for an
+installed wheel). The first environment of a simulator and window size calibrates (about 30 s on the BGM) and
+says so on stderr, with a progress bar.
+
+The ids are registered when ``dbsope.envs`` is imported; without importing dbsope, gymnasium >= 1.0 imports it
+for a module-qualified id, ``gym.make("dbsope.envs:dbsope/Pattern-v0")``, and gymnasium 0.26-0.29 registers the
+plain ids on ``import gymnasium`` through the ``gymnasium.envs`` entry point ``register`` (pyproject.toml; the
+plugin system was removed in gymnasium 1.0).
 """
 
 from __future__ import annotations
@@ -14,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig
+from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, resolved_reward
 from dbsope.envs.rewards import RewardConfig
 from dbsope.policy import project_scores
 
@@ -52,8 +61,9 @@ class _DBSGymEnv(gym.Env):
 class PatternGymEnv(_DBSGymEnv):
     """Pattern control on one brain; action: slot scores in [0, 1]^n_slots."""
 
-    def __init__(self, config: PatternEnvConfig | None = None, **fields: Any) -> None:
-        self._env = PatternEnv(_config(PatternEnvConfig, config, fields))
+    def __init__(self, config: PatternEnvConfig | None = None, data_dir: str | None = None, **fields: Any) -> None:
+        cfg = _config(PatternEnvConfig, config, fields)
+        self._env = PatternEnv(cfg, resolved_reward(cfg, data_dir))
         self._init_spaces()
         self.action_space = spaces.Box(0.0, 1.0, shape=(self._env.config.n_slots,), dtype=np.float32)
 
@@ -67,8 +77,9 @@ class PatternGymEnv(_DBSGymEnv):
 class FrequencyGymEnv(_DBSGymEnv):
     """Frequency control on one brain; action: index into ``config.freqs_hz``."""
 
-    def __init__(self, config: FrequencyEnvConfig | None = None, **fields: Any) -> None:
-        self._env = FrequencyEnv(_config(FrequencyEnvConfig, config, fields))
+    def __init__(self, config: FrequencyEnvConfig | None = None, data_dir: str | None = None, **fields: Any) -> None:
+        cfg = _config(FrequencyEnvConfig, config, fields)
+        self._env = FrequencyEnv(cfg, resolved_reward(cfg, data_dir))
         self._init_spaces()
         self.action_space = spaces.Discrete(self._env.n_actions)
 
@@ -76,8 +87,16 @@ class FrequencyGymEnv(_DBSGymEnv):
         return self._finish(np.asarray([action], dtype=np.int64).reshape(1))
 
 
+ENV_IDS: dict[str, str] = {"dbsope/Pattern-v0": "PatternGymEnv", "dbsope/Frequency-v0": "FrequencyGymEnv"}
+
+
 def register() -> None:
-    """Register the two ids with gymnasium (idempotent)."""
-    for env_id, entry in (("dbsope/Pattern-v0", "PatternGymEnv"), ("dbsope/Frequency-v0", "FrequencyGymEnv")):
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"dbsope.envs.gym_envs:{entry}")
+    """Register the two ids with gymnasium (idempotent); also the ``gymnasium.envs`` plugin entry point, called
+    inside gymnasium's "dbsope" namespace while ``import gymnasium`` runs (so only ``gymnasium.envs.registration``
+    is used, which is complete by then)."""
+    from gymnasium.envs.registration import register as gym_register
+    from gymnasium.envs.registration import registry
+
+    for env_id, entry in ENV_IDS.items():
+        if env_id not in registry:
+            gym_register(id=env_id, entry_point=f"dbsope.envs.gym_envs:{entry}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,8 +88,10 @@ def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
     return out, missing
 
 
-def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig) -> dict[str, Any]:
-    """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows)."""
+def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig,
+                        data_dir: str | Path | None) -> dict[str, Any]:
+    """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows); the
+    reward in force is recorded with ξ_β from the calibration in ``data_dir``."""
     training = tr.training_config(cfg.training_profile)
     env_cfg = tr.env_config(problem, training)
     window_ms = env_cfg.window_ms
@@ -134,7 +137,7 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
         "smc_onsets_ms": clip(np.concatenate(parts["smc"])), "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
         "th_spikes_ms": clip(np.concatenate(parts["spk"])), "window_e_bar": e_bars,
         "window_beta_bar_mv2": beta_bars, "window_pulse_hz": freqs, "window_ms": window_ms,
-        "reward_in_force": dataclasses.asdict(resolved_reward(env_cfg)),
+        "reward_in_force": dataclasses.asdict(resolved_reward(env_cfg, data_dir)),
     }  # fmt: skip
 
 
@@ -150,7 +153,7 @@ def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | 
         if problem not in ctrls:
             continue
         c = ctrls[problem]
-        sim = simulate_controlled(problem, c["policy"], cfg)
+        sim = simulate_controlled(problem, c["policy"], cfg, data_dir)
         out[problem] = {"label": label, "config_name": c["config_name"], "episode": c["episode"],
                         "checkpoint_key": c["checkpoint_key"], "curve": c["curve"], **sim}  # fmt: skip
     return out, missing

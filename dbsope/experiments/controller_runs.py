@@ -23,7 +23,7 @@ import numpy as np
 from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.config import to_dict
-from dbsope.envs.core import make_env
+from dbsope.envs.core import make_env, resolved_reward
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries, biomarker_table
 from dbsope.envs.rewards import RewardConfig
@@ -52,7 +52,7 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
     key_cfg = {"figure": to_dict(fig), "problem": problem, "checkpoint": art.key, "form": "target"}
 
     def compute(out: Path) -> dict[str, Any]:
-        env = make_env(env_cfg)
+        env = make_env(env_cfg, resolved_reward(env_cfg, data_dir))
         data = rollout(env, agent.policy("target"), fig.n_brains, seed=fig.seed, batch_size=fig.n_brains)
         cache.save_arrays(out / "series.npz", {
             "states": data.next_states, "warmup_states": data.states[:, 0], "seeds": data.seeds,

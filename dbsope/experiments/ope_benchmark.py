@@ -46,7 +46,6 @@ from dbsope import cache, parallel, paths
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
 from dbsope.config import KEY_NEUTRAL, resolve, to_dict
-from dbsope.envs.core import resolved_reward
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
 from dbsope.ope import metrics
@@ -168,18 +167,22 @@ def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> 
 
 
 # ---------------------------------------------------------------------------------------------------- stage tasks
-def behaviour_env(cfg: OPEBenchmarkConfig) -> tg.EnvConfigT:
-    base = tr.env_config(cfg.problem, cfg.training)
-    return tg.keyed_env(dataclasses.replace(base, horizon=cfg.behaviour_horizon))
+def behaviour_env(cfg: OPEBenchmarkConfig, data_dir: str | Path | None) -> tg.EnvConfigT:
+    """The environment of the behaviour data, ξ_β resolved from the calibration in ``data_dir``."""
+    return tg.keyed_env(_unresolved_env(cfg), data_dir)
+
+
+def _unresolved_env(cfg: OPEBenchmarkConfig) -> tg.EnvConfigT:
+    return dataclasses.replace(tr.env_config(cfg.problem, cfg.training), horizon=cfg.behaviour_horizon)
 
 
 def gt_steps(cfg: OPEBenchmarkConfig) -> int:
-    """T_gt (15 at γ = 0.5 for both problems)."""
-    return tg.truncation_steps(behaviour_env(cfg), cfg.gt_tolerance)
+    """T_gt (15 at γ = 0.5 for both problems; the reward bound does not depend on ξ_β)."""
+    return tg.truncation_steps(_unresolved_env(cfg), cfg.gt_tolerance)
 
 
-def ground_truth_env(cfg: OPEBenchmarkConfig) -> tg.EnvConfigT:
-    return dataclasses.replace(behaviour_env(cfg), horizon=gt_steps(cfg))
+def ground_truth_env(cfg: OPEBenchmarkConfig, data_dir: str | Path | None) -> tg.EnvConfigT:
+    return dataclasses.replace(behaviour_env(cfg, data_dir), horizon=gt_steps(cfg))
 
 
 def policy_specs(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None
@@ -190,16 +193,18 @@ def policy_specs(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None
                            cfg.behaviour_periodic_weight)  # fmt: skip
 
 
-def behaviour_data_tasks(cfg: OPEBenchmarkConfig, behaviours: Sequence[tg.PolicySpec]) -> list[tg.BehaviourDataTask]:
+def behaviour_data_tasks(cfg: OPEBenchmarkConfig, behaviours: Sequence[tg.PolicySpec],
+                         data_dir: str | Path | None) -> list[tg.BehaviourDataTask]:
     """One task per (repetition r, behaviour i), in (r, i) order; independent brains per task."""
-    env = behaviour_env(cfg)
+    env = behaviour_env(cfg, data_dir)
     return [tg.BehaviourDataTask(env, spec, i, r, tg.stage_seed(cfg.seed, _DATA, r, i), cfg.n_behaviour_episodes)
             for r in range(cfg.n_repetitions) for i, spec in enumerate(behaviours)]  # fmt: skip
 
 
-def ground_truth_tasks(cfg: OPEBenchmarkConfig, policies: Sequence[tg.PolicySpec]) -> list[tg.GroundTruthTask]:
+def ground_truth_tasks(cfg: OPEBenchmarkConfig, policies: Sequence[tg.PolicySpec],
+                       data_dir: str | Path | None) -> list[tg.GroundTruthTask]:
     """One task per policy, every one on the same brains (seed stream ``_GT``)."""
-    env = ground_truth_env(cfg)
+    env = ground_truth_env(cfg, data_dir)
     return [tg.GroundTruthTask(env, spec, tg.stage_seed(cfg.seed, _GT), cfg.n_gt_episodes, env.horizon)
             for spec in policies]  # fmt: skip
 
@@ -208,10 +213,10 @@ def estimator_seed(cfg: OPEBenchmarkConfig, repetition: int) -> int:
     return tg.stage_seed(cfg.seed, _EST, repetition) % (2**31)
 
 
-def estimate_tasks(cfg: OPEBenchmarkConfig, targets: Sequence[tg.PolicySpec],
-                   data_keys: Sequence[Sequence[str]]) -> list[est.EstimateTask]:
+def estimate_tasks(cfg: OPEBenchmarkConfig, targets: Sequence[tg.PolicySpec], data_keys: Sequence[Sequence[str]],
+                   data_dir: str | Path | None) -> list[est.EstimateTask]:
     """One task per (family, repetition, data size), in that order; ``data_keys[r]`` = repetition r's data keys."""
-    env, T_gt = behaviour_env(cfg), gt_steps(cfg)
+    env, T_gt = behaviour_env(cfg, data_dir), gt_steps(cfg)
     return [est.EstimateTask(f, cfg.estimators.family_params(f), env, tuple(data_keys[r]), tuple(targets), k, T_gt, r,
                              estimator_seed(cfg, r))
             for f in cfg.families for r in range(cfg.n_repetitions) for k in cfg.data_sizes]  # fmt: skip
@@ -239,6 +244,8 @@ class BenchmarkResult:
     claims: list[dict[str, Any]]
     costs: dict[str, Any]
     keys: dict[str, Any]
+    reward_in_force: dict[str, Any]
+    """The reward of the ground-truth environment, ξ_β resolved from the run's calibration."""
 
     def sidecar(self) -> dict[str, Any]:
         """Every number of the figure, JSON-able."""
@@ -250,7 +257,7 @@ class BenchmarkResult:
             "estimates_axes": ["repetition", "data size", "target"], "tables": self.tables,
             "ground_truth_summary": self.ground_truth_summary, "paper_claims": self.claims, "costs": self.costs,
             "artifact_keys": self.keys,
-            "reward_in_force": dataclasses.asdict(resolved_reward(ground_truth_env(self.config))),
+            "reward_in_force": self.reward_in_force,
             "units": "returns: raw discounted sums sum_t gamma^t r_t (gamma 0.5), never per-step normalised",
         }  # fmt: skip
 
@@ -265,12 +272,13 @@ def run_benchmark(cfg: OPEBenchmarkConfig, data_dir: str | Path | None = None,
     root = str(paths.data_dir(data_dir))
     store = cache.Cache(root)
     targets, behaviours = policy_specs(cfg, root)
-    data_tasks = behaviour_data_tasks(cfg, behaviours)
-    gt_tasks = ground_truth_tasks(cfg, [*targets, *behaviours])
+    data_tasks = behaviour_data_tasks(cfg, behaviours, root)
+    gt_tasks = ground_truth_tasks(cfg, [*targets, *behaviours], root)
     data_version = tg.simulation_code_version(data_tasks[0].env)
     data_keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, data_version) for t in data_tasks]
     n_b = len(behaviours)
-    est_tasks = estimate_tasks(cfg, targets, [data_keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)])
+    est_tasks = estimate_tasks(cfg, targets, [data_keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)],
+                               root)
     est_versions = {f: est.estimator_code_version(f) for f in cfg.families}
     est_keys = [store.key(est.ESTIMATES_KIND, t, est_versions[t.family]) for t in est_tasks]
     gt_version = tg.simulation_code_version(gt_tasks[0].env)
@@ -366,7 +374,7 @@ def _assemble(cfg: OPEBenchmarkConfig, store: cache.Cache, targets: list[tg.Poli
         return {"n_methods": len(estimates)}
 
     met = cache.get_or_compute(METRICS_KIND, metric_cfg, compute, data_dir=store.root).json(METRICS_FILE)
-    gt_env = ground_truth_env(cfg)
+    gt_env = ground_truth_env(cfg, store.root)
     returns = np.stack([a.arrays(tg.GROUND_TRUTH_FILE)["returns_discounted"] for a in gt_arts[:K]])
     summary = {**met["ground_truth_summary"], "ranking_reliability": ranking_reliability(returns),
                "T_gt": gt_env.horizon, "tail_bound": tg.tail_bound(gt_env, gt_env.horizon),
@@ -379,7 +387,7 @@ def _assemble(cfg: OPEBenchmarkConfig, store: cache.Cache, targets: list[tg.Poli
             tg.simulation_code_version(t.env)) for t in data_tasks], "estimates": [a.key for a in est_arts]}  # fmt: skip
     return BenchmarkResult(cfg, [t.name for t in targets], [t.role for t in targets], truths, stderr,
                            [b.name for b in behaviours], b_truths, n_tuples, estimates, met["tables"], summary,
-                           met["claims"], costs, keys)  # fmt: skip
+                           met["claims"], costs, keys, dataclasses.asdict(gt_env.reward))  # fmt: skip
 
 
 def metric_tables(truths: np.ndarray, estimates: dict[str, np.ndarray], n_tuples: Sequence[int], n_bootstrap: int,

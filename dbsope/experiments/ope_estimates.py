@@ -1,8 +1,9 @@
 """Experiment 5.1, estimation half: every OPE estimator on one (repetition, data size) of the behaviour data, for
 all 20 targets at once (paper §5.1; ope.md §2-5).
 
-Estimator families (one cache artifact ``ope_estimates`` per family × repetition × data size; a family shares
-one fit between the methods it reports):
+The estimators are those of the registry (``dbsope.ope.registry``); everything here is derived from it. One cache
+artifact ``ope_estimates`` per family × repetition × data size; a family shares one fit between the methods it
+reports:
 
 - ``"dlmdp"``: the paper's DL-MDP (§4.1, eqs. 16-25): one model fit, then 50 model rollouts per target truncated at
   the ground truth's T_gt (mdp.md §6) → method ``dlmdp``;
@@ -10,7 +11,8 @@ one fit between the methods it reports):
   ``pdwis``, ``tis``, ``wis`` (with the final-step effective sample size);
 - ``"deis"``: the density-ratio estimator of Liu et al. [32] (the paper's DEIS baseline) → ``deis``;
 - ``"fqe"``: fitted Q evaluation, and DR / WDR on that one Q fit → ``fqe``, ``dr``, ``wdr``;
-- ``"feedforward"``: the no-latent model ablation of the DL-MDP, rollouts as the DL-MDP → ``feedforward``.
+- ``"feedforward"``: the no-latent model ablation of the DL-MDP, rollouts as the DL-MDP → ``feedforward``;
+- ``"tpdis"``: PDIS with Ionides' √n weight truncation (``dbsope.ope.truncated``) → ``tpdis``.
 
 Nothing here sees a ground-truth return: model selection is the DL-MDP's held-out ELBO (eq. 21), the other
 estimators have fixed hyperparameters. The data of a task is the first k episodes of each behaviour policy
@@ -22,31 +24,27 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-
-from dbsope import cache, paths, versions
+from dbsope import cache, versions
 from dbsope.data import Trajectories
 from dbsope.experiments.ope_targets import (BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy,
                                            load_behaviour_data, task_threads)
 from dbsope.envs.core import PatternEnvConfig
+from dbsope.ope import registry
+from dbsope.ope.base import Estimator, EstimatorContext
 from dbsope.policy import Policy
 
 ESTIMATES_KIND = "ope_estimates"
 ESTIMATES_FILE = "estimates.json"
-Family = Literal["dlmdp", "is", "deis", "fqe", "feedforward"]
-FAMILIES: tuple[str, ...] = ("dlmdp", "is", "deis", "fqe", "feedforward")
-FAMILY_METHODS: dict[str, tuple[str, ...]] = {
-    "dlmdp": ("dlmdp",), "is": ("pdis", "pdwis", "tis", "wis"), "deis": ("deis",), "fqe": ("fqe", "dr", "wdr"),
-    "feedforward": ("feedforward",),
-}  # fmt: skip
-PAPER_METHODS: tuple[str, ...] = ("dlmdp", "deis", "pdwis")
+Family = str
+FAMILIES: tuple[str, ...] = tuple(f.name for f in registry.FAMILIES)
+FAMILY_METHODS: dict[str, tuple[str, ...]] = {f.name: f.method_names for f in registry.FAMILIES}
+PAPER_METHODS: tuple[str, ...] = registry.method_names("paper")
 """The three estimators of the paper's Figs. 9-10."""
-EXTRA_METHODS: tuple[str, ...] = ("fqe", "dr", "wdr", "feedforward", "pdis", "wis")
-METHOD_LABELS: dict[str, str] = {
-    "dlmdp": "DL-MDP (ours, paper)", "deis": "DEIS [32]", "pdwis": "IS (step-wise WIS [40])", "pdis": "PDIS",
-    "tis": "trajectory IS", "wis": "WIS", "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model",
-}  # fmt: skip
+EXTRA_METHODS: tuple[str, ...] = registry.method_names("extra")
+"""The project's estimators drawn in the figures' bottom row."""
+METHOD_LABELS: dict[str, str] = registry.labels()
 
 
 @dataclass(frozen=True)
@@ -77,18 +75,12 @@ class EstimatorSettings:
             raise ValueError(f"EstimatorSettings fields must be positive ints (model_rollouts >= 2), bad: {bad}")
 
     def family_params(self, family: str) -> dict[str, int]:
-        """The settings a family's result depends on (its cache key holds only these)."""
-        check_family(family)
-        prefix = {"dlmdp": "dlmdp_", "feedforward": "dlmdp_", "deis": "deis_", "fqe": "fqe_", "is": "-"}[family]
-        out = {k: v for k, v in self.__dict__.items() if k.startswith(prefix)}
-        if family in ("dlmdp", "feedforward"):
-            out["model_rollouts"] = self.model_rollouts
-        return out
+        """The settings a family's result depends on (its cache key holds only these; ``registry.Family.settings``)."""
+        return {k: getattr(self, k) for k in registry.family(family).settings}
 
 
 def check_family(family: str) -> None:
-    if family not in FAMILIES:
-        raise ValueError(f"estimator family must be one of {list(FAMILIES)}, got {family!r}")
+    registry.family(family)
 
 
 def estimator_code_version(family: str) -> str:
@@ -135,84 +127,18 @@ def action_encoding(env: EnvConfigT) -> Any:
     return ActionEncoding.one_hot(len(env.freqs_hz))  # type: ignore[attr-defined]
 
 
+def estimator(family: str, params: dict[str, int], env: EnvConfigT, horizon: int, seed: int) -> Estimator:
+    """The registry's estimator of ``family`` for the problem of ``env``, unfitted."""
+    fam = registry.family(family)
+    context = EstimatorContext(horizon=horizon, seed=seed, action=action_encoding(env) if fam.needs_action else None)
+    return fam.make(params, context)
+
+
 def run_family(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajectories, targets: list[Policy],
                horizon: int, seed: int) -> dict[str, Any]:
-    """{"values": {method: [V̂_k]}, "diagnostics": {...}} of one family on ``traj`` for every target."""
-    check_family(family)
-    if family == "is":
-        return _importance(traj, targets)
-    if family == "deis":
-        return _deis(traj, targets, params, seed)
-    if family == "fqe":
-        return _fqe(traj, targets, params, seed)
-    return _model(family, params, env, traj, targets, horizon, seed)
-
-
-def _importance(traj: Trajectories, targets: list[Policy]) -> dict[str, Any]:
-    from dbsope.ope.importance import importance_sampling, target_logp
-
-    values: dict[str, list[float]] = {m: [] for m in FAMILY_METHODS["is"]}
-    ess: list[float] = []
-    for pi in targets:
-        lp = target_logp(traj, pi)
-        for m in values:
-            res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m)  # type: ignore[arg-type]
-            values[m].append(res.value)
-            if m == "pdwis":
-                ess.append(res.ess)
-    return {"values": values, "diagnostics": {"ess_final_step": ess}}
-
-
-def _deis(traj: Trajectories, targets: list[Policy], params: dict[str, int], seed: int) -> dict[str, Any]:
-    from dbsope.ope.deis import DEISConfig, deis
-
-    cfg = DEISConfig(n_steps=params["deis_steps"], batch_size=params["deis_batch_size"])
-    vals, bws = [], []
-    for k, pi in enumerate(targets):
-        res = deis(traj, pi, cfg, seed=seed + k)
-        vals.append(res.value)
-        bws.append(res.bandwidth)
-    return {"values": {"deis": vals}, "diagnostics": {"bandwidth": bws}}
-
-
-def _fqe(traj: Trajectories, targets: list[Policy], params: dict[str, int], seed: int) -> dict[str, Any]:
-    from dbsope.ope.dr import DRConfig, dr, wdr
-    from dbsope.ope.fqe import FQEConfig, fqe
-
-    cfg = FQEConfig(n_iterations=params["fqe_iterations"], steps_per_iteration=params["fqe_steps_per_iteration"],
-                    batch_size=params["fqe_batch_size"], n_action_samples=params["fqe_action_samples"])  # fmt: skip
-    dr_cfg = DRConfig(fqe=cfg)
-    values: dict[str, list[float]] = {m: [] for m in FAMILY_METHODS["fqe"]}
-    final_loss = []
-    for k, pi in enumerate(targets):
-        fit = fqe(traj, pi, cfg, seed=seed + k)
-        values["fqe"].append(fit.value)
-        values["dr"].append(dr(traj, pi, dr_cfg, fqe_result=fit).value)
-        values["wdr"].append(wdr(traj, pi, dr_cfg, fqe_result=fit).value)
-        final_loss.append(float(fit.loss_history[-1]))
-    return {"values": values, "diagnostics": {"fqe_final_td_loss": final_loss}}
-
-
-def _model(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajectories, targets: list[Policy],
-           horizon: int, seed: int) -> dict[str, Any]:
-    from dbsope.ope.dlmdp import DLMDPConfig, RolloutConfig, evaluate_policies, fit_dlmdp
-    from dbsope.ope.feedforward import FeedForwardConfig, fit_feedforward
-
-    common = dict(action=action_encoding(env), n_steps=params["dlmdp_steps"], batch_size=params["dlmdp_batch_size"],
-                  eval_every=min(params["dlmdp_eval_every"], params["dlmdp_steps"]), seed=seed,
-                  patience=params["dlmdp_patience"])  # fmt: skip
-    t0 = time.perf_counter()
-    if family == "dlmdp":
-        fit = fit_dlmdp(traj, DLMDPConfig(**common))  # type: ignore[arg-type]
-    else:
-        fit = fit_feedforward(traj, FeedForwardConfig(**common))  # type: ignore[arg-type]
-    fit_s = time.perf_counter() - t0
-    est = evaluate_policies(fit.model, targets, traj, RolloutConfig(n_episodes=params["model_rollouts"],
-                                                                    horizon=horizon, seed=seed))  # fmt: skip
-    return {"values": {family: [e.value for e in est]},
-            "diagnostics": {"model_stderr": [e.stderr for e in est], "best_step": int(fit.best_step),
-                            "steps_run": int(fit.history.step[-1]),
-                            "fit_s": fit_s, "rollout_s": time.perf_counter() - t0 - fit_s}}  # fmt: skip
+    """{"values": {method: [V̂_k]}, "diagnostics": {...}, "stderr": {...}} of one family on ``traj`` for every
+    target (``EstimateResult.to_document``)."""
+    return estimator(family, params, env, horizon, seed).fit(traj).estimate(targets).to_document()
 
 
 def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = None) -> dict[str, Any]:
@@ -227,7 +153,8 @@ def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = N
             raise RuntimeError(f"{task.family} returned {len(v)} values for {m}, expected {len(targets)}")
     cache.save_json(out / ESTIMATES_FILE, {
         "family": task.family, "targets": [s.name for s in task.targets], "values": res["values"],
-        "diagnostics": res["diagnostics"], "n_tuples": int(traj.n_transitions), "n_episodes": int(traj.n_episodes),
+        "diagnostics": res["diagnostics"], "stderr": res["stderr"], "n_tuples": int(traj.n_transitions),
+        "n_episodes": int(traj.n_episodes),
         "episodes_per_behaviour": task.episodes_per_behaviour, "repetition": task.repetition, "seed": task.seed,
         "units": "raw discounted returns sum_t gamma^t r_t, gamma 0.5",
     })  # fmt: skip

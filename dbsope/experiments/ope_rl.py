@@ -60,8 +60,7 @@ from dbsope.agents import training as tr
 from dbsope.config import resolve, to_dict
 from dbsope.data import Trajectories
 from dbsope.envs.core import DBSEnv, PatternEnv, make_env, resolved_reward
-from dbsope.envs.fingerprint import simulated_code_version
-from dbsope.envs.rewards import qoc_reward
+from dbsope.envs.rewards import RewardConfig, qoc_reward
 from dbsope.envs.rollout import rollout as bgm_rollout
 from dbsope.io import atomic_write_bytes
 from dbsope.ope import dlmdp
@@ -206,14 +205,20 @@ def _training(cfg: OpeRLConfig) -> tr.TrainingConfig:
                              xi_beta_mv2=cfg.xi_beta_mv2, warmup_windows=cfg.warmup_windows)  # fmt: skip
 
 
-def reward_in_force(cfg: OpeRLConfig) -> dict[str, Any]:
+def run_reward(cfg: OpeRLConfig, data_dir: str | Path | None) -> RewardConfig:
+    """The reward the runs use, ξ_β resolved from the calibration in ``data_dir`` (the pipeline edge)."""
+    return resolved_reward(tr.env_config(cfg.problem, _training(cfg)), data_dir)
+
+
+def reward_in_force(cfg: OpeRLConfig, data_dir: str | Path | None) -> dict[str, Any]:
     """The reward thresholds and levels the runs use (ξ_β resolved from the calibration), for figure sidecars."""
-    return dataclasses.asdict(resolved_reward(tr.env_config(cfg.problem, _training(cfg))))
+    return dataclasses.asdict(run_reward(cfg, data_dir))
 
 
-def _env(cfg: OpeRLConfig, horizon: int | None = None, n_threads: int | None = None) -> DBSEnv:
+def _env(cfg: OpeRLConfig, reward: RewardConfig | None, horizon: int | None = None,
+         n_threads: int | None = None) -> DBSEnv:
     env_cfg = tr.env_config(cfg.problem, _training(cfg), n_threads)
-    return make_env(dataclasses.replace(env_cfg, horizon=horizon or cfg.horizon))
+    return make_env(dataclasses.replace(env_cfg, horizon=horizon or cfg.horizon), reward)
 
 
 def candidate_config(cfg: OpeRLConfig, name: str) -> dqn.DQNConfig | actor_critic.ActorCriticConfig:
@@ -230,10 +235,13 @@ def candidate_config(cfg: OpeRLConfig, name: str) -> dqn.DQNConfig | actor_criti
 def new_candidates(cfg: OpeRLConfig, seed: int, state_scale: tuple[float, float]) -> list[tr.Agent]:
     """Π initialised (Alg. 1 line 1) from the same streams as ``training.new_agent`` for this seed."""
     module = dqn if cfg.problem == "frequency" else actor_critic
+    env_gamma = tr.env_config(cfg.problem, _training(cfg)).gamma
     agents: list[tr.Agent] = []
     for name in cfg.candidate_names:
+        agent_cfg = candidate_config(cfg, name)
+        tr.check_gamma(agent_cfg, env_gamma, name)
         ss = np.random.SeedSequence(seed, spawn_key=(tr._TORCH, tr.controller_tag(name)))
-        agents.append(module.make_agent(candidate_config(cfg, name), state_scale, ss))
+        agents.append(module.make_agent(agent_cfg, state_scale, ss))
     return agents
 
 
@@ -319,10 +327,12 @@ COST_FIELDS: tuple[str, ...] = (
 DL-MDP (model steps × T_w), DL-MDP gradient steps, agent updates, and wall seconds per stage."""
 
 
-def run_algorithm1(cfg: OpeRLConfig, method: str, seed: int, *, resume_dir: str | Path | None = None,
-                   n_threads: int | None = 1, torch_threads: int | None = 1, progress: bool = False) -> RunResult:
+def run_algorithm1(cfg: OpeRLConfig, method: str, seed: int, *, reward: RewardConfig | None = None,
+                   resume_dir: str | Path | None = None, n_threads: int | None = 1, torch_threads: int | None = 1,
+                   progress: bool = False) -> RunResult:
     """Algorithm 1 (Appendix E) for one ``method`` ("ope" or "random") and ``seed``; a pure function of its
-    arguments (``resume_dir``: where to keep and find the per-visit resume state; None: no resuming).
+    arguments (``reward``: the reward in force, ``run_reward(cfg, data_dir)``; None only when ``cfg.xi_beta_mv2``
+    is set; ``resume_dir``: where to keep and find the per-visit resume state; None: no resuming).
 
     ``n_threads``: the simulator kernel's threads (one brain per visit: 1); ``torch_threads``: torch's intra-op
     threads during the run, restored afterwards (the networks are small: 1; None leaves torch's setting). Run
@@ -334,15 +344,15 @@ def run_algorithm1(cfg: OpeRLConfig, method: str, seed: int, *, resume_dir: str 
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
     try:
-        return _run(cfg, method, seed, resume_dir, n_threads, progress)
+        return _run(cfg, method, seed, reward, resume_dir, n_threads, progress)
     finally:
         torch.set_num_threads(before)
 
 
-def _run(cfg: OpeRLConfig, method: str, seed: int, resume_dir: str | Path | None, n_threads: int | None,
-         progress: bool) -> RunResult:
+def _run(cfg: OpeRLConfig, method: str, seed: int, reward: RewardConfig | None, resume_dir: str | Path | None,
+         n_threads: int | None, progress: bool) -> RunResult:
     t_start = time.perf_counter()
-    env = _env(cfg, n_threads=n_threads)
+    env = _env(cfg, reward, n_threads=n_threads)
     scale = tr.state_scale_of(env.reward_config)
     names = cfg.candidate_names
     visits, selections = cfg.visit_episodes, cfg.selection_episodes
@@ -358,7 +368,7 @@ def _run(cfg: OpeRLConfig, method: str, seed: int, resume_dir: str | Path | None
 
         blocks = bar(blocks, desc=f"Alg. 1 {method} seed {seed}", unit="visit", initial=len(state.visits),
                      total=len(visits))  # fmt: skip
-    truth_env = _env(cfg, horizon=cfg.truth_steps, n_threads=n_threads) if cfg.truth_episodes else None
+    truth_env = _env(cfg, reward, horizon=cfg.truth_steps, n_threads=n_threads) if cfg.truth_episodes else None
     for k in blocks:
         deployed = state.deployed_next
         state.visits.append(_visit(cfg, env, state, deployed, seed, k))
@@ -591,21 +601,19 @@ a run computes."""
 
 
 def code_version(cfg: OpeRLConfig) -> str:
-    """The simulator fingerprint (``simulated_code_version``) + ``ALGORITHM_VERSION``. The candidates' agent
+    """``dbsope.versions.algorithm1``: the simulator version + ``ALGORITHM_VERSION``. The candidates' agent
     configs and the environment are in the key itself; edits of the agent or DL-MDP code do not invalidate runs
     (as for ``rl_checkpoint``) -- pass ``fresh=True`` after such a change."""
-    return f"{simulated_code_version(cfg.simulator)}+alg1.{ALGORITHM_VERSION}"
+    return versions.algorithm1(cfg.simulator)
 
 
-def run_key_config(cfg: OpeRLConfig, method: str, seed: int) -> dict[str, Any]:
+def run_key_config(cfg: OpeRLConfig, method: str, seed: int, data_dir: str | Path | None) -> dict[str, Any]:
     """The cache-key config of one (method, seed) run: every setting but the other seeds and methods, the
-    candidates' resolved agent configs and the environment in force (ξ_β resolved)."""
+    candidates' resolved agent configs and the environment in force (ξ_β resolved in ``data_dir``)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
     env_cfg = tr.env_config(cfg.problem, _training(cfg))
-    from dbsope.envs.core import resolved_reward
-
-    keyed_env = dataclasses.replace(env_cfg, n_threads=None, reward=resolved_reward(env_cfg))
+    keyed_env = dataclasses.replace(env_cfg, n_threads=None, reward=resolved_reward(env_cfg, data_dir))
     settings = {k: v for k, v in to_dict(cfg).items() if k not in ("seeds", "methods", "claim_from_episode")}
     if method == "random":  # the DL-MDP settings do not change a baseline run
         settings = {k: v for k, v in settings.items() if not k.startswith(("dlmdp_", "ope_episodes", "ope_horizon"))}
@@ -633,15 +641,17 @@ class RunTask:
 def run_task(task: RunTask) -> str:
     """Load or compute (and store) one run's ``ope_rl_run`` artifact; returns its key (top-level: picklable)."""
     store = cache.Cache(task.data_dir)
-    key_cfg = run_key_config(task.cfg, task.method, task.seed)
+    key_cfg = run_key_config(task.cfg, task.method, task.seed, task.data_dir)
+    reward = run_reward(task.cfg, task.data_dir)
     version = code_version(task.cfg)
     resume_dir = store.root / RESUME_DIR / ARTIFACT_KIND / store.key(ARTIFACT_KIND, key_cfg, version)
     if task.fresh and resume_dir.exists():
         shutil.rmtree(resume_dir)
 
     def compute(out: Path) -> dict[str, Any]:
-        res = run_algorithm1(task.cfg, task.method, task.seed, resume_dir=resume_dir, n_threads=task.n_threads,
-                             torch_threads=task.torch_threads, progress=task.progress)  # fmt: skip
+        res = run_algorithm1(task.cfg, task.method, task.seed, reward=reward, resume_dir=resume_dir,
+                             n_threads=task.n_threads, torch_threads=task.torch_threads,
+                             progress=task.progress)  # fmt: skip
         cache.save_arrays(out / "run.npz", res.arrays)
         cache.save_json(out / "summary.json", _summary(task.cfg, res))
         return {k: res.cost[k] for k in ("bgm_brain_s_visits", "bgm_brain_s_truth", "dlmdp_model_brain_s",

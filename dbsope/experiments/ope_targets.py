@@ -43,7 +43,6 @@ from dbsope.agents.mixture import MixturePolicy
 from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
 from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env, resolved_reward
-from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.rollout import rollout
 from dbsope.policy import Policy
 
@@ -127,7 +126,7 @@ def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, 
                    data_dir: str | Path | None = None) -> str:
     """The cache key of a training checkpoint (computed from its config; the artifact need not exist)."""
     env_cfg = tr.env_config(problem, training)
-    cfg = tr.checkpoint_config(problem, config_name, env_cfg, resolved_reward(env_cfg),
+    cfg = tr.checkpoint_config(problem, config_name, env_cfg, resolved_reward(env_cfg, data_dir),
                                training.brains_per_controller, train_seed, episode)  # fmt: skip
     return cache.Cache(data_dir).key(tr.ARTIFACT_KIND, cfg)
 
@@ -216,9 +215,10 @@ def tail_bound(env: EnvConfigT, n_steps: int) -> float:
     return float(env.gamma**n_steps * reward_bound(env) / (1.0 - env.gamma))
 
 
-def keyed_env(env: EnvConfigT) -> EnvConfigT:
-    """The env config with its thresholds resolved (ξ_β calibrated value in the key) and no thread setting."""
-    return dataclasses.replace(env, reward=resolved_reward(env), n_threads=None)
+def keyed_env(env: EnvConfigT, data_dir: str | Path | None) -> EnvConfigT:
+    """The env config with its thresholds resolved (ξ_β calibrated in ``data_dir``, its value in the key) and no
+    thread setting."""
+    return dataclasses.replace(env, reward=resolved_reward(env, data_dir), n_threads=None)
 
 
 def stage_seed(seed: int, *spawn_key: int) -> int:
@@ -228,7 +228,7 @@ def stage_seed(seed: int, *spawn_key: int) -> int:
 
 
 def simulation_code_version(env: EnvConfigT) -> str:
-    return f"{simulated_code_version(env.simulator)}+{STAGE_VERSION}"
+    return versions.ope_simulation(env.simulator)
 
 
 def brain_seconds(env: EnvConfigT, n_episodes: int, n_steps: int) -> float:

@@ -1,0 +1,150 @@
+"""The existing estimators behind the :class:`dbsope.ope.base.Estimator` protocol: thin adapters over
+``importance``, ``deis``, ``fqe`` / ``dr`` and the learned models (``dlmdp``, ``feedforward``); the algorithms stay
+in their modules. Each adapter takes the settings its family declares in the registry (``params``) and an
+:class:`~dbsope.ope.base.EstimatorContext`; the numbers are those of the functions they wrap, seed for seed.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping, Sequence
+
+from dbsope.data import Trajectories
+from dbsope.ope.base import EstimateResult, EstimatorContext, TargetEstimate
+from dbsope.policy import Policy
+
+
+class LoggedData:
+    """Base of the estimators whose fit is per target: ``fit`` only keeps the data."""
+
+    methods: tuple[str, ...] = ()
+
+    def __init__(self, params: Mapping[str, int], context: EstimatorContext) -> None:
+        self.params, self.context = dict(params), context
+        self._traj: Trajectories | None = None
+
+    def fit(self, trajectories: Trajectories) -> "LoggedData":
+        self._traj = trajectories
+        return self
+
+    @property
+    def trajectories(self) -> Trajectories:
+        if self._traj is None:
+            raise RuntimeError(f"{type(self).__name__}.estimate called before fit(trajectories)")
+        return self._traj
+
+
+class ImportanceSampling(LoggedData):
+    """PDIS, PDWIS (the paper's step-wise weighted IS [40]), trajectory IS and WIS (paper eqs. 43-45,
+    ``dbsope.ope.importance``), with the final-step ESS of the PDWIS weights."""
+
+    methods = ("pdis", "pdwis", "tis", "wis")
+
+    def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
+        from dbsope.ope.importance import importance_sampling, target_logp
+
+        traj = self.trajectories
+        out: dict[str, list[TargetEstimate]] = {m: [] for m in self.methods}
+        for pi in policies:
+            lp = target_logp(traj, pi)
+            for m in self.methods:
+                res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m)  # type: ignore[arg-type]
+                diag = {"ess_final_step": res.ess} if m == "pdwis" else {}
+                out[m].append(TargetEstimate(res.value, diagnostics=diag))
+        return EstimateResult({m: tuple(v) for m, v in out.items()})
+
+
+class DensityRatioIS(LoggedData):
+    """DEIS, the state density-ratio estimator of Liu et al. [32] (paper eqs. 46-48, ``dbsope.ope.deis``); target
+    k's ratio is fitted with seed ``context.seed + k``."""
+
+    methods = ("deis",)
+
+    def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
+        from dbsope.ope.deis import DEISConfig, deis
+
+        cfg = DEISConfig(n_steps=self.params["deis_steps"], batch_size=self.params["deis_batch_size"])
+        ests = []
+        for k, pi in enumerate(policies):
+            res = deis(self.trajectories, pi, cfg, seed=self.context.seed + k)
+            ests.append(TargetEstimate(res.value, diagnostics={"bandwidth": res.bandwidth}))
+        return EstimateResult({"deis": tuple(ests)})
+
+
+class FittedQ(LoggedData):
+    """FQE and DR / WDR on that one Q fit (``dbsope.ope.fqe``, ``dbsope.ope.dr``); target k's Q is fitted with
+    seed ``context.seed + k``."""
+
+    methods = ("fqe", "dr", "wdr")
+
+    def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
+        from dbsope.ope.dr import DRConfig, dr, wdr
+        from dbsope.ope.fqe import FQEConfig, fqe
+
+        p = self.params
+        cfg = FQEConfig(n_iterations=p["fqe_iterations"], steps_per_iteration=p["fqe_steps_per_iteration"],
+                        batch_size=p["fqe_batch_size"], n_action_samples=p["fqe_action_samples"])  # fmt: skip
+        dr_cfg, traj = DRConfig(fqe=cfg), self.trajectories
+        out: dict[str, list[TargetEstimate]] = {m: [] for m in self.methods}
+        for k, pi in enumerate(policies):
+            fit = fqe(traj, pi, cfg, seed=self.context.seed + k)
+            out["fqe"].append(TargetEstimate(fit.value, diagnostics={"fqe_final_td_loss": float(fit.loss_history[-1])}))
+            out["dr"].append(TargetEstimate(dr(traj, pi, dr_cfg, fqe_result=fit).value))
+            out["wdr"].append(TargetEstimate(wdr(traj, pi, dr_cfg, fqe_result=fit).value))
+        return EstimateResult({m: tuple(v) for m, v in out.items()})
+
+
+class LearnedModel:
+    """A learned MDP fitted once, then ``model_rollouts`` rollouts per target of ``context.horizon`` steps from
+    the logged initial states (paper §4.1, eqs. 16-25; ``dbsope.ope.dlmdp``). ``model`` is "dlmdp" (the paper's
+    DL-MDP) or "feedforward" (its no-latent ablation, ``dbsope.ope.feedforward``); the standard error is the
+    rollouts' Monte-Carlo error."""
+
+    def __init__(self, params: Mapping[str, int], context: EstimatorContext, model: str) -> None:
+        if model not in ("dlmdp", "feedforward"):
+            raise ValueError(f"model must be 'dlmdp' or 'feedforward', got {model!r}")
+        if context.action is None:
+            raise ValueError("the learned-model estimators need EstimatorContext.action (an ActionEncoding)")
+        self.params, self.context, self.model = dict(params), context, model
+        self.methods = (model,)
+        self._fit: Any = None
+        self._traj: Trajectories | None = None
+        self._fit_s = 0.0
+
+    def fit(self, trajectories: Trajectories) -> "LearnedModel":
+        from dbsope.ope.dlmdp import DLMDPConfig, fit_dlmdp
+        from dbsope.ope.feedforward import FeedForwardConfig, fit_feedforward
+
+        p = self.params
+        common = dict(action=self.context.action, n_steps=p["dlmdp_steps"], batch_size=p["dlmdp_batch_size"],
+                      eval_every=min(p["dlmdp_eval_every"], p["dlmdp_steps"]), seed=self.context.seed,
+                      patience=p["dlmdp_patience"])  # fmt: skip
+        t0 = time.perf_counter()
+        if self.model == "dlmdp":
+            self._fit = fit_dlmdp(trajectories, DLMDPConfig(**common))  # type: ignore[arg-type]
+        else:
+            self._fit = fit_feedforward(trajectories, FeedForwardConfig(**common))  # type: ignore[arg-type]
+        self._fit_s = time.perf_counter() - t0
+        self._traj = trajectories
+        return self
+
+    def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
+        from dbsope.ope.dlmdp import RolloutConfig, evaluate_policies
+
+        if self._fit is None or self._traj is None:
+            raise RuntimeError("LearnedModel.estimate called before fit(trajectories)")
+        t0 = time.perf_counter()
+        rollout = RolloutConfig(n_episodes=self.params["model_rollouts"], horizon=self.context.horizon,
+                                seed=self.context.seed)  # fmt: skip
+        est = evaluate_policies(self._fit.model, list(policies), self._traj, rollout)
+        return EstimateResult({self.model: tuple(TargetEstimate(e.value, e.stderr) for e in est)},
+                              {"best_step": int(self._fit.best_step), "steps_run": int(self._fit.history.step[-1]),
+                               "fit_s": self._fit_s, "rollout_s": time.perf_counter() - t0})  # fmt: skip
+
+
+def dlmdp(params: Mapping[str, int], context: EstimatorContext) -> LearnedModel:
+    return LearnedModel(params, context, "dlmdp")
+
+
+def feedforward(params: Mapping[str, int], context: EstimatorContext) -> LearnedModel:
+    return LearnedModel(params, context, "feedforward")
