@@ -31,7 +31,8 @@ import numpy as np
 
 from dbsope.data import Trajectories
 from dbsope.envs import FrequencyEnvConfig, RewardConfig
-from dbsope.parallel import Executor, OpenLoopSpec, RolloutChunk, make_executor, rollout_chunks, run_rollout_chunk
+from dbsope.experiments.parallel_rollout import OpenLoopSpec, RolloutChunk, rollout_chunks, run_rollout_chunk
+from dbsope.parallel import Executor, make_executor
 
 FIELDS = ("states", "actions", "rewards", "next_states", "behavior_logp", "seeds")
 

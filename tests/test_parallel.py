@@ -17,7 +17,9 @@ from dbsope import cache, parallel
 from dbsope.agents import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
 from dbsope.data import Trajectories
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, rollout
-from dbsope.parallel import OpenLoopSpec, make_executor, parallel_rollout
+from dbsope.experiments import parallel_rollout as pr
+from dbsope.experiments.parallel_rollout import OpenLoopSpec, parallel_rollout
+from dbsope.parallel import make_executor
 
 REWARD = RewardConfig(xi_e=0.1, xi_beta_mv2=9.9)
 FREQ_ENV = FrequencyEnvConfig(window_ms=500.0, horizon=2, reward=REWARD)
@@ -299,15 +301,15 @@ def test_unpicklable_task_refused() -> None:
 def test_bad_chunks_and_specs() -> None:
     spec = OpenLoopSpec("frequency", 135.0)
     with pytest.raises(ValueError, match="chunk_size must be an integer >= 1"):
-        parallel.rollout_chunks(FREQ_ENV, spec, 4, seed=0, chunk_size=0)
+        pr.rollout_chunks(FREQ_ENV, spec, 4, seed=0, chunk_size=0)
     with pytest.raises(ValueError, match="n_episodes must be an integer >= 1"):
-        parallel.rollout_chunks(FREQ_ENV, spec, 0, seed=0, chunk_size=2)
+        pr.rollout_chunks(FREQ_ENV, spec, 0, seed=0, chunk_size=2)
     with pytest.raises(ValueError, match="0 <= lo < hi"):
-        parallel.RolloutChunk(FREQ_ENV, spec, 0, 3, 3)
+        pr.RolloutChunk(FREQ_ENV, spec, 0, 3, 3)
     with pytest.raises(ValueError, match="kind must be 'frequency' or 'pattern'"):
         OpenLoopSpec("periodic")  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="needs a PatternEnvConfig"):
         OpenLoopSpec("pattern").build(FREQ_ENV)
-    chunks = parallel.rollout_chunks(FREQ_ENV, spec, 5, seed=0, chunk_size=2)
+    chunks = pr.rollout_chunks(FREQ_ENV, spec, 5, seed=0, chunk_size=2)
     assert [(c.lo, c.hi) for c in chunks] == [(0, 2), (2, 4), (4, 5)]
     assert chunks[0].brain_seconds == 2 * 3 * 0.5

@@ -19,7 +19,9 @@ from dbsope import cache, parallel  # noqa: E402
 from dbsope.agents import PeriodicFrequency  # noqa: E402
 from dbsope.data import Trajectories  # noqa: E402
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, RewardConfig, rollout  # noqa: E402
-from dbsope.parallel import OpenLoopSpec, make_executor, parallel_rollout  # noqa: E402
+from dbsope.experiments import parallel_rollout as pr  # noqa: E402
+from dbsope.experiments.parallel_rollout import OpenLoopSpec, parallel_rollout  # noqa: E402
+from dbsope.parallel import make_executor  # noqa: E402
 
 REWARD = RewardConfig(xi_e=0.1, xi_beta_mv2=9.9)
 ENV = FrequencyEnvConfig(window_ms=500.0, horizon=2, reward=REWARD)
@@ -49,18 +51,18 @@ def worker_settings(_: object) -> tuple[int, str | None]:
     return os.getpid(), os.environ.get("DBSOPE_THREADS")
 
 
-def rollout_or_die(task: tuple[parallel.RolloutChunk, str]) -> Trajectories:
+def rollout_or_die(task: tuple[pr.RolloutChunk, str]) -> Trajectories:
     """Kills its own worker process the first time it runs with a marker path (the file records the attempt)."""
     chunk, marker = task
     if marker and not os.path.exists(marker):
         Path(marker).write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
-    return parallel.run_rollout_chunk(chunk)
+    return pr.run_rollout_chunk(chunk)
 
 
 @dataclass(frozen=True)
 class DyingChunk:
-    chunk: parallel.RolloutChunk
+    chunk: pr.RolloutChunk
     marker: str = ""
 
 
@@ -71,7 +73,7 @@ def produce_or_die(task: DyingChunk, out: Path) -> dict:
         Path(marker).write_text(str(os.getpid()))
         (out / "partial.bin").write_bytes(b"half-written")
         os.kill(os.getpid(), signal.SIGKILL)
-    return parallel.produce_rollout_chunk(chunk, out)
+    return pr.produce_rollout_chunk(chunk, out)
 
 
 def test_dask_bit_identical_to_inprocess(dask_executor: parallel.DaskExecutor, reference: Trajectories) -> None:
@@ -87,7 +89,7 @@ def test_dask_killed_worker_same_results(dask_executor: parallel.DaskExecutor, r
                                          tmp_path: Path) -> None:  # fmt: skip
     """Chunk [2, 4) kills its worker on its first attempt: the task is rescheduled, the results are unchanged."""
     marker = tmp_path / "killed"
-    chunks = parallel.rollout_chunks(ENV, SPEC, 6, seed=11, chunk_size=2)
+    chunks = pr.rollout_chunks(ENV, SPEC, 6, seed=11, chunk_size=2)
     tasks = [(c, str(marker) if c.lo == 2 else "") for c in chunks]
     parts = dask_executor.map(rollout_or_die, tasks)
     assert marker.exists(), "the killing attempt did not run"
@@ -99,7 +101,7 @@ def test_dask_killed_worker_cached_one_artifact_each(dask_executor: parallel.Das
     """A worker killed while writing an artifact: every chunk ends up stored once, verified, and equal to the
     in-process episodes; the killed attempt's staging directory is all that is left (``clean_tmp`` removes it)."""
     marker = tmp_path / "killed"
-    chunks = parallel.rollout_chunks(ENV, SPEC, 6, seed=11, chunk_size=3)
+    chunks = pr.rollout_chunks(ENV, SPEC, 6, seed=11, chunk_size=3)
     configs = [DyingChunk(c, str(marker) if c.lo == 3 else "") for c in chunks]
     arts = parallel.map_cached(dask_executor, "rollout_chunk_test", produce_or_die, configs)
     assert marker.exists(), "the killing attempt did not run"
@@ -118,10 +120,10 @@ def test_dask_killed_worker_cached_one_artifact_each(dask_executor: parallel.Das
 def test_dask_external_scheduler(dask_executor: parallel.DaskExecutor, reference: Trajectories) -> None:
     """A second executor on the running cluster's address computes the same; closing it leaves the cluster up."""
     address = dask_executor.client.scheduler.address
-    chunks = parallel.rollout_chunks(ENV, SPEC, 2, seed=11, chunk_size=1)
+    chunks = pr.rollout_chunks(ENV, SPEC, 2, seed=11, chunk_size=1)
     with make_executor("dask", scheduler=address) as ex:
         assert ex.workers >= 1  # a snapshot: a killed worker of the tests above may still be restarting
-        parts = ex.map(parallel.run_rollout_chunk, chunks)
+        parts = ex.map(pr.run_rollout_chunk, chunks)
     assert_same(reference.select(slice(0, 2)), Trajectories.concatenate(parts))
     assert dask_executor.map(abs, [-3]) == [3]
 
