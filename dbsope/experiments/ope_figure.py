@@ -19,6 +19,7 @@ _STYLE: dict[str, dict[str, Any]] = {
     "dr": {"color": "#8c564b", "marker": "v"}, "wdr": {"color": "#e377c2", "marker": "<"},
     "feedforward": {"color": "#ff7f0e", "marker": ">"}, "pdis": {"color": "#7f7f7f", "marker": "x"},
     "wis": {"color": "#bcbd22", "marker": "+"}, "tis": {"color": "#17becf", "marker": "*"},
+    "tpdis": {"color": "#393b79", "marker": "P"},
 }  # fmt: skip
 
 

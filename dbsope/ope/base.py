@@ -9,7 +9,6 @@ PDIS, PDWIS, TIS and WIS share the importance weights), each reported under its 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Protocol, Sequence
 
@@ -92,6 +91,3 @@ class Estimator(Protocol):
 
     def estimate(self, policies: Sequence[Policy]) -> EstimateResult: ...
 
-
-def finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None

@@ -79,7 +79,7 @@ FAMILIES: tuple[Family, ...] = (
            "dbsope.ope.adapters:FittedQ"),
     Family("feedforward", (Method("feedforward", "feed-forward model", "extra", 6),), _MODEL_SETTINGS,
            "dbsope.ope.adapters:feedforward", needs_action=True),
-    Family("tpdis", (Method("tpdis", "truncated PDIS [Ionides 2008]", "extra", 10),), (),
+    Family("tpdis", (Method("tpdis", "TPDIS", "extra", 10),), (),
            "dbsope.ope.truncated:TruncatedPDIS"),
 )  # fmt: skip
 """Every family, in the order of the stored plan (the order of a run's estimate artifacts enters the metric
