@@ -108,7 +108,8 @@ def test_environment_never_calibrates_by_itself(dirs: tuple[Path, Path]) -> None
     assert written(given) == [] and written(other) == []
 
 
-CALIBRATING_CALLS = {"resolved_reward": 2, "calibrated_xi_beta": 2, "reward_in_force": 2, "run_key_config": 4,
+CALIBRATING_CALLS = {"resolved_reward": 2, "calibrated_xi_beta": 2, "load_or_calibrate": 2, "reward_in_force": 2,
+                     "run_key_config": 4,
                      "keyed_env": 2, "run_reward": 2}  # fmt: skip
 """Functions that may calibrate, and the position of their data-dir argument (1-based)."""
 

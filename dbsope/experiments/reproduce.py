@@ -154,7 +154,7 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     if profile not in PROFILE_NAMES:
         raise ValueError(f"profile must be one of {list(PROFILE_NAMES)}, got {profile!r}")
     if fresh:
-        root = Path(data_dir) if data_dir else paths.repo_root() / "fresh-data"
+        root = Path(data_dir) if data_dir else paths.default_root() / "fresh-data"
         if root.exists() and any(root.iterdir()):
             raise ValueError(f"--fresh recomputes into an empty data directory, but {root} is not empty; "
                              "remove it or pass another --data-dir")
