@@ -22,7 +22,8 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
 5. Source notebooks keep no outputs or execution counts (``strip_outputs``; ``check_source_notebook``).
 
 ``run_notebook`` rejects parameters the notebook does not declare (papermill itself only warns), passes
-``profile``, ``figures_dir`` and ``data_dir``, runs kernel ``python3`` with papermill's per-cell execution timeout in
+``profile``, ``figures_dir`` and ``data_dir`` ("" for a directory left to the profile's default: ``figures/`` and
+``data/`` at "paper", ``figures/smoke/`` and ``data/smoke/`` at "smoke", see ``dbsope.paths``), runs kernel ``python3`` with papermill's per-cell execution timeout in
 the notebook's own directory, and writes the executed notebook to ``<output_dir or figures_dir>/<name>.ipynb`` --
 renamed into place only on success; a failed run leaves ``<name>.failed.ipynb`` (with the traceback) instead.
 """
@@ -166,14 +167,15 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
         raise ValueError(f"{source.name} has no parameter {', '.join(map(repr, unknown))}; "
                          f"allowed: {allowed} (and the run_notebook arguments {list(REQUIRED_PARAMETERS)})")
 
-    figs = paths.figures_dir(figures_dir)
-    data = paths.data_dir(data_dir)
+    figs = paths.figures_dir(figures_dir, profile)
+    data = paths.data_dir(data_dir, profile)
     out_dir = Path(output_dir).resolve() if output_dir else figs
     out_dir.mkdir(parents=True, exist_ok=True)
     final = out_dir / f"{source.stem}.ipynb"
     failed = out_dir / f"{source.stem}.failed.ipynb"
     running = out_dir / f".{source.stem}.{os.getpid()}.running.ipynb"
-    all_parameters = {**parameters, "profile": profile, "figures_dir": str(figs), "data_dir": str(data)}
+    all_parameters = {**parameters, "profile": profile, "figures_dir": _shown(figures_dir, figs),
+                      "data_dir": _shown(data_dir, data)}
     expected = figure_files(source, figs)
     before = {p: _identity(p) for p in expected}
     t0 = time.perf_counter()
@@ -273,11 +275,26 @@ def _drop_timings(path: Path, final: Path) -> None:
             meta.get("papermill", {}).pop(key, None)
         meta.pop("execution", None)
     if "papermill" in nb.metadata:
-        nb.metadata.papermill["output_path"] = str(final)  # not the temporary name it was written under
+        nb.metadata.papermill["output_path"] = _in_repo(final)  # not the temporary name it was written under
+        nb.metadata.papermill["input_path"] = _in_repo(Path(nb.metadata.papermill.get("input_path", "")))
     for cell in nb.cells:
         if "injected-parameters" in cell.metadata.get("tags", []):
             cell["id"] = "injected-parameters"  # papermill draws a random id
     nbformat.write(nb, str(path))
+
+
+def _shown(override: str | os.PathLike[str] | None, resolved: Path) -> str:
+    """The directory parameter injected into the notebook: "" when the caller left it to the profile's default (the
+    notebook resolves it itself, and the executed copy shows no machine-specific path), else the resolved path."""
+    return "" if override is None or str(override) == "" else str(resolved)
+
+
+def _in_repo(path: Path) -> str:
+    """``path`` relative to the repository root when it lies inside it, else unchanged."""
+    try:
+        return path.resolve().relative_to(paths.repo_root()).as_posix()
+    except ValueError:
+        return str(path)
 
 
 def _identity(path: Path) -> tuple[int, int, int] | None:

@@ -6,6 +6,11 @@
 
     from dbsope import paths
     out = paths.figures_dir(figures_dir)   # a notebook's ``figures_dir`` parameter ("" means the default)
+
+Outputs are separated by profile: at any profile but ``"paper"`` the defaults are ``figures/<profile>/`` and
+``data/<profile>/`` (ignored by git), so a smoke run never touches the paper's figures, artifacts or MANIFEST::
+
+    figures_dir, data_dir = paths.profile_dirs(profile, figures_dir, data_dir)   # a notebook's first code cell
 """
 
 from __future__ import annotations
@@ -23,23 +28,34 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
-def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str) -> Path:
+PAPER_PROFILE = "paper"
+
+
+def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str, profile: str | None = None) -> Path:
     if override is not None and str(override) != "":
         return Path(override).expanduser().resolve()
     from_env = os.environ.get(env_var, "")
     if from_env:
         return Path(from_env).expanduser().resolve()
-    return repo_root() / default
+    return repo_root() / default if profile in (None, PAPER_PROFILE) else repo_root() / default / profile
 
 
-def data_dir(override: str | os.PathLike[str] | None = None) -> Path:
-    """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<repo>/data``."""
-    return _choose(override, DATA_DIR_ENV, "data")
+def data_dir(override: str | os.PathLike[str] | None = None, profile: str | None = None) -> Path:
+    """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<repo>/data`` (profile None or "paper")
+    or ``<repo>/data/<profile>`` (e.g. ``data/smoke``, ignored by git)."""
+    return _choose(override, DATA_DIR_ENV, "data", profile)
 
 
-def figures_dir(override: str | os.PathLike[str] | None = None) -> Path:
-    """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else ``<repo>/figures``."""
-    return _choose(override, FIGURES_DIR_ENV, "figures")
+def figures_dir(override: str | os.PathLike[str] | None = None, profile: str | None = None) -> Path:
+    """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else ``<repo>/figures``
+    (profile None or "paper") or ``<repo>/figures/<profile>`` (e.g. ``figures/smoke``, ignored by git)."""
+    return _choose(override, FIGURES_DIR_ENV, "figures", profile)
+
+
+def profile_dirs(profile: str, figures: str | os.PathLike[str] | None = None,
+                 data: str | os.PathLike[str] | None = None) -> tuple[str, str]:
+    """A notebook's ``(figures_dir, data_dir)`` parameters resolved for ``profile`` (see ``figures_dir``/``data_dir``)."""
+    return str(figures_dir(figures, profile)), str(data_dir(data, profile))
 
 
 def notebooks_dir(override: str | os.PathLike[str] | None = None) -> Path:

@@ -70,12 +70,25 @@ def jsonable(obj: Any) -> Any:
     raise TypeError(f"cannot write a {type(obj).__name__} into a figure sidecar")
 
 
+PROFILE_MARK_GID = "dbsope-profile-mark"
+
+
+def mark_profile(fig: Figure, profile: str) -> None:
+    """Stamp "<profile> profile" across the figure (once), so a smoke figure is never mistaken for a paper one."""
+    if any(t.get_gid() == PROFILE_MARK_GID for t in fig.texts):
+        return
+    fig.text(0.5, 0.5, f"{profile} profile — not the paper's numbers", gid=PROFILE_MARK_GID, ha="center",
+             va="center", rotation=20, fontsize=28, color="red", alpha=0.25, zorder=100)
+
+
 def save_figure(fig: Figure, name: str, sidecar: Mapping[str, Any],
                 figures_dir: str | os.PathLike[str] | None = None) -> dict[str, Path]:
     """Write ``<figures_dir>/<name>.{png,pdf,json}`` atomically; returns ``{"png": ..., "pdf": ..., "json": ...}``.
 
     ``sidecar`` holds the plotted numbers (arrays allowed) and whatever a reader needs to check them; non-finite
-    floats are written as ``null``. ``figures_dir`` "" or None means ``dbsope.paths.figures_dir()``.
+    floats are written as ``null``. ``figures_dir`` "" or None means ``dbsope.paths.figures_dir(profile=...)`` with
+    the sidecar's ``profile``: ``figures/`` at "paper", ``figures/smoke/`` at "smoke". A figure whose sidecar names a
+    profile other than "paper" carries a visible mark saying so (``mark_profile``).
     """
     from dbsope import __version__
 
@@ -84,7 +97,10 @@ def save_figure(fig: Figure, name: str, sidecar: Mapping[str, Any],
     clash = [k for k in _RESERVED if k in sidecar]
     if clash:
         raise ValueError(f"sidecar keys {clash} are written by save_figure itself; rename them")
-    out_dir = paths.figures_dir(figures_dir)
+    profile = sidecar.get("profile")
+    out_dir = paths.figures_dir(figures_dir, profile if isinstance(profile, str) else None)
+    if isinstance(profile, str) and profile != paths.PAPER_PROFILE:
+        mark_profile(fig, profile)
     body = dumps_json({"figure": name, "code_version": __version__, **jsonable(sidecar)})
     with matplotlib.rc_context({"svg.hashsalt": "dbsope"}):
         png, pdf = io.BytesIO(), io.BytesIO()
