@@ -48,6 +48,7 @@ from dbsope.plotting import FIGURE_SUFFIXES
 
 REQUIRED_PARAMETERS: tuple[str, ...] = ("profile", "figures_dir", "data_dir")
 KERNEL_NAME = "python3"
+INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
 
 
 class NotebookSkipped(RuntimeError):
@@ -180,7 +181,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     before = {p: _identity(p) for p in expected}
     t0 = time.perf_counter()
     try:
-        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data), CACHED_ONLY_ENV: "1" if cached_only else "0"}
+        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data), CACHED_ONLY_ENV: "1" if cached_only else "0",
+               "MPLBACKEND": INLINE_BACKEND}  # figures shown in the executed copy even under MPLBACKEND=Agg
         with environ(env):
             papermill.execute_notebook(
                 str(source), str(running), parameters=all_parameters, kernel_name=kernel_name,

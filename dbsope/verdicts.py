@@ -82,9 +82,10 @@ class VerdictTable:
     def _repr_html_(self) -> str:
         head = "".join(f"<th style='text-align:left'>{h}</th>" for h in ("paper's claim", "this run", "verdict"))
         body = "".join(
-            f"<tr><td>{html.escape(r.claim)}</td><td>{html.escape(r.this_run)}"
+            f"<tr><td style='text-align:left'>{html.escape(r.claim)}</td>"
+            f"<td style='text-align:left'>{html.escape(r.this_run)}"
             + (f"<br><small>{html.escape(r.criterion)}</small>" if r.criterion else "")
-            + f"</td><td style='color:{_COLOURS[r.status]};font-weight:bold'>{r.status}</td></tr>"
+            + f"</td><td style='text-align:left;color:{_COLOURS[r.status]};font-weight:bold'>{r.status}</td></tr>"
             for r in self.rows)
         return (f"<table class='{TABLE_CLASS}'><caption style='text-align:left'>{html.escape(self.caption())}"
                 f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")

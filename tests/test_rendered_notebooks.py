@@ -1,6 +1,6 @@
 """The executed notebooks in figures/ as a reader sees them: each converted to HTML with nbconvert, then checked for
 what must never reach a reader -- stderr streams (warnings), ``PosixPath`` reprs, progress widgets or bars, this
-machine's absolute paths -- and for the rendered verdict table (``dbsope.verdicts.TABLE_CLASS``) every figure
+machine's absolute paths -- and for a figure shown inline and the rendered verdict table (``dbsope.verdicts.TABLE_CLASS``) every figure
 notebook ends with. Parametrised over ``figures/*.ipynb`` (the committed paper-profile copies)."""
 
 from __future__ import annotations
@@ -46,6 +46,8 @@ def reader_problems(path: Path) -> list[str]:
                 problems.append(f"cell {i}: a PosixPath repr in an output")
             if WIDGET_MIME in out.get("data", {}) or "tqdm" in text or PROGRESS_BAR.search(text):
                 problems.append(f"cell {i}: a progress widget or bar in an output")
+    if not any("image/png" in out.get("data", {}) for cell in nb.cells for out in cell.get("outputs", [])):
+        problems.append("no figure shown (no image/png output)")
     html = rendered_html(path)
     root = str(paths.repo_root())
     visible = re.sub(r"<style.*?</style>|<script.*?</script>", "", html, flags=re.S)
@@ -77,3 +79,4 @@ def test_the_checks_catch_what_they_look_for(tmp_path: Path) -> None:
     assert any("progress" in p for p in problems)
     assert any("absolute path" in p for p in problems)
     assert any("no verdict table" in p for p in problems)
+    assert any("no figure shown" in p for p in problems)
