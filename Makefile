@@ -15,7 +15,8 @@ PYTEST_ARGS ?=
 
 help:
 	@echo "make env              create/update $(VENV) from environment.lock (no-op when up to date)"
-	@echo "make figures          run every notebooks/fig*.ipynb at PROFILE=$(PROFILE) (ONLY='fig02 fig05' to pick)"
+	@echo "make figures          run every notebooks/fig*.ipynb at PROFILE=$(PROFILE) (ONLY='fig02 fig05' to pick;"
+	@echo "                      PROFILE=smoke writes to the ignored figures/smoke/ and data/smoke/)"
 	@echo "make test             the test suite, smoke notebooks included (PYTEST_ARGS='-k cache' to pick)"
 	@echo "make check-notebooks  source-notebook hygiene (no outputs, one parameters cell)"
 	@echo "make verify-cache     re-hash every artifact in data/ against meta.json and MANIFEST.json"
@@ -33,6 +34,7 @@ env:
 	fi
 
 figures: env
+	@echo "PROFILE=$(PROFILE): figures and executed notebooks go to $(if $(filter paper,$(PROFILE)),figures/ (artifacts from data/),figures/$(PROFILE)/ (artifacts in data/$(PROFILE)/; both ignored by git))"
 	"$(BIN)/dbsope" figures --profile $(PROFILE) $(if $(filter paper,$(PROFILE)),--cached-only) $(if $(ONLY),--only $(ONLY)) $(if $(TIMEOUT_S),--timeout-s $(TIMEOUT_S))
 
 test: env

@@ -23,7 +23,8 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
 
 ``run_notebook`` rejects parameters the notebook does not declare (papermill itself only warns), passes
 ``profile``, ``figures_dir`` and ``data_dir`` ("" for a directory left to the profile's default: ``figures/`` and
-``data/`` at "paper", ``figures/smoke/`` and ``data/smoke/`` at "smoke", see ``dbsope.paths``), runs kernel ``python3`` with papermill's per-cell execution timeout in
+``data/`` at "paper", ``figures/smoke/`` and ``data/smoke/`` at "smoke", see ``dbsope.paths``), runs kernel
+``python3`` (with the inline matplotlib backend) with papermill's per-cell execution timeout in
 the notebook's own directory, and writes the executed notebook to ``<output_dir or figures_dir>/<name>.ipynb`` --
 renamed into place only on success; a failed run leaves ``<name>.failed.ipynb`` (with the traceback) instead.
 """
@@ -181,7 +182,8 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     before = {p: _identity(p) for p in expected}
     t0 = time.perf_counter()
     try:
-        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data), CACHED_ONLY_ENV: "1" if cached_only else "0",
+        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data),
+               CACHED_ONLY_ENV: "1" if cached_only else "0",
                "MPLBACKEND": INLINE_BACKEND}  # figures shown in the executed copy even under MPLBACKEND=Agg
         with environ(env):
             papermill.execute_notebook(

@@ -54,7 +54,7 @@ def figures_dir(override: str | os.PathLike[str] | None = None, profile: str | N
 
 def profile_dirs(profile: str, figures: str | os.PathLike[str] | None = None,
                  data: str | os.PathLike[str] | None = None) -> tuple[str, str]:
-    """A notebook's ``(figures_dir, data_dir)`` parameters resolved for ``profile`` (see ``figures_dir``/``data_dir``)."""
+    """A notebook's ``(figures_dir, data_dir)`` parameters resolved for ``profile`` (``figures_dir``, ``data_dir``)."""
     return str(figures_dir(figures, profile)), str(data_dir(data, profile))
 
 

@@ -11,7 +11,8 @@ Jupyter and nbconvert render it as an HTML table (Markdown and plain text as fal
     display(table)
 
 Statuses: ``holds``, ``partly`` (part of the claim, or the claim at part of the sizes/visits, holds), ``does not
-hold`` and ``undetermined`` (a number the claim compares is undefined, e.g. a rank correlation of equal values); each row says in ``criterion`` how its status was decided. The figure-specific rules for Figs. 2, 7 and 11 are
+hold`` and ``undetermined`` (a number the claim compares is undefined, e.g. a rank correlation of equal values);
+each row says in ``criterion`` how its status was decided. The figure-specific rules for Figs. 2, 7 and 11 are
 here; Figs. 5-6 and 9-10 keep theirs next to their shared drawing code (``dbsope.experiments.biomarker_figure``,
 ``dbsope.experiments.ope_figure``).
 """
@@ -142,7 +143,8 @@ def fig07(sidecar: Mapping[str, Any]) -> list[Verdict]:
         ok[key] = e <= xi_e and b <= xi_b
         n = (e <= xi_e) + (b <= xi_b)
         out.append(Verdict(f"the RL {key} controller corrects most erroneous activity (§3, Fig. 7)",
-                           f"ē {e:.3f} (ξ_e {xi_e:g}), β̄ {b:.2f} mV² (ξ_β {xi_b:.2f}) at {hz[key]:.0f} Hz mean, "
+                           f"ē {e:.3f} (ξ_e {xi_e:g}), β̄ {b:.2f} mV² (ξ_β {xi_b:.2f}) at {hz[key]:.0f} Hz "
+                           "mean, "
                            f"one PD brain, {len(r['window_e_bar'])} windows", from_count(n, 2),
                            "holds when both window means are under their thresholds, partly when one is"))
     if "frequency" in rows:

@@ -73,7 +73,8 @@ def summary_markdown(data: BiomarkerRuns) -> str:
     cal = data.thresholds["calibration"]
     lines = [f"Thresholds: ξ_e = {data.reward.xi_e:g}; ξ_β = {data.reward.xi_beta_mv2:.2f} mV², calibrated as the "
              f"midpoint of healthy ({_get(cal, 'healthy_beta_bar_mean_mv2'):.2f}) and PD "
-             f"({_get(cal, 'pd_beta_bar_mean_mv2'):.2f}) brains without DBS.", "", format_table(list(data.table.values()))]
+             f"({_get(cal, 'pd_beta_bar_mean_mv2'):.2f}) brains without DBS.", "",
+             format_table(list(data.table.values()))]
     lines += [f"\nRL {problem} controller left out: {why}" for problem, why in data.rl_missing.items()]
     if "rl_frequency" in data.table:
         lines.append(f"\nThe RL frequency controller adapts its rate to each brain's state: "

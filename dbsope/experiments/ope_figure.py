@@ -156,9 +156,9 @@ def reliability_markdown(result: Any) -> str:
     gts = result.ground_truth_summary
     rel = gts["ranking_reliability"]
     return (f"Targets span a wide range (std ≥ range / 3): **{'yes' if gts['wide_range'] else 'no'}** (std / range = "
-            f"{gts['targets']['std_over_range']:.2f}; the paper's own values give 0.30 (pattern) and 0.32 "
+            f"{_num(gts['targets']['std_over_range'])}; the paper's own values give 0.30 (pattern) and 0.32 "
             f"(frequency)). Ground-truth ranking: {rel['pairs_resolved_2se']:.0%} of the {rel['n_pairs']} target "
-            f"pairs differ by > 2 paired standard errors, split-half Spearman {rel['split_half_spearman']:.2f}.")
+            f"pairs differ by > 2 paired standard errors, split-half Spearman {_num(rel['split_half_spearman'])}.")
 
 
 def costs_frame(result: Any) -> pd.DataFrame:
@@ -199,4 +199,4 @@ def closing_markdown(result: Any, profile: str) -> str:
 
 
 def _num(v: float | None) -> str:
-    return "n/a" if v is None else f"{v:.2f}"
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}"
