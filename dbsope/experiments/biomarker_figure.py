@@ -34,6 +34,9 @@ LABELS = {"healthy": "healthy", "pd": "PD, no DBS", "pd_45hz": "PD + 45 Hz", "pd
           "pd_130hz": "PD + 130 Hz", "pd_180hz": "PD + 180 Hz", **{f"rl_{p}": label for p, label in RL_ROWS}}
 COLORS = {"healthy": "C2", "pd": "C3", "pd_45hz": "C1", "pd_180hz": "C0", "pd_90hz": "C4", "pd_130hz": "C5",
           "rl_pattern": "C1", "rl_frequency": "C0"}
+TRAILING_S = 1.0
+"""The biomarkers' trailing window: a stimulated run's std band starts once that window is wholly stimulated (before,
+the runs of the same brains overlap the PD band and one another)."""
 HEALTHY_SD = 2.0
 """A run is "at healthy levels" when its mean window value is at most healthy mean + 2 sd (over brain-windows)."""
 
@@ -99,9 +102,11 @@ def draw(ax: Axes, data: BiomarkerRuns, which: str) -> tuple[np.ndarray, dict[st
         y = e if which == "ei" else b
         mean, std = y.mean(axis=0), y.std(axis=0)
         curves[key] = {"label": label, "mean": mean, "std": std, "n_brains": int(y.shape[0]), **info}
-        shown = t_s >= window_s - 1e-9 if key not in ("healthy", "pd") else np.ones_like(t_s, dtype=bool)
-        ax.plot(t_s[shown], mean[shown], color=COLORS[key], lw=1.2, ls=ls, label=label)
-        ax.fill_between(t_s[shown], (mean - std)[shown], (mean + std)[shown], color=COLORS[key], alpha=alpha, lw=0)
+        own = key in ("healthy", "pd")
+        shown = np.ones_like(t_s, dtype=bool) if own else t_s >= window_s - 1e-9
+        band = np.ones_like(t_s, dtype=bool) if own else t_s >= window_s + TRAILING_S - 1e-9
+        ax.plot(t_s[shown], mean[shown], color=COLORS[key], lw=1.2, ls=ls, label=label, zorder=3 if own else 2)
+        ax.fill_between(t_s[band], (mean - std)[band], (mean + std)[band], color=COLORS[key], alpha=alpha, lw=0)
     ax.axhline(data.thresholds[spec["threshold"]], color="0.3", ls=":", lw=1.0, label=spec["threshold_label"])
     ax.axvspan(0, window_s, color="0.93", lw=0, zorder=0)
     ax.text(0.02, 0.98, "warm-up, no DBS\n(the same PD brains\nin every PD run)", transform=ax.transAxes, fontsize=7,
@@ -131,7 +136,8 @@ def sidecar(data: BiomarkerRuns, which: str, profile: str, t_s: np.ndarray,
         "biomarker_table": data.table,
         "rl_rows_missing": data.rl_missing,
         "note": "DBS (where any) starts after the 2-s warm-up window; window statistics exclude the warm-up window; "
-                "stimulated runs are drawn from the end of the warm-up (before it they are the PD run)",
+                "stimulated runs are drawn from the end of the warm-up (before it they are the PD run), their std bands from "
+                "1 s later (when the trailing 1-s window is wholly stimulated)",
     }
 
 
