@@ -203,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     from dbsope.experiments import reproduce
 
     reproduce.register(sub)
+    importlib.import_module("dbsope.evaluation.cli").register(sub)
     return parser
 
 
