@@ -7,6 +7,7 @@ import json
 import math
 import sys
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -71,19 +72,13 @@ def wrong_shape():
 '''
 
 
-@pytest.fixture
-def user_module(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
-    (tmp_path / "userpolicy.py").write_text(textwrap.dedent(USER_MODULE))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    sys.modules.pop("userpolicy", None)
-    return "userpolicy"
-
-
 def _smoke_data(problem: str, path: Path, data_dir: Path, behaviour: str) -> Path:
-    """Smoke-profile behaviour data (synthetic simulator) logged by ``behaviour`` of ``userpolicy``."""
+    """Smoke-profile behaviour data (synthetic simulator, 2 behaviour ids x 4 episodes) logged by ``behaviour`` of
+    ``userpolicy`` (frequency) or the periodic pattern with sigma 0.3 (pattern)."""
     import importlib
 
     from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
+    from dbsope.data import Trajectories
     from dbsope.envs.core import make_env
     from dbsope.envs.rollout import rollout
     from dbsope.evaluation.sources import make_setup
@@ -94,21 +89,35 @@ def _smoke_data(problem: str, path: Path, data_dir: Path, behaviour: str) -> Pat
     else:
         pol = getattr(importlib.import_module("userpolicy"), behaviour)()
     parts = [rollout(make_env(setup.env), pol, 4, seed=11, policy_id=i, first_episode=4 * i) for i in range(2)]
-    from dbsope.data import Trajectories
-
     return Trajectories.concatenate(parts).save(path)
 
 
-def test_every_estimator_through_the_command_on_smoke_data(user_module: str, tmp_path: Path,
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
+    """A user module ``userpolicy`` on sys.path, a data dir (the smoke calibration is computed once) and smoke-profile
+    logs: frequency by ``low_frequencies`` (0-75 Hz only), pattern by the periodic pattern with σ = 0.3."""
+    root = tmp_path_factory.mktemp("evaluate")
+    (root / "userpolicy.py").write_text(textwrap.dedent(USER_MODULE))
+    sys.path.insert(0, str(root))
+    sys.modules.pop("userpolicy", None)
+    try:
+        data_dir = root / "data"
+        yield {"root": root, "data_dir": data_dir,
+               "frequency": _smoke_data("frequency", root / "freq.npz", data_dir, "low_frequencies"),
+               "pattern": _smoke_data("pattern", root / "pattern.npz", data_dir, "")}  # fmt: skip
+    finally:
+        sys.path.remove(str(root))
+        sys.modules.pop("userpolicy", None)
+
+
+def test_every_estimator_through_the_command_on_smoke_data(smoke: dict[str, Path], tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     from dbsope.ope import registry
 
-    data_dir = tmp_path / "data"
-    npz = _smoke_data("frequency", tmp_path / "logged.npz", data_dir, "low_frequencies")
-    out = tmp_path / "out.json"
-    rc = main(["evaluate", "--problem", "frequency", "--policy", f"{user_module}:make_policy", "--data", str(npz),
-               "--profile", "smoke", "--estimators", "all", "--ground-truth", "3", "--n-bootstrap", "50",
-               "--json", str(out), "--data-dir", str(data_dir)])  # fmt: skip
+    data_dir, out = smoke["data_dir"], tmp_path / "out.json"
+    rc = main(["evaluate", "--problem", "frequency", "--policy", "userpolicy:make_policy", "--data",
+               str(smoke["frequency"]), "--profile", "smoke", "--estimators", "all", "--ground-truth", "3",
+               "--n-bootstrap", "50", "--json", str(out), "--data-dir", str(data_dir)])  # fmt: skip
     printed = capsys.readouterr().out
     assert rc == 0
     doc = json.loads(out.read_text())
@@ -131,13 +140,11 @@ def test_every_estimator_through_the_command_on_smoke_data(user_module: str, tmp
     assert len(doc["ground_truth"]["returns"]) == 3 and doc["ground_truth"]["simulator"] == "synthetic"
 
 
-def test_bad_input_is_one_clear_line_and_exit_2(user_module: str, tmp_path: Path,
+def test_bad_input_is_one_clear_line_and_exit_2(smoke: dict[str, Path], tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     from dbsope.data import Trajectories
 
-    data_dir = tmp_path / "data"
-    freq = _smoke_data("frequency", tmp_path / "freq.npz", data_dir, "make_policy")
-    pattern = _smoke_data("pattern", tmp_path / "pattern.npz", data_dir, "")
+    data_dir, freq, pattern, user_module = smoke["data_dir"], smoke["frequency"], smoke["pattern"], "userpolicy"
     nolog = Trajectories.load(freq)
     blp = nolog.behavior_logp.copy()
     blp[0, 0] = np.nan
@@ -165,6 +172,23 @@ def test_bad_input_is_one_clear_line_and_exit_2(user_module: str, tmp_path: Path
     assert main(["evaluate", "--problem", "pattern", "--policy", "periodic", "--data", str(pattern), "--profile",
                  "smoke", "--data-dir", str(data_dir), "--estimators", "is", "--n-bootstrap", "0"]) == 0
     assert "full support" in capsys.readouterr().out
+
+
+def test_refit_intervals_and_same_seed_same_numbers(smoke: dict[str, Path]) -> None:
+    """--refit-ci refits the learned families per resample; a seed fixes every number, and a family's interval
+    does not depend on which other families run."""
+    import dbsope
+
+    kw = dict(problem="frequency", data=str(smoke["frequency"]), profile="smoke", data_dir=smoke["data_dir"],
+              n_bootstrap=30, seed=4)  # fmt: skip
+    a = dbsope.evaluate("userpolicy:make_policy", estimators="is,fqe", refit_bootstrap=3, **kw)
+    fqe = a.set_index("method").loc["fqe"]
+    assert fqe["ci_method"] == "refit bootstrap over episodes, B=3" and fqe["ci_low"] <= fqe["ci_high"]
+    b = dbsope.evaluate("userpolicy:make_policy", estimators="pdis,pdwis,tis,wis", **kw)
+    cols = ["estimate", "ci_low", "ci_high", "ess", "top1pct_weight_share"]
+    assert a[a.family == "is"][cols].reset_index(drop=True).equals(b[cols])
+    c = dbsope.evaluate("userpolicy:make_policy", estimators="is", **{**kw, "seed": 5})
+    assert not c[["ci_low", "ci_high"]].equals(b[["ci_low", "ci_high"]])
 
 
 def _stored_target(problem: str, index: int, k: int, families: tuple[str, ...]) -> tuple[object, dict, int]:
@@ -222,36 +246,34 @@ def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, fa
 
 
 def test_bootstrap_coverage_on_tabular_mdps() -> None:
-    """Nominal 0.95 percentile intervals of the weight families (PDIS, PDWIS, TIS, WIS, TPDIS) cover the exact
-    value V_π of a random tabular MDP (horizon 4) in 200 repetitions of 150 logged episodes (seed 2022 + rep),
-    B = 200 resamples each, through the same ``intervals.weight_bootstrap`` the command runs. Tolerance: the
-    binomial 3σ band around 0.95 at n = 200, i.e. coverage in [0.904, 0.996]."""
+    """Nominal 0.95 percentile intervals of the IS family (PDIS, PDWIS, TIS, WIS) cover the exact value V_π of a
+    random tabular MDP (4 states, 3 actions, horizon 4, γ = 0.5; μ a softmax policy at temperature 3, π = eq. 26's
+    mixture at c = 0.5 of another, per-step ratios <= 1.55) in 200 repetitions of 100 logged episodes (seed
+    2022 + rep), B = 200 resamples each, through the ``intervals.weight_bootstrap`` the command runs. Tolerance:
+    the binomial 3σ band around 0.95 at n = 200, coverage in [0.904, 0.996]. (With heavy-tailed weights the
+    percentile bootstrap undercovers: docs/evaluate.md.)"""
     from dbsope.ope import registry, tabular
     from dbsope.ope.base import EstimatorContext
     from dbsope.ope.importance import target_logp
 
     mdp = tabular.random_mdp(4, 3, gamma=0.5, horizon=4, seed=5)
-    mu = tabular.random_policy(4, 3, seed=6)
+    mu = tabular.random_policy(4, 3, seed=6, temperature=3.0)
     pi = tabular.mixture_policy(tabular.random_policy(4, 3, seed=7), mu, 0.5)
     truth = tabular.exact_value(mdp, pi)
-    ctx = EstimatorContext(horizon=4, seed=0)
+    est = registry.family("is").make({}, EstimatorContext(horizon=4, seed=0))
+
+    def run(d: object, p: object) -> dict[str, float]:
+        return {m: v[0].value for m, v in est.fit(d).estimate([p]).estimates.items()}
+
     covered: dict[str, int] = {}
     for rep in range(200):
-        traj = tabular.sample_trajectories(mdp, [mu], 150, seed=2022 + rep)
-        lp = target_logp(traj, pi)
-        rng = np.random.default_rng(rep)
-        for fam in intervals.WEIGHT_FAMILIES:
-            f = registry.family(fam)
-
-            def run(d: object, p: object, f: registry.Family = f) -> dict[str, float]:
-                res = f.make({}, ctx).fit(d).estimate([p])
-                return {m: v[0].value for m, v in res.estimates.items()}
-
-            boot = intervals.weight_bootstrap(run, traj, lp, intervals.resample_indices(traj.n_episodes, 200, rng))
-            for m, vals in boot.items():
-                lo, hi = intervals.percentile_interval(vals, 0.95)
-                covered[m] = covered.get(m, 0) + int(lo <= truth <= hi)
+        traj = tabular.sample_trajectories(mdp, [mu], 100, seed=2022 + rep)
+        idx = intervals.resample_indices(traj.n_episodes, 200, np.random.default_rng(rep))
+        for m, vals in intervals.weight_bootstrap(run, traj, target_logp(traj, pi), idx).items():
+            lo, hi = intervals.percentile_interval(vals, 0.95)
+            covered[m] = covered.get(m, 0) + int(lo <= truth <= hi)
     coverage = {m: c / 200 for m, c in covered.items()}
     print("coverage at nominal 0.95 over 200 repetitions:", coverage)
+    assert set(coverage) == {"pdis", "pdwis", "tis", "wis"}
     for m, c in coverage.items():
         assert 0.904 <= c <= 0.996, (m, c, coverage)

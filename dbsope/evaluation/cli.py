@@ -87,7 +87,7 @@ def format_table(df: Any) -> str:
     w = a["weight_diagnostics"]
     lines.append(f"IS weights: ESS {w['ess']:.1f} of {a['data']['n_episodes']}, top 1% of episodes hold "
                  f"{w['top1pct_weight_share']:.0%} of the weight")
-    cols = ["method", "estimate", "ci_low", "ci_high", "stderr", "heldout_fit", "fit_s", "ci_method"]
+    cols = ["method", "estimate", "ci_low", "ci_high", "stderr", "ess", "heldout_fit", "fit_s", "ci_method"]
     if "truth_mean" in df:
         g = a["ground_truth"]
         lines.append(f"truth: {g['mean']:.4f} +- {g['se']:.4f} (se; {g['n_episodes']} episodes, T_gt {g['T_gt']})")

@@ -32,8 +32,9 @@ COLUMNS: tuple[str, ...] = (
 ``error`` (estimate − truth_mean) and ``abs_error``."""
 TRUTH_COLUMNS: tuple[str, ...] = ("truth_mean", "truth_se", "error", "abs_error")
 DEFAULT_BOOTSTRAP = 2000
-_BOOT, _GT = 61, 52
-"""Seed streams: the evaluation's bootstrap (its own) and Exp. 5.1's ground-truth brains (``ope_benchmark._GT``)."""
+_BOOT = 61
+"""Seed stream of the bootstrap: family i of the registry resamples with SeedSequence(seed, (61, i)), whichever
+families run."""
 
 
 @dataclass(frozen=True)
@@ -107,10 +108,12 @@ def evaluate(policy: Policy | str, problem: str = "frequency", data: Any = "pape
     lp = target_logp(traj, pi)
     sup = support(traj, pi, setup, lp)
     wdiag = intervals.weight_diagnostics(traj.behavior_logp, lp)
-    rng_root = np.random.SeedSequence(seed, spawn_key=(_BOOT,))
+    from dbsope.ope import registry
+
+    order = [f.name for f in registry.FAMILIES]
     rows: list[dict[str, Any]] = []
-    for i, sel in enumerate(selection):
-        rng = np.random.default_rng(rng_root.spawn(len(selection))[i])
+    for sel in selection:
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_BOOT, order.index(sel.family))))
         rows += _family_rows(sel, setup, traj, pi, lp, seed, ci, n_bootstrap, refit_bootstrap, rng, wdiag, sup)
     df = pd.DataFrame(rows, columns=list(COLUMNS))
     truth = None
@@ -157,7 +160,7 @@ def _family_rows(sel: Selection, setup: Setup, traj: Trajectories, pi: Policy, l
     for m in sel.methods:
         e = res.estimates[m][0]
         lo, hi = intervals.percentile_interval(boot[m], ci) if m in boot else (math.nan, math.nan)
-        diag = {**{k: _plain(v) for k, v in res.diagnostics.items()}, **{k: _plain(v) for k, v in e.diagnostics.items()}}
+        diag = {k: _plain(v) for k, v in {**res.diagnostics, **e.diagnostics}.items()}
         if heldout is not None:
             diag["heldout_fit_name"] = heldout[0]
         if m in boot:
@@ -205,6 +208,7 @@ def simulate_truth(policy: Policy, setup: Setup, n_episodes: int, batch_size: in
     from dbsope.envs.core import make_env
     from dbsope.envs.rollout import rollout
     from dbsope.experiments import ope_targets as tg
+    from dbsope.experiments.ope_benchmark import _GT
 
     env_cfg = dataclasses.replace(setup.env, horizon=setup.horizon)
     env = make_env(env_cfg)

@@ -3,7 +3,8 @@
 Specs (``resolve_policy``):
 
 - ``mypkg.mymodule:factory`` — a callable (called with no arguments) returning an object that speaks
-  ``dbsope.policy.Policy``, or such an object itself;
+  ``dbsope.policy.Policy``, or such an object itself; the working directory is searched last, so a
+  ``my_controller.py`` next to the shell works without PYTHONPATH;
 - ``checkpoint:PATH[,form=target|behaviour|deterministic]`` — a stored ``rl_checkpoint`` artifact directory of the
   repository's own agents (``data/rl_checkpoint/<key>``; default form "target", the form of Exp. 5.1's targets);
 - built-in open-loop policies (``dbsope.agents.open_loop``): frequency ``periodic:HZ`` (one of the 13 allowed
@@ -16,6 +17,8 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +41,8 @@ def resolve_policy(spec: Any, env: EnvConfigT) -> Policy:
     """The Policy a ``--policy`` string names (module docstring), or ``spec`` itself when it is already a Policy."""
     if not isinstance(spec, str):
         if not isinstance(spec, Policy):
-            raise EvaluateInputError(f"--policy: the policy must speak dbsope.policy.Policy (kind, act, log_prob), got {type(spec)}")
+            raise EvaluateInputError("--policy: the policy must speak dbsope.policy.Policy (kind, act, log_prob), "
+                                     f"got {type(spec).__name__}")
         return spec
     head, _, rest = spec.partition(":")
     opts = _options(rest)
@@ -64,6 +68,8 @@ def _options(rest: str) -> dict[str, str]:
 def _imported(module: str, attr: str, spec: str) -> Policy:
     if not module or not attr:
         raise EvaluateInputError(f"--policy must be one of {SPEC_FORMS}, got {spec!r}")
+    if os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())
     try:
         mod = importlib.import_module(module)
     except ImportError as e:
@@ -97,7 +103,8 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
                                  f"data/{tr.ARTIFACT_KIND}/<key> holding {cache.META_NAME})")  # fmt: skip
     meta = json.loads((d / cache.META_NAME).read_text())
     if meta.get("kind") != tr.ARTIFACT_KIND:
-        raise EvaluateInputError(f"--policy checkpoint:{path} is a {meta.get('kind')!r} artifact, not {tr.ARTIFACT_KIND}")
+        raise EvaluateInputError(f"--policy checkpoint:{path} is a {meta.get('kind')!r} artifact, not "
+                                 f"{tr.ARTIFACT_KIND}")
     cfg = meta["config"]
     problem = "pattern" if isinstance(env, PatternEnvConfig) else "frequency"
     if cfg["problem"] != problem:
@@ -158,22 +165,27 @@ def check_policy(policy: Policy, env: EnvConfigT, states: np.ndarray, actions: n
         a, lp = policy.act(states, np.random.default_rng(0))
         logged = np.asarray(policy.log_prob(states, actions))
     except Exception as e:  # a user's policy may fail in any way; name it
-        raise EvaluateInputError(f"--policy: the policy failed on a batch of {B} logged states of shape {states.shape[1:]}: "
+        raise EvaluateInputError(f"--policy: the policy failed on a batch of {B} logged states of shape "
+                                 f"{states.shape[1:]}: "
                                  f"{type(e).__name__}: {e}") from None  # fmt: skip
     a, lp = np.asarray(a), np.asarray(lp)
     if kind == "discrete":
         n = len(env.freqs_hz)  # type: ignore[union-attr]
         if a.shape != (B,) or not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() >= n:
-            raise EvaluateInputError(f"--policy: actions must be integer frequency indices of shape (B={B},) in [0, {n}), "
+            raise EvaluateInputError(f"--policy: actions must be integer frequency indices of shape (B={B},) in "
+                                     f"[0, {n}), "
                                      f"got shape {a.shape}, dtype {a.dtype}")  # fmt: skip
     else:
         D = env.n_slots  # type: ignore[union-attr]
         if a.shape != (B, D):
-            raise EvaluateInputError(f"--policy: actions must be score vectors of shape (B={B}, n_slots={D}), got {a.shape}")
+            raise EvaluateInputError(f"--policy: actions must be score vectors of shape (B={B}, n_slots={D}), "
+                                     f"got {a.shape}")
     if lp.shape != (B,) or not np.all(np.isfinite(lp)):
-        raise EvaluateInputError(f"--policy: policy.act must return finite log-probabilities of shape (B={B},), got {lp.shape}")
+        raise EvaluateInputError(f"--policy: policy.act must return finite log-probabilities of shape (B={B},), "
+                                 f"got {lp.shape}")
     if logged.shape != (B,) or np.isnan(logged).any() or (logged == np.inf).any():
-        raise EvaluateInputError(f"--policy: policy.log_prob of logged actions must have shape (B={B},), finite or -inf, "
+        raise EvaluateInputError(f"--policy: policy.log_prob of logged actions must have shape (B={B},), finite "
+                                 "or -inf, "
                                  f"got shape {logged.shape}")  # fmt: skip
 
 

@@ -128,9 +128,10 @@ def check_data(traj: Trajectories, setup: Setup) -> None:
     if traj.state_shape[:1] != (2,) or len(traj.state_shape) != 2:
         raise EvaluateInputError(f"--data states must have shape (n, T, 2, l) (EI and beta, paper eq. 1), got "
                                  f"{traj.states.shape}")  # fmt: skip
-    if pattern and traj.actions.shape[2] != env.n_slots:  # type: ignore[union-attr]
-        raise EvaluateInputError(f"--data score actions must have n_slots={env.n_slots} columns, "  # type: ignore[union-attr]
-                                 f"got {traj.actions.shape[2]}")
+    n_slots = getattr(env, "n_slots", None)
+    if pattern and traj.actions.shape[2] != n_slots:
+        raise EvaluateInputError(f"--data score actions must have n_slots={n_slots} columns, got "
+                                 f"{traj.actions.shape[2]}")
     if not pattern:
         n = len(env.freqs_hz)  # type: ignore[union-attr]
         if traj.actions.min() < 0 or traj.actions.max() >= n:
