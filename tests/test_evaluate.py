@@ -226,7 +226,7 @@ def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, fa
     from dbsope.experiments import ope_targets as tg
 
     spec, stored, seed = _stored_target(problem, 5, 3, families)
-    (tmp_path / "storedtarget.py").write_text(textwrap.dedent(f"""
+    (tmp_path / f"stored_{problem}.py").write_text(textwrap.dedent(f"""
         from dbsope.experiments import ope_benchmark as ob
         from dbsope.experiments import ope_targets as tg
 
@@ -237,7 +237,7 @@ def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, fa
         """))
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "out.json"
-    assert main(["evaluate", "--problem", problem, "--policy", "storedtarget:make", "--data", "paper:2400",
+    assert main(["evaluate", "--problem", problem, "--policy", f"stored_{problem}:make", "--data", "paper:2400",
                  "--estimators", ",".join(stored), "--n-bootstrap", "0", "--seed", str(seed + 5),
                  "--data-dir", str(REPO_DATA), "--json", str(out)]) == 0  # fmt: skip
     got = {r["method"]: r["estimate"] for r in json.loads(out.read_text())["estimates"]}
