@@ -245,6 +245,22 @@ def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, fa
     assert any(v != 0 for v in got.values())
 
 
+@pytest.mark.skipif(not (REPO_DATA / "ope_estimates").is_dir(), reason="the paper artifacts are not in data/")
+def test_checkpoint_policy_is_the_stored_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--policy checkpoint:data/rl_checkpoint/<key>`` (target form) is Exp. 5.1's pattern target 0, π_1: the IS
+    family's estimates equal the stored ones; a path that is no artifact is a clear error."""
+    spec, stored, _ = _stored_target("pattern", 0, 3, ("is",))
+    out = tmp_path / "out.json"
+    args = ["evaluate", "--problem", "pattern", "--data", "paper:2400", "--estimators", "is", "--n-bootstrap", "0",
+            "--data-dir", str(REPO_DATA)]  # fmt: skip
+    assert main(args + ["--policy", f"checkpoint:{REPO_DATA}/rl_checkpoint/{spec.target_key}", "--json", str(out)]) == 0
+    got = {r["method"]: r["estimate"] for r in json.loads(out.read_text())["estimates"]}
+    assert got == stored and any(v != 0 for v in got.values())
+    capsys.readouterr()
+    assert main(args + ["--policy", f"checkpoint:{tmp_path}"]) == 2
+    assert "--policy checkpoint:" in capsys.readouterr().err
+
+
 def test_bootstrap_coverage_on_tabular_mdps() -> None:
     """Nominal 0.95 percentile intervals of the IS family (PDIS, PDWIS, TIS, WIS) cover the exact value V_π of a
     random tabular MDP (4 states, 3 actions, horizon 4, γ = 0.5; μ a softmax policy at temperature 3, π = eq. 26's

@@ -190,4 +190,9 @@ def check_policy(policy: Policy, env: EnvConfigT, states: np.ndarray, actions: n
 
 
 def describe(policy: Policy) -> str:
-    return str(getattr(policy, "name", None) or repr(policy))
+    """The policy's ``name``, else its repr, else (a default object repr) its module-qualified class."""
+    name = getattr(policy, "name", None)
+    if name:
+        return str(name)
+    cls = type(policy)
+    return f"{cls.__module__}.{cls.__qualname__}" if cls.__repr__ is object.__repr__ else repr(policy)
