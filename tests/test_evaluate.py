@@ -63,6 +63,24 @@ def make_policy():
     return BetaTracking()
 
 
+from dbsope.ope.adapters import LoggedData
+from dbsope.ope.base import EstimateResult, TargetEstimate
+
+
+class BehaviourMean(LoggedData):
+    """A family registered after the fact: the behaviour's mean return, whatever the target."""
+
+    methods = ("behaviour_mean",)
+
+    def estimate(self, policies):
+        v = float(self.trajectories.episode_returns().mean())
+        return EstimateResult({"behaviour_mean": tuple(TargetEstimate(v) for _ in policies)})
+
+
+def behaviour_mean(params, context):
+    return BehaviourMean(params, context)
+
+
 def low_frequencies():
     return BetaTracking(allowed=range(6))
 
@@ -189,6 +207,31 @@ def test_refit_intervals_and_same_seed_same_numbers(smoke: dict[str, Path]) -> N
     assert a[a.family == "is"][cols].reset_index(drop=True).equals(b[cols])
     c = dbsope.evaluate("userpolicy:make_policy", estimators="is", **{**kw, "seed": 5})
     assert not c[["ci_low", "ci_high"]].equals(b[["ci_low", "ci_high"]])
+
+
+def test_a_newly_registered_family_is_picked_up(smoke: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    import dbsope
+    from dbsope.ope import registry
+
+    extra = registry.Family("mean", (registry.Method("behaviour_mean", "behaviour mean", "reference", 99),), (),
+                            "userpolicy:behaviour_mean")  # fmt: skip
+    monkeypatch.setattr(registry, "FAMILIES", (*registry.FAMILIES, extra))
+    df = dbsope.evaluate("userpolicy:make_policy", "frequency", str(smoke["frequency"]), estimators="pdwis,mean",
+                         refit_bootstrap=4, profile="smoke", data_dir=smoke["data_dir"], n_bootstrap=20)  # fmt: skip
+    row = df.set_index("method").loc["behaviour_mean"]
+    from dbsope.data import Trajectories
+
+    assert row["estimate"] == pytest.approx(Trajectories.load(smoke["frequency"]).episode_returns().mean())
+    assert row["ci_method"] == "refit bootstrap over episodes, B=4" and row["ci_low"] <= row["ci_high"]
+    assert "behaviour_mean" in dbsope.evaluation.select_estimators("all")[-1].methods
+
+
+def test_import_dbsope_stays_light() -> None:
+    import subprocess
+
+    code = ("import sys, dbsope; dbsope.evaluate; import dbsope.evaluation.cli; "
+            "assert 'torch' not in sys.modules and 'pandas' not in sys.modules, sorted(sys.modules)")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def _stored_target(problem: str, index: int, k: int, families: tuple[str, ...]) -> tuple[object, dict, int]:
