@@ -109,7 +109,10 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
     problem = "pattern" if isinstance(env, PatternEnvConfig) else "frequency"
     if cfg["problem"] != problem:
         raise EvaluateInputError(f"--policy checkpoint:{path} is a {cfg['problem']} controller; --problem is {problem}")
-    art = cache.Cache(d.parent.parent).load_key(tr.ARTIFACT_KIND, d.name)
+    try:
+        art = cache.Cache(d.parent.parent).load_key(tr.ARTIFACT_KIND, d.name)
+    except (cache.CacheError, OSError) as e:
+        raise EvaluateInputError(f"--policy checkpoint:{path}: unreadable artifact ({type(e).__name__}: {e})") from None
     reward = RewardConfig(**cfg["env"]["reward"])
     agent = tr.new_agent(problem, cfg["config_name"], int(cfg["seed"]), tr.state_scale_of(reward),
                          env_gamma=float(cfg["env"]["gamma"]))  # fmt: skip
