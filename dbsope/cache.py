@@ -51,8 +51,21 @@ from typing import Any
 import numpy as np
 
 from dbsope import paths
+from dbsope.cache_checks import (
+    MANIFEST_NAME,
+    META_NAME,
+    REBUILD_HINT,
+    CacheError,
+    ManifestError,
+    artifact_problems,
+    layout_problems,
+    parse_manifest,
+    parse_meta,
+    relative_files,
+)
 from dbsope.config import canonical_json, config_hash, to_dict
 from dbsope.io import (
+    _UMASK,
     ChecksumError,
     atomic_write_bytes,
     atomic_write_json,
@@ -63,21 +76,17 @@ from dbsope.io import (
     sha256_file,
 )
 
-META_NAME = "meta.json"
-MANIFEST_NAME = "MANIFEST.json"
 TMP_NAME = ".tmp"
+PENDING_NAME = "pending"
 FORMAT_VERSION = 1
 _KIND = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_DIR_MODE = 0o777 & ~_UMASK
 
 Compute = Callable[[Path], "Mapping[str, Any] | None"]
 
 
 class CacheMiss(KeyError):
     """No artifact of this kind and config is stored."""
-
-
-class CacheError(RuntimeError):
-    """An artifact is malformed (missing meta, missing or extra files, wrong key)."""
 
 
 CACHED_ONLY_ENV = "DBSOPE_CACHED_ONLY"
@@ -182,28 +191,48 @@ class Cache:
 
     # ------------------------------------------------------------------ read
     def load(self, kind: str, config: Any, code_version: str | None = None) -> Artifact:
-        """The stored artifact, every file re-hashed (``CacheMiss`` if absent, ``ChecksumError`` on a mismatch)."""
+        """The stored artifact, every file re-hashed (``CacheMiss`` if absent, ``ArtifactChecksumError`` on a
+        mismatch, ``CacheError`` if it is malformed or missing from the MANIFEST)."""
         key = self.key(kind, config, code_version)
         if not (self.artifact_dir(kind, key) / META_NAME).is_file():
             raise CacheMiss(f"no {kind!r} artifact with key {key[:12]}… in {self.root} (compute it with "
                             "get_or_compute, or run with fresh=True)")
-        return self.load_key(kind, key)
+        return self._hit(kind, key, locked=False)
 
     def load_key(self, kind: str, key: str) -> Artifact:
-        """The artifact stored under ``data/<kind>/<key>/``, verified."""
+        """The artifact stored under ``data/<kind>/<key>/``, verified against its meta (not the MANIFEST)."""
         directory = self.artifact_dir(kind, key)
-        meta = _read_meta(directory)
-        problems = _check_artifact(directory, meta, kind, key)
+        meta = parse_meta(directory)
+        problems = artifact_problems(directory, meta, kind, key)
         if problems:
             checksum = [p for p in problems if "sha256" in p]
-            raise (ArtifactChecksumError if checksum else CacheError)("; ".join(problems))
+            hint = f" (delete {directory} or recompute it with fresh=True)"
+            raise (ArtifactChecksumError if checksum else CacheError)("; ".join(problems) + hint)
         return Artifact(kind, key, directory, meta)
 
     def manifest(self) -> dict[str, Any]:
-        """The parsed MANIFEST (an empty one if none exists yet)."""
-        if not self.manifest_path.is_file():
-            return {"format": FORMAT_VERSION, "artifacts": {}}
-        return json.loads(self.manifest_path.read_text())
+        """The parsed MANIFEST (an empty one if none exists yet); ``ManifestError`` naming it if malformed."""
+        return parse_manifest(self.manifest_path)
+
+    def _hit(self, kind: str, key: str, locked: bool) -> Artifact:
+        """The verified artifact, checked against its MANIFEST entry. An unlisted artifact whose install was
+        interrupted (a pending mark in ``data/.tmp/pending``) is healed: recorded under its key lock (``locked``:
+        the caller holds it; else taken if free). Any other mismatch with the MANIFEST is a ``CacheError``."""
+        art = self.load_key(kind, key)
+        name = f"{kind}/{key}"
+        listed = self.manifest()["artifacts"].get(name)
+        expected = self._entry(kind, key, art.meta)
+        if listed == expected:
+            return art
+        pending = self._pending(kind, key)
+        if listed is None and pending.exists():
+            with contextlib.ExitStack() as stack:
+                if locked or stack.enter_context(self._lock(f"{kind}-{key}", blocking=False)):
+                    self._record(kind, key, art.meta)
+            return art
+        why = "is not in" if listed is None else "does not match its entry in"
+        raise CacheError(f"{art.path} {why} {self.manifest_path} (the MANIFEST was edited or data/ copied in); "
+                         f"{REBUILD_HINT}")
 
     # ------------------------------------------------------------------ write
     def get_or_compute(self, kind: str, config: Any, compute: Compute, fresh: bool = False,
@@ -212,7 +241,7 @@ class Cache:
 
         ``compute`` writes the artifact's files into the empty directory it is given and may return a mapping of
         producer stats; an exception inside it leaves nothing behind. Concurrent callers for the same key wait for
-        the first one and load its result.
+        the first one and load its result. A malformed MANIFEST fails here, before anything is computed.
         """
         version = _version(code_version)
         key = self.key(kind, config, version)
@@ -220,20 +249,26 @@ class Cache:
         with self._lock(f"{kind}-{key}"):
             final = self.artifact_dir(kind, key)
             if not fresh and (final / META_NAME).is_file():
-                return self.load_key(kind, key)
+                return self._hit(kind, key, locked=True)
             if cached_only():
                 raise ArtifactMissing(
                     f"artifact {kind}/{key} is not in {self.root} and {CACHED_ONLY_ENV} forbids computing it; "
                     f"produce it with `dbsope reproduce` or run without --cached-only (config {canonical_json(canonical_config)})"
                 )
+            self.manifest()
+            self.clean_tmp()
             self.tmp_dir.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(prefix=f"{kind}-{key}-", dir=self.tmp_dir))
+            pending = self._pending(kind, key)
             try:
                 t0 = time.perf_counter()
                 stats = dict(compute(staging) or {})
                 stats["wall_s"] = round(time.perf_counter() - t0, 6)
                 meta = _seal(staging, kind, key, canonical_config, version, stats)
+                self.manifest()
                 final.parent.mkdir(parents=True, exist_ok=True)
+                pending.parent.mkdir(parents=True, exist_ok=True)
+                pending.touch()
                 if final.exists():
                     trash = Path(tempfile.mkdtemp(prefix=f"{kind}-{key}-old", dir=self.tmp_dir))
                     os.replace(final, trash / "old")
@@ -242,39 +277,59 @@ class Cache:
                 _fsync_dir(final.parent)
             except BaseException:
                 shutil.rmtree(staging, ignore_errors=True)
+                if not final.exists():
+                    pending.unlink(missing_ok=True)
                 raise
             self._record(kind, key, meta)
             return Artifact(kind, key, final, meta)
 
-    def _record(self, kind: str, key: str, meta: Mapping[str, Any]) -> None:
+    def _pending(self, kind: str, key: str) -> Path:
+        """Marks an install between its rename and its MANIFEST record (removed once recorded)."""
+        return self.tmp_dir / PENDING_NAME / f"{kind}-{key}"
+
+    def _entry(self, kind: str, key: str, meta: Mapping[str, Any]) -> dict[str, Any]:
         entry = {"code_version": meta["code_version"],
                  "files": {f"{kind}/{key}/{name}": info for name, info in meta["files"].items()}}
         entry["files"][f"{kind}/{key}/{META_NAME}"] = _file_info(self.artifact_dir(kind, key) / META_NAME)
+        return entry
+
+    def _record(self, kind: str, key: str, meta: Mapping[str, Any]) -> None:
+        entry = self._entry(kind, key, meta)
         with self._lock("MANIFEST"):
             manifest = self.manifest()
             manifest["artifacts"][f"{kind}/{key}"] = entry
             atomic_write_json(self.manifest_path, manifest)
+        self._pending(kind, key).unlink(missing_ok=True)
 
     def rebuild_manifest(self) -> dict[str, Any]:
-        """Rewrite the MANIFEST from the artifact directories on disk (after copying data/ around)."""
+        """Rewrite the MANIFEST from the artifact directories that verify (after copying data/ around)."""
+        return self.rebuild_manifest_report()[0]
+
+    def rebuild_manifest_report(self) -> tuple[dict[str, Any], list[str]]:
+        """``rebuild_manifest`` and the problems of the artifacts it left out (those that do not verify)."""
         with self._lock("MANIFEST"):
             artifacts: dict[str, Any] = {}
+            problems: list[str] = []
             for kind, key in self._stored():
-                directory = self.artifact_dir(kind, key)
-                meta = _read_meta(directory)
-                files = {f"{kind}/{key}/{name}": info for name, info in meta["files"].items()}
-                files[f"{kind}/{key}/{META_NAME}"] = _file_info(directory / META_NAME)
-                artifacts[f"{kind}/{key}"] = {"code_version": meta["code_version"], "files": files}
+                try:
+                    art = self.load_key(kind, key)
+                except CacheError as e:
+                    problems.append(f"left out {kind}/{key}: {e}")
+                    continue
+                artifacts[f"{kind}/{key}"] = self._entry(kind, key, art.meta)
             manifest = {"format": FORMAT_VERSION, "artifacts": artifacts}
             atomic_write_json(self.manifest_path, manifest)
-            return manifest
+        for kind, key in self._stored():
+            if f"{kind}/{key}" in artifacts:
+                self._pending(kind, key).unlink(missing_ok=True)
+        return manifest, problems
 
     def clean_tmp(self) -> list[Path]:
         """Remove staging directories left by killed processes (those whose key lock nobody holds); returns them."""
         removed = []
         if self.tmp_dir.is_dir():
             for entry in sorted(self.tmp_dir.iterdir()):
-                if entry.name == "locks" or not entry.is_dir():
+                if entry.name in ("locks", PENDING_NAME) or not entry.is_dir() or entry.is_symlink():
                     continue
                 with self._lock(entry.name.rsplit("-", 1)[0], blocking=False) as acquired:
                     if acquired:
@@ -284,33 +339,58 @@ class Cache:
 
     # ------------------------------------------------------------------ check
     def verify(self) -> list[str]:
-        """Re-check every artifact (files, sizes, sha256, key) and the MANIFEST; returns the problems found."""
-        problems: list[str] = []
+        """Re-check every artifact (files, sizes, sha256, key), the MANIFEST and the data directory's layout;
+        returns the problems found, each naming its path (never raises on malformed content)."""
+        if not self.root.exists():
+            return [f"{self.root}: the data directory does not exist"]
+        if not self.root.is_dir():
+            return [f"{self.root}: the data directory is not a directory"]
+        problems = layout_problems(self.root)
         stored = self._stored()
+        metas: dict[str, dict[str, Any]] = {}
         for kind, key in stored:
             directory = self.artifact_dir(kind, key)
             try:
-                problems.extend(_check_artifact(directory, _read_meta(directory), kind, key))
+                meta = parse_meta(directory)
             except CacheError as e:
                 problems.append(str(e))
-        listed = self.manifest()["artifacts"]
+                continue
+            problems.extend(artifact_problems(directory, meta, kind, key))
+            metas[f"{kind}/{key}"] = meta
+        try:
+            listed = self.manifest()["artifacts"]
+        except ManifestError as e:
+            return problems + [str(e)]
         on_disk = {f"{kind}/{key}" for kind, key in stored}
         problems.extend(f"MANIFEST lists {name}, which is not in {self.root}" for name in sorted(set(listed) - on_disk))
-        problems.extend(f"{name} is not in the MANIFEST" for name in sorted(on_disk - set(listed)))
-        for name in sorted(on_disk & set(listed)):
+        problems.extend(f"{self.root / name} is not in the MANIFEST; {REBUILD_HINT}" for name in sorted(on_disk - set(listed)))
+        for name in sorted(set(metas) & set(listed)):
+            meta = metas[name]
+            expected = set(f"{name}/{n}" for n in meta["files"]) | {f"{name}/{META_NAME}"}
+            problems.extend(f"{self.root / rel}: in the artifact but not in its MANIFEST entry"
+                            for rel in sorted(expected - set(listed[name]["files"])))  # fmt: skip
             for rel, info in sorted(listed[name]["files"].items()):
                 path = self.root / rel
-                if not path.is_file():
-                    problems.append(f"MANIFEST lists {rel}, which does not exist")
+                if path.is_symlink() or not path.is_file():
+                    problems.append(f"MANIFEST lists {rel}, which does not exist as a regular file")
                 elif sha256_file(path) != info["sha256"]:
-                    problems.append(f"{rel}: sha256 does not match the MANIFEST")
+                    problems.append(f"{path}: sha256 does not match the MANIFEST")
         return problems
 
     def _stored(self) -> list[tuple[str, str]]:
+        """(kind, key) of every artifact directory (one with a meta.json entry, valid or not)."""
         if not self.root.is_dir():
             return []
-        return sorted((meta.parent.parent.name, meta.parent.name) for meta in self.root.glob(f"*/*/{META_NAME}")
-                      if not meta.parent.parent.name.startswith("."))
+        return sorted((kind.name, d.name) for kind in self.root.iterdir()
+                      if kind.is_dir() and not kind.is_symlink() and not kind.name.startswith(".")
+                      for d in kind.iterdir()
+                      if d.is_dir() and not d.is_symlink() and ((d / META_NAME).exists() or (d / META_NAME).is_symlink()))
+
+    @contextlib.contextmanager
+    def lock(self, name: str) -> Iterator[None]:
+        """Hold the exclusive lock ``name`` of this data directory (e.g. a training run's key), blocking."""
+        with self._lock(f"user-{name}"):
+            yield
 
     @contextlib.contextmanager
     def _lock(self, name: str, blocking: bool = True) -> Iterator[bool]:
@@ -360,14 +440,11 @@ def _file_info(path: Path) -> dict[str, Any]:
     return {"sha256": sha256_file(path), "size": path.stat().st_size}
 
 
-def _relative_files(directory: Path) -> list[str]:
-    return sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*") if not p.is_dir())
-
-
 def _seal(staging: Path, kind: str, key: str, config: dict[str, Any], version: str,
           stats: dict[str, Any]) -> dict[str, Any]:
-    """fsync the computed files, hash them and write ``meta.json``; returns the meta."""
-    names = _relative_files(staging)
+    """fsync the computed files, hash them and write ``meta.json``; returns the meta. Directories get the
+    permissions ``mkdir`` would give (``mkdtemp`` makes them 0700, the files are 0644 under umask 022)."""
+    names = relative_files(staging)
     bad = [n for n in names if (staging / n).is_symlink() or not (staging / n).is_file()]
     if bad:
         raise CacheError(f"compute for {kind!r} wrote non-regular files {bad}; write plain files only")
@@ -386,6 +463,8 @@ def _seal(staging: Path, kind: str, key: str, config: dict[str, Any], version: s
         "stats": json.loads(dumps_json(stats)),
     }
     atomic_write_json(staging / META_NAME, meta)
+    for directory in [staging, *(p for p in staging.rglob("*") if p.is_dir())]:
+        os.chmod(directory, _DIR_MODE)
     _fsync_dir(staging)
     return meta
 
@@ -396,32 +475,3 @@ def _fsync_dir(directory: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def _read_meta(directory: Path) -> dict[str, Any]:
-    try:
-        return json.loads((directory / META_NAME).read_text())
-    except FileNotFoundError:
-        raise CacheError(f"{directory}: no {META_NAME}") from None
-    except json.JSONDecodeError as e:
-        raise CacheError(f"{directory / META_NAME}: not valid JSON ({e})") from None
-
-
-def _check_artifact(directory: Path, meta: Mapping[str, Any], kind: str, key: str) -> list[str]:
-    problems = []
-    if (meta.get("kind"), meta.get("key")) != (kind, key):
-        problems.append(f"{directory}: meta says {meta.get('kind')}/{meta.get('key')}, stored as {kind}/{key}")
-    elif config_hash(meta["config"], meta["code_version"], kind=kind) != key:
-        problems.append(f"{directory}: key does not match the hash of the recorded config and code version")
-    on_disk = set(_relative_files(directory)) - {META_NAME}
-    recorded = set(meta.get("files", {}))
-    problems.extend(f"{directory / n}: recorded in meta but missing" for n in sorted(recorded - on_disk))
-    problems.extend(f"{directory / n}: present but not recorded in meta" for n in sorted(on_disk - recorded))
-    for name in sorted(recorded & on_disk):
-        info = meta["files"][name]
-        got = sha256_file(directory / name)
-        if got != info["sha256"]:
-            problems.append(f"{directory / name}: sha256 {got} does not match the recorded {info['sha256']}")
-        elif (directory / name).stat().st_size != info["size"]:
-            problems.append(f"{directory / name}: size does not match the recorded {info['size']}")
-    return problems

@@ -28,8 +28,8 @@ BLAS/OpenMP variables set to ``n_threads`` (default 1), so workers × threads = 
 caller's setting unless ``n_threads`` is given.
 
 No duplicated or lost results: ``map_cached`` runs each task as a ``dbsope.cache`` artifact keyed by its
-(kind, config). A stored artifact that verifies is loaded instead of recomputed; otherwise it is computed into a
-staging directory and renamed into place atomically under the key's file lock, so a retried task, or two workers
+(kind, config). A stored artifact is loaded (one that fails verification is an error, never recomputed); a missing
+one is computed into a staging directory and renamed into place atomically under the key's file lock, so a retried task, or two workers
 racing on one key, leave exactly one artifact, and an interrupted run resumes from the artifacts already saved.
 On a cluster the data directory must be on a file system every worker shares.
 
@@ -288,14 +288,19 @@ class ProcessExecutor(Executor):
         self._discard_pool(terminate=False)
 
 
+LOCAL_HOST = "127.0.0.1"
+"""The interface a ``LocalCluster`` listens on (scheduler, its HTTP routes, workers, nannies) unless ``host`` is
+given: nothing is served beyond this machine."""
+
+
 class DaskExecutor(Executor):
     """A ``distributed.Client`` on ``scheduler``, or on a ``LocalCluster`` (``workers`` processes × 1 thread)
-    started here and closed by ``close``."""
+    started here, listening on ``host`` only (default 127.0.0.1), and closed by ``close``."""
 
     backend = "dask"
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, n_threads: int | None = 1,
-                 retries: int = 2, connect_timeout_s: float = 30.0) -> None:  # fmt: skip
+                 retries: int = 2, connect_timeout_s: float = 30.0, host: str = LOCAL_HOST) -> None:  # fmt: skip
         import dask
         from distributed import Client, LocalCluster
 
@@ -309,10 +314,13 @@ class DaskExecutor(Executor):
         else:
             if workers is None:
                 raise ValueError("DaskExecutor needs workers (the LocalCluster size) or a scheduler address")
+            if not isinstance(host, str) or not host or "://" in host or ":" in host:
+                raise ValueError(f"host must be an interface address such as {LOCAL_HOST!r} (no port), got {host!r}")
             with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
-                # no dashboard; the scheduler's HTTP routes on a free port (8787 may belong to another cluster)
-                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                # no dashboard; the scheduler's HTTP routes on a free port of `host` (8787 may be taken)
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=host,
+                                             dashboard_address=None, worker_dashboard_address=None,
+                                             scheduler_kwargs={"dashboard_address": f"{host}:0"},
                                              env=thread_env(n_threads))  # fmt: skip
             try:
                 self._client = Client(self._cluster)
@@ -426,7 +434,8 @@ class CachedTask:
 
     ``produce`` (a top-level function) writes the artifact's files into the empty staging directory it is given
     and may return JSON-able stats. Calling the task loads the stored artifact when it exists and verifies;
-    otherwise (absent, corrupt, or ``fresh``) it computes and stores it atomically.
+    otherwise (absent, or ``fresh``) it computes and stores it atomically. A stored artifact that does not verify
+    is an error naming the file (``dbsope.cache.ArtifactChecksumError``/``CacheError``), never recomputed.
     """
 
     kind: str
@@ -462,11 +471,7 @@ def run_cached(task: CachedTask) -> ArtifactRef:
         computed.append(True)
         return task.produce(task.config, out)
 
-    try:
-        art = store.get_or_compute(task.kind, task.config, compute, fresh=task.fresh, code_version=task.code_version)
-    except cache.CacheError as e:  # a stored copy that no longer verifies: recompute and replace it atomically
-        warnings.warn(f"recomputing {task.kind} artifact: {e}", RuntimeWarning, stacklevel=2)
-        art = store.get_or_compute(task.kind, task.config, compute, fresh=True, code_version=task.code_version)
+    art = store.get_or_compute(task.kind, task.config, compute, fresh=task.fresh, code_version=task.code_version)
     return ArtifactRef(art.kind, art.key, bool(computed))
 
 
@@ -483,8 +488,10 @@ def map_cached(
     cost: Sequence[float] | None = None,
     unit: str = "task",
 ) -> list[cache.Artifact]:
-    """The artifacts ``(kind, config)`` for every config, in order: stored ones that verify are loaded here,
-    the others computed on ``executor`` (one task each) and stored atomically (see ``CachedTask``).
+    """The artifacts ``(kind, config)`` for every config, in order: stored ones are loaded and verified here,
+    the missing ones computed on ``executor`` (one task each) and stored atomically (see ``CachedTask``). A stored
+    artifact that fails verification raises (naming the file) before anything is computed; delete it or pass
+    ``fresh`` to replace it.
 
     Re-running after an interruption computes only what is missing. ``fresh`` recomputes every artifact.
     ``cost``/``unit``: the progress weights of the configs (``Executor.map``).
@@ -495,7 +502,7 @@ def map_cached(
     found: dict[int, cache.Artifact] = {}
     if not fresh:
         for i, cfg in enumerate(configs):
-            with contextlib.suppress(cache.CacheMiss, cache.CacheError):
+            with contextlib.suppress(cache.CacheMiss):
                 found[i] = store.load(kind, cfg, code_version)
     todo: dict[str, list[int]] = {}  # one task per key, even if a config repeats
     for i in range(len(configs)):

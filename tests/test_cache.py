@@ -123,7 +123,9 @@ def test_manifest_and_disk_disagreement_is_reported(tmp_path: Path) -> None:
     manifest = store.manifest()
     del manifest["artifacts"][f"toy/{one.key}"]
     store.manifest_path.write_text(json.dumps(manifest))
-    assert store.verify() == [f"toy/{one.key} is not in the MANIFEST"]
+    assert store.verify() == [f"{one.path} is not in the MANIFEST; {cache.REBUILD_HINT}"]
+    with pytest.raises(CacheError, match="is not in .*MANIFEST.json"):
+        store.load("toy", ToyConfig(n=1))
     store.rebuild_manifest()
     assert store.verify() == []
 

@@ -239,15 +239,17 @@ def test_interrupted_run_resumes_from_saved(tmp_path: Path) -> None:
     assert cache.verify() == []
 
 
-def test_corrupt_artifact_is_recomputed(tmp_path: Path) -> None:
+def test_corrupt_artifact_is_an_error_not_a_recompute(tmp_path: Path) -> None:
     log = tmp_path / "log.txt"
     cfg = CountedConfig(3, str(log))
     with make_executor("inprocess") as ex:
         (art,) = parallel.map_cached(ex, "counted", produce_counted, [cfg])
         art.file("y.npz").write_bytes(b"garbage")
         assert cache.verify() != []
-        with pytest.warns(RuntimeWarning, match="recomputing"):
-            (again,) = parallel.map_cached(ex, "counted", produce_counted, [cfg])
+        with pytest.raises(cache.ArtifactChecksumError, match=r"y\.npz: sha256"):
+            parallel.map_cached(ex, "counted", produce_counted, [cfg])
+        assert computed(log) == [3]
+        (again,) = parallel.map_cached(ex, "counted", produce_counted, [cfg], fresh=True)  # the explicit repair
     assert computed(log) == [3, 3]
     assert int(again.arrays("y.npz")["y"][0]) == 9
     assert cache.verify() == []
