@@ -6,6 +6,8 @@
     dbsope reproduce --profile {smoke,paper} [--fresh] [--only fig09] [--workers N | --scheduler ADDR]
     dbsope check-notebooks [--strip]                                             # source-notebook hygiene
     dbsope cache verify                                                          # re-hash every artifact in data/
+    dbsope cache rebuild-manifest                                                # MANIFEST from the verified artifacts
+    dbsope cache clean                                                           # stale data/.tmp staging directories
 
 Notebooks run through ``dbsope.notebooks.run_notebook``. ``-p key=value`` values are Python literals
 (``3``, ``2.5``, ``True``, ``None``, ``[1, 2]``); anything else is taken as a string. Every handler returns an exit
@@ -136,14 +138,42 @@ def _cmd_check_notebooks(args: argparse.Namespace) -> int:
 
 
 def _cmd_cache_verify(args: argparse.Namespace) -> int:
-    from dbsope.cache import Cache
+    from dbsope.cache import Cache, CacheError
 
     store = Cache(args.data_dir)
     problems = store.verify()
     for problem in problems:
         print(problem)
-    print(f"{store.root}: {len(store.manifest()['artifacts'])} artifacts in the MANIFEST, {len(problems)} problems")
+    try:
+        listed = f"{len(store.manifest()['artifacts'])} artifacts in the MANIFEST"
+    except CacheError:
+        listed = "no readable MANIFEST"
+    print(f"{store.root}: {listed}, {len(problems)} problems")
     return 1 if problems else 0
+
+
+def _cmd_cache_rebuild(args: argparse.Namespace) -> int:
+    from dbsope.cache import Cache
+
+    store = Cache(args.data_dir)
+    if not store.root.is_dir():
+        print(f"dbsope cache rebuild-manifest: {store.root} is not a directory", file=sys.stderr)
+        return 2
+    manifest, left_out = store.rebuild_manifest_report()
+    for problem in left_out:
+        print(problem)
+    print(f"{store.manifest_path}: {len(manifest['artifacts'])} verified artifacts recorded, {len(left_out)} left out")
+    return 1 if left_out else 0
+
+
+def _cmd_cache_clean(args: argparse.Namespace) -> int:
+    from dbsope.cache import Cache
+
+    removed = Cache(args.data_dir).clean_tmp()
+    for path in removed:
+        print(f"removed {path}")
+    print(f"{len(removed)} stale staging directories removed")
+    return 0
 
 
 def _register_simulate(subparsers: argparse._SubParsersAction) -> None:
@@ -195,9 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("cache", help="artifact cache maintenance")
     cache_sub = p.add_subparsers(dest="cache_command", metavar="ACTION", required=True)
-    q = cache_sub.add_parser("verify", help="re-hash every artifact and check the MANIFEST")
-    q.add_argument("--data-dir", default=None, help="the artifact cache (default: data/)")
-    q.set_defaults(func=_cmd_cache_verify)
+    for action, func, text in (
+        ("verify", _cmd_cache_verify, "re-hash every artifact and check the MANIFEST and the layout of data/"),
+        ("rebuild-manifest", _cmd_cache_rebuild, "rewrite MANIFEST.json from the artifacts that verify"),
+        ("clean", _cmd_cache_clean, "remove staging directories in data/.tmp left by killed processes"),
+    ):
+        q = cache_sub.add_parser(action, help=text)
+        q.add_argument("--data-dir", default=None, help="the artifact cache (default: data/)")
+        q.set_defaults(func=func)
 
     _register_simulate(sub)
     from dbsope.experiments import reproduce
@@ -207,12 +242,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command. Bad input (``ValueError``/``TypeError``, e.g. a config field out of range) is a usage
+    error, exit 2; a corrupted cache, an unreachable scheduler or a missing file exit 1; both print one line
+    naming the problem instead of a traceback."""
+    from dbsope.cache import CacheError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
-    return int(args.func(args))
+    name = " ".join(str(a) for a in (args.command, getattr(args, "cache_command", None)) if a)
+    try:
+        return int(args.func(args))
+    except (ValueError, TypeError) as e:
+        print(f"dbsope {name}: {e}", file=sys.stderr)
+        return 2
+    except (CacheError, OSError, MemoryError) as e:  # ConnectionError is an OSError
+        print(f"dbsope {name}: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

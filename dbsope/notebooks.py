@@ -32,6 +32,7 @@ from __future__ import annotations
 import ast
 import contextlib
 import os
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -92,6 +93,45 @@ def find_notebook(name_or_path: str | os.PathLike[str], notebooks_dir: str | os.
                             f"{known}")
 
 
+def check_is_notebook(path: str | os.PathLike[str]) -> None:
+    """A ``ValueError`` unless ``path`` is a ``.ipynb`` file nbformat reads as a notebook. The message names the
+    file only: it never repeats the file's content (which may be any file the caller can read)."""
+    path = Path(path)
+    if path.suffix != ".ipynb":
+        raise ValueError(f"{path}: not a notebook (the name must end in .ipynb)")
+    try:
+        nbformat.read(str(path), as_version=4)
+    except Exception as e:
+        raise ValueError(f"{path}: not a readable Jupyter notebook ({type(e).__name__}; content not shown)") from None
+
+
+_RUNNING = re.compile(r"^\.(?P<stem>.+)\.(?P<pid>\d+)\.running\.ipynb$")
+
+
+def remove_stale_running(out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Delete the ``.<name>.<pid>.running.ipynb`` files in ``out_dir`` whose process no longer exists (left by a
+    killed run); returns them. Files of live processes, this one included, are kept."""
+    removed = []
+    for path in sorted(Path(out_dir).glob(".*.running.ipynb")):
+        match = _RUNNING.match(path.name)
+        if match is None or _alive(int(match["pid"])):
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def notebook_parameters(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
     """The parameters declared by the notebook's ``parameters`` cell, as papermill.inspect_notebook reads them.
 
@@ -147,6 +187,7 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     from papermill.exceptions import PapermillExecutionError
 
     source = find_notebook(name_or_path)
+    check_is_notebook(source)
     if profile not in PROFILE_NAMES:
         raise ValueError(f"profile must be one of {list(PROFILE_NAMES)}, got {profile!r}")
     if timeout_s is not None and not timeout_s > 0:
@@ -173,6 +214,7 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     final = out_dir / f"{source.stem}.ipynb"
     failed = out_dir / f"{source.stem}.failed.ipynb"
     running = out_dir / f".{source.stem}.{os.getpid()}.running.ipynb"
+    remove_stale_running(out_dir)
     all_parameters = {**parameters, "profile": profile, "figures_dir": str(figs), "data_dir": str(data)}
     expected = figure_files(source, figs)
     before = {p: _identity(p) for p in expected}

@@ -10,6 +10,7 @@ pulse that straddles a window edge continues, and the GPi 1-kHz block average ca
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
@@ -36,6 +37,60 @@ from dbsope.bgm.stimulus import NEVER, PeriodicDBS, SMCTrain, as_csr, pattern_on
 Impl = Literal["kernel", "reference"]
 IMPLS: tuple[str, ...] = ("kernel", "reference")
 MAX_DBS_HZ = 1000.0
+MAX_THREADS = 1024
+THREADS_ENV = "DBSOPE_THREADS"
+BRAIN_BYTES = 16 * 1024
+"""Memory a brain holds between calls (state, inputs, its random streams), rounded up: sizes the batch limit."""
+BRAIN_MS_BYTES = 4 * N_CELLS * 6 + N_CELLS * 4
+"""Buffer bytes per brain and simulated ms of one ``run`` call (spike steps and cells, GPi 1-kHz blocks)."""
+
+
+def memory_bytes() -> int:
+    """Physical memory of this machine: the bound on what one batch may allocate."""
+    return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def check_seed(name: str, value: object) -> int:
+    """``value`` as a seed: an integer >= 0 (never None, which would draw fresh entropy)."""
+    if not _is_int(value) or int(value) < 0:  # type: ignore[call-overload]
+        raise ValueError(f"{name} must be an integer >= 0 (None would draw unreproducible entropy), got {value!r}")
+    return int(value)  # type: ignore[call-overload]
+
+
+def check_threads(name: str, value: object) -> int:
+    if not _is_int(value) or not 1 <= int(value) <= MAX_THREADS:  # type: ignore[call-overload]
+        raise ValueError(f"{name} must be an integer in [1, {MAX_THREADS}], got {value!r}")
+    return int(value)  # type: ignore[call-overload]
+
+
+def check_threads_env() -> None:
+    """A ``ValueError`` naming ``DBSOPE_THREADS`` unless it is unset, empty or an integer in [1, MAX_THREADS]."""
+    text = os.environ.get(THREADS_ENV, "")
+    if text and not (text.strip().isdigit() and 1 <= int(text) <= MAX_THREADS):
+        raise ValueError(f"{THREADS_ENV} must be an integer in [1, {MAX_THREADS}] (kernel threads) or unset, "
+                         f"got {text!r}")  # fmt: skip
+
+
+def check_batch_memory(n_brains: int, duration_ms: float = 0.0, n_recorded: int = 0) -> None:
+    """A ``ValueError`` when ``n_brains`` brains (and one ``run`` of ``duration_ms`` recording ``n_recorded``
+    full-rate voltages) would need more than this machine's memory, with the limit in the message."""
+    per_ms = BRAIN_MS_BYTES + n_recorded * 4 * round(1.0 / DT_MS)
+    need = n_brains * (BRAIN_BYTES + (duration_ms + 16.0) * per_ms)
+    have = memory_bytes()
+    if need <= have:
+        return
+    sizes = f"needs about {need / 2**30:.3g} GiB, more than this machine's {have / 2**30:.3g} GiB"
+    if not duration_ms:
+        raise ValueError(f"n_brains={n_brains} {sizes} (about {BRAIN_BYTES // 1024} KiB per brain): the limit is "
+                         f"n_brains <= {have // BRAIN_BYTES}")  # fmt: skip
+    limit_ms = max(0.0, (have / n_brains - BRAIN_BYTES) / per_ms - 16.0)
+    raise ValueError(f"n_brains={n_brains} x duration_ms={duration_ms:g} {sizes} (about {per_ms} bytes per brain "
+                     f"and simulated ms): the limit is duration_ms <= {limit_ms:.4g} per run call for {n_brains} "
+                     "brain(s); split the run into shorter windows")  # fmt: skip
 
 
 class SimulationError(RuntimeError):
@@ -154,8 +209,12 @@ class BrainBatch:
             raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
         if len(brain_seeds) < 1:
             raise ValueError(f"the batch needs at least 1 brain (brain_seeds has {len(brain_seeds)})")
-        if n_threads is not None and n_threads < 1:
-            raise ValueError(f"n_threads must be >= 1, got {n_threads}")
+        check_batch_memory(len(brain_seeds))
+        for i, s in enumerate(brain_seeds):
+            if not isinstance(s, np.random.SeedSequence):
+                check_seed(f"brain_seeds[{i}]", s)
+        if n_threads is not None:
+            check_threads("n_threads", n_threads)
         self.condition = condition
         self.impl = impl
         self.n_threads = n_threads
@@ -184,8 +243,10 @@ class BrainBatch:
     @classmethod
     def from_seed(cls, condition: str, seed: int, n_brains: int, **kwargs: object) -> "BrainBatch":
         """Brains 0..n_brains−1 of ``seed``: brain i is SeedSequence(seed, spawn_key=(i,)), whatever n_brains."""
-        if n_brains < 1:
-            raise ValueError(f"n_brains must be >= 1, got {n_brains}")
+        if not _is_int(n_brains) or n_brains < 1:
+            raise ValueError(f"n_brains must be >= 1 (an integer), got {n_brains!r}")
+        check_seed("seed", seed)
+        check_batch_memory(int(n_brains))
         seqs = [np.random.SeedSequence(seed, spawn_key=(i,)) for i in range(n_brains)]
         return cls(condition, seqs, **kwargs)  # type: ignore[arg-type]
 
@@ -207,9 +268,16 @@ class BrainBatch:
         arbitrary pulse onsets per brain, ms from the window start, in [0, duration_ms). ``record_voltages``: cell
         names (``"th0"``, ``"gpi3"``) whose full-rate V is kept for this call (Fig. 2).
         """
+        try:
+            finite = not isinstance(duration_ms, (bool, np.bool_)) and bool(np.isfinite(float(duration_ms)))
+        except (TypeError, ValueError):
+            finite = False
+        if not finite or round(float(duration_ms) / DT_MS) < 1:
+            raise ValueError(f"duration_ms must be > 0: a finite number >= {DT_MS} ms (one Euler step), got {duration_ms!r}")
         n_steps = int(round(duration_ms / DT_MS))
-        if not np.isfinite(duration_ms) or duration_ms <= 0 or n_steps < 1:
-            raise ValueError(f"duration_ms must be > 0 (at least one {DT_MS} ms step), got {duration_ms}")
+        check_batch_memory(self.n_brains, float(duration_ms), len(record_voltages or ()))
+        if self.impl == "kernel" and self.n_threads is None:
+            check_threads_env()
         if dbs_hz is not None and pulse_onsets_ms is not None:
             raise ValueError("give dbs_hz (periodic) or pulse_onsets_ms (pattern), not both")
         k0, k1 = self.step, self.step + n_steps

@@ -16,9 +16,17 @@ from typing import Any
 
 import numpy as np
 
-from dbsope.bgm.batch import IMPLS, MAX_DBS_HZ, BrainBatch, SimulationError
+from dbsope.bgm.batch import (
+    IMPLS,
+    MAX_DBS_HZ,
+    MAX_THREADS,
+    THREADS_ENV,
+    BrainBatch,
+    SimulationError,
+    check_threads_env,
+)
 from dbsope.bgm.biomarkers import beta_power, error_index
-from dbsope.bgm.params import CONDITIONS, N_CELLS, NUCLEI
+from dbsope.bgm.params import CONDITIONS, DT_MS, N_CELLS, NUCLEI
 
 SKIP_MS = 200.0
 """Rates and beta skip the first 200 ms, like the EI's scored pulses and the reference statistics."""
@@ -59,17 +67,15 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def _positive_float(name: str):  # type: ignore[no-untyped-def]
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not np.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text}")
-        return value
-
-    return parse
+def _duration_ms(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--duration-ms must be a number, got {text!r}") from None
+    if not np.isfinite(value) or value < DT_MS:
+        raise argparse.ArgumentTypeError(f"--duration-ms must be > 0: a finite number >= {DT_MS:g} ms (one Euler step), "
+                                         f"got {text}")  # fmt: skip
+    return value
 
 
 def _dbs_hz(text: str) -> float:
@@ -82,14 +88,20 @@ def _dbs_hz(text: str) -> float:
     return value
 
 
-def _brains(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--brains must be an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"--brains must be >= 1, got {text}")
-    return value
+def _integer(name: str, low: int, high: int | None = None):  # type: ignore[no-untyped-def]
+    """An argparse type: an integer in [low, high] (high None: no bound), errors naming ``name``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            bound = f">= {low}" if high is None else f"in [{low}, {high}]"
+            raise argparse.ArgumentTypeError(f"{name} must be {bound} (an integer), got {text}")
+        return value
+
+    return parse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -97,18 +109,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--condition", required=True, choices=CONDITIONS)
     p.add_argument("--dbs-hz", type=_dbs_hz, default=0.0, help="periodic DBS frequency, 0 = off (default 0)")
-    p.add_argument("--duration-ms", type=_positive_float("--duration-ms"), required=True)
-    p.add_argument("--brains", type=_brains, default=1)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration-ms", type=_duration_ms, required=True)
+    p.add_argument("--brains", type=_integer("--brains", 1), default=1)
+    p.add_argument("--seed", type=_integer("--seed", 0), default=0)
     p.add_argument("--impl", choices=IMPLS, default="kernel")
-    p.add_argument("--threads", type=_brains, default=None, help="kernel threads (default: all cores)")
+    p.add_argument("--threads", type=_integer("--threads", 1, MAX_THREADS), default=None,
+                   help=f"kernel threads, 1..{MAX_THREADS} (default: {THREADS_ENV} or all cores)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        check_threads_env()
         out = simulate(args.condition, args.duration_ms, args.brains, args.seed, args.dbs_hz, args.impl, args.threads)
+    except ValueError as e:  # a size beyond the machine, or a bad DBSOPE_THREADS: a usage error
+        print(f"dbsope simulate: {e}", file=sys.stderr)
+        return 2
     except SimulationError as e:
         print(f"dbsope simulate: {e}", file=sys.stderr)
         return 1

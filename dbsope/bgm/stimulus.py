@@ -69,7 +69,14 @@ def pattern_onsets(onsets_ms: np.ndarray, duration_ms: float, k0: int, brain: in
     on = np.asarray(onsets_ms, dtype=np.float64)
     if on.ndim != 1 or (on.size and (not np.isfinite(on).all() or on.min() < 0 or on.max() >= duration_ms)):
         raise ValueError(f"pulse_onsets_ms[{brain}]: onsets must be a 1-D array of times in [0, duration_ms={duration_ms}) ms")
-    return np.unique(k0 + np.round(on / DT_MS).astype(np.int64))
+    steps = np.round(on / DT_MS).astype(np.int64)
+    unique = np.unique(steps)
+    if unique.size != steps.size:
+        ordered = np.sort(steps)
+        repeated = np.unique(ordered[1:][np.diff(ordered) == 0])
+        raise ValueError(f"pulse_onsets_ms[{brain}]: onsets must be distinct Euler steps ({DT_MS} ms); "
+                         f"{unique.size} distinct of {steps.size}, repeated at {(repeated * DT_MS).tolist()[:5]} ms")
+    return k0 + unique
 
 
 def as_csr(per_brain: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -41,8 +41,20 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if self.condition not in ("healthy", "pd"):
             raise ValueError(f"condition must be 'healthy' or 'pd', got {self.condition!r}")
+        for name in ("horizon", "warmup_windows"):
+            if not _is_int(getattr(self, name)):
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if self.horizon < 1 or self.warmup_windows < 1:
             raise ValueError(f"horizon and warmup_windows must be >= 1, got {self.horizon}, {self.warmup_windows}")
+        _check_real("gamma", self.gamma, 0.0, 1.0)
+        _check_real("window_ms", self.window_ms, 0.0, None, low_open=True)
+        _check_real("state_period_ms", self.state_period_ms, 0.0, None, low_open=True)
+        if self.n_threads is not None and (not _is_int(self.n_threads) or self.n_threads < 1):
+            raise ValueError(f"n_threads must be None or an integer >= 1, got {self.n_threads!r}")
+        if self.impl not in ("kernel", "reference"):
+            raise ValueError(f"impl must be 'kernel' or 'reference', got {self.impl!r}")
+        if not isinstance(self.reward, RewardConfig):
+            raise TypeError(f"reward must be a RewardConfig, got {type(self.reward).__name__}")
         n = self.window_ms / self.state_period_ms
         if self.window_ms <= 0 or n != round(n):
             raise ValueError(
@@ -70,6 +82,9 @@ class PatternEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        _check_real("slot_ms", self.slot_ms, 0.0, None, low_open=True)
+        if not _is_int(self.n_pulses):
+            raise ValueError(f"n_pulses must be an integer, got {self.n_pulses!r}")
         n = self.window_ms / self.slot_ms
         if n != round(n):
             raise ValueError(f"window_ms ({self.window_ms}) must be a multiple of slot_ms ({self.slot_ms})")
@@ -79,6 +94,28 @@ class PatternEnvConfig(EnvConfig):
     @property
     def n_slots(self) -> int:
         return int(round(self.window_ms / self.slot_ms))
+
+
+MAX_FREQ_HZ = 1000.0
+"""Frequencies the simulator accepts are below this (``dbsope.bgm.batch.MAX_DBS_HZ``)."""
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)) \
+        and bool(np.isfinite(value))
+
+
+def _check_real(name: str, value: object, low: float, high: float | None, low_open: bool = False) -> None:
+    """A ``ValueError`` naming ``name`` unless ``value`` is a finite number in [low, high] ((low, ...] if
+    ``low_open``; no upper bound for ``high`` None)."""
+    ok = _is_real(value) and (value > low if low_open else value >= low) and (high is None or value <= high)  # type: ignore[operator]
+    if not ok:
+        span = f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
+        raise ValueError(f"{name} must be a finite number in {span}, got {value!r}")
 
 
 FREQUENCIES_HZ: tuple[float, ...] = tuple(float(f) for f in range(0, 181, 15))
@@ -95,8 +132,12 @@ class FrequencyEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if len(self.freqs_hz) < 1 or any(f < 0 for f in self.freqs_hz):
-            raise ValueError(f"freqs_hz must be non-negative frequencies, got {self.freqs_hz}")
+        ok = isinstance(self.freqs_hz, (tuple, list)) and len(self.freqs_hz) >= 1 and all(
+            _is_real(f) and 0 <= f < MAX_FREQ_HZ for f in self.freqs_hz)  # fmt: skip
+        if not ok:
+            raise ValueError(f"freqs_hz must be a non-empty sequence of frequencies in [0, {MAX_FREQ_HZ:g}) Hz, "
+                             f"got {self.freqs_hz!r}")  # fmt: skip
+        _check_real("cost_per_hz", self.cost_per_hz, 0.0, None)
 
 
 class Simulator(Protocol):
@@ -165,9 +206,12 @@ class DBSEnv:
 
     def reset(self, seeds: Sequence[int] | np.ndarray) -> np.ndarray:
         """New brains (one per integer seed), warm-up without stimulation; returns s_0, shape (B, 2, l)."""
-        seeds = np.asarray(seeds, dtype=np.int64).ravel()
-        if seeds.size < 1:
+        raw = np.asarray(seeds)
+        if raw.size < 1:
             raise ValueError("reset needs at least one seed")
+        if raw.dtype == object or not np.issubdtype(raw.dtype, np.integer) or (raw < 0).any():
+            raise ValueError(f"seeds must be integers >= 0 (one brain each), got {raw.ravel().tolist()[:8]}")
+        seeds = raw.astype(np.int64).ravel()
         self.seeds = seeds
         self.sim = make_simulator(self.config, seeds)
         self.tracker = StateTracker(len(seeds), state_period_ms=self.config.state_period_ms)

@@ -39,7 +39,13 @@ class _DBSGymEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         options = options or {}
-        brain_seed = int(options["brain_seed"]) if "brain_seed" in options else int(self.np_random.integers(2**62))
+        if "brain_seed" in options:
+            brain_seed = options["brain_seed"]
+            if isinstance(brain_seed, (bool, np.bool_)) or not isinstance(brain_seed, (int, np.integer)) or brain_seed < 0:
+                raise ValueError(f"options['brain_seed'] must be an integer >= 0, got {brain_seed!r}")
+            brain_seed = int(brain_seed)
+        else:
+            brain_seed = int(self.np_random.integers(2**62))
         obs = self._env.reset([brain_seed])[0]
         return obs, {"brain_seed": brain_seed}
 
@@ -58,9 +64,16 @@ class PatternGymEnv(_DBSGymEnv):
         self.action_space = spaces.Box(0.0, 1.0, shape=(self._env.config.n_slots,), dtype=np.float32)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        a = np.asarray(action, dtype=np.float32)
+        try:
+            a = np.asarray(action, dtype=np.float32)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a score vector of shape {self.action_space.shape} in [0, 1], got "
+                             f"{type(action).__name__}") from None  # fmt: skip
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must be a score vector of shape {self.action_space.shape}, got {a.shape}")
+        bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0.0) & (a <= 1.0)))
+        if bad.size:
+            raise ValueError(f"action must hold scores in [0, 1] (no NaN); slot {int(bad[0])} is {float(a[bad[0]])!r}")
         return self._finish(project_scores(a[None, :], self._env.config.n_pulses))
 
 
@@ -73,7 +86,11 @@ class FrequencyGymEnv(_DBSGymEnv):
         self.action_space = spaces.Discrete(self._env.n_actions)
 
     def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict]:
-        return self._finish(np.asarray([action], dtype=np.int64).reshape(1))
+        a = np.asarray(action)
+        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions:
+            raise ValueError(f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
+                             f"{self._env.config.freqs_hz}, got {action!r}")  # fmt: skip
+        return self._finish(a.astype(np.int64).reshape(1))
 
 
 def register() -> None:

@@ -23,6 +23,15 @@ class RewardConfig:
     r_c: float = -1.0
 
     def __post_init__(self) -> None:
+        for name in ("xi_e", "r_a", "r_b", "r_c"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not np.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        xi_beta = self.xi_beta_mv2
+        if isinstance(xi_beta, bool) or not isinstance(xi_beta, (int, float, np.number)) or not (
+                np.isnan(xi_beta) or (np.isfinite(xi_beta) and xi_beta > 0)):  # fmt: skip
+            raise ValueError(f"xi_beta_mv2 must be NaN (use the calibrated value) or a finite number > 0 mV², "
+                             f"got {xi_beta!r}")  # fmt: skip
         if not self.r_a > self.r_b > 0 > self.r_c:
             raise ValueError(f"rewards must satisfy r_a > r_b > 0 > r_c, got {self.r_a}, {self.r_b}, {self.r_c}")
 

@@ -156,7 +156,8 @@ def _importance(traj: Trajectories, targets: list[Policy]) -> dict[str, Any]:
     for pi in targets:
         lp = target_logp(traj, pi)
         for m in values:
-            res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m)  # type: ignore[arg-type]
+            res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m,  # type: ignore[arg-type]
+                                      log_density=traj.kind == "scores")
             values[m].append(res.value)
             if m == "pdwis":
                 ess.append(res.ess)

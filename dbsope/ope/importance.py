@@ -11,7 +11,8 @@ and the discount γ, and return the estimate of V_π = E_π[Σ_t γ^t r_t] as a 
 
 Weights are formed in log space: log ρ_{0:t} is a cumulative sum, the per-step maximum over episodes is subtracted
 before ``exp`` and added back in the exponent only where the absolute scale matters (PDIS, TIS). π(u|s) = 0 is
-allowed (log = −inf ⇒ weight 0); behaviour log-probabilities must be finite. ``log_ratio_clip`` (off by default)
+allowed (log = −inf ⇒ weight 0); behaviour log-probabilities must be finite, and both at most 0 unless
+``log_density`` (continuous score actions, eq. 2, have log-densities). ``log_ratio_clip`` (off by default)
 caps every per-step log ratio log π − log μ from above, i.e. ρ_t ≤ exp(clip).
 
 :func:`importance_sampling` returns an :class:`ISResult` with the effective sample size
@@ -63,10 +64,18 @@ class ISResult:
     n_episodes: int
 
 
+LOGP_TOLERANCE = 1e-6
+"""How far above 0 a log-probability may lie (floating-point rounding of probabilities 1) before it is rejected."""
+
+
 def validate_is_inputs(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float
+    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
+    *, log_density: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """float64 copies of the three (n, T) arrays after checking shapes, finiteness and γ ∈ [0, 1]."""
+    """float64 copies of the three (n, T) arrays after checking shapes, finiteness and γ ∈ [0, 1].
+
+    Log-probabilities of discrete actions must be <= 0 (up to ``LOGP_TOLERANCE``); with ``log_density`` they are
+    log-densities of continuous actions (score vectors, eq. 2), which may be positive."""
     r = np.asarray(rewards, dtype=np.float64)
     b = np.asarray(behavior_logp, dtype=np.float64)
     p = np.asarray(target_logp, dtype=np.float64)
@@ -81,8 +90,18 @@ def validate_is_inputs(
         raise ValueError("behavior_logp must be finite (μ(u|s) > 0 for every logged action)")
     if np.isnan(p).any() or (p == np.inf).any():
         raise ValueError("target_logp must be a log-probability: finite or -inf, never nan or +inf")
-    if not 0.0 <= float(gamma) <= 1.0:
-        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+    if not log_density:
+        for name, a in (("behavior_logp", b), ("target_logp", p)):
+            if (a > LOGP_TOLERANCE).any():
+                raise ValueError(f"{name} must be log-probabilities <= 0 (probabilities <= 1), got a maximum of "
+                                 f"{float(a.max()):.6g}; pass log_density=True for log-densities of continuous "
+                                 "actions")  # fmt: skip
+    try:
+        ok = not isinstance(gamma, bool) and 0.0 <= float(gamma) <= 1.0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
     return r, b, p
 
 
@@ -139,11 +158,13 @@ def importance_sampling(
     method: ISMethod = "pdwis",
     *,
     log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> ISResult:
-    """Any IS estimator of the module docstring (``method`` ∈ pdis, pdwis, tis, wis) with ESS diagnostics."""
+    """Any IS estimator of the module docstring (``method`` ∈ pdis, pdwis, tis, wis) with ESS diagnostics;
+    ``log_density``: the log-probabilities are log-densities of continuous actions (may be > 0)."""
     if method not in IS_METHODS:
         raise ValueError(f"method must be one of {IS_METHODS}, got {method!r}")
-    r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma)
+    r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma, log_density=log_density)
     n, T = r.shape
     log_w = log_cumulative_ratios(b, p, log_ratio_clip)
     disc = float(gamma) ** np.arange(T)
@@ -164,34 +185,38 @@ def importance_sampling(
 
 def pdis(
     rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None,
+    *, log_ratio_clip: float | None = None, log_density: bool = False,
 ) -> float:
     """Per-decision IS (ope.md §3): (1/n) Σ_i Σ_t γ^t ρ_{0:t} r_t."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdis", log_ratio_clip=log_ratio_clip).value
+    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdis", log_ratio_clip=log_ratio_clip,
+                               log_density=log_density).value
 
 
 def pdwis(
     rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None,
+    *, log_ratio_clip: float | None = None, log_density: bool = False,
 ) -> float:
     """Per-decision (step-wise) weighted IS, the paper's baseline (ope.md §3, [40]; eq. 45 in the paper's form)."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdwis", log_ratio_clip=log_ratio_clip).value
+    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdwis", log_ratio_clip=log_ratio_clip,
+                               log_density=log_density).value
 
 
 def tis(
     rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None,
+    *, log_ratio_clip: float | None = None, log_density: bool = False,
 ) -> float:
     """Trajectory IS (paper eq. 43): (1/n) Σ_i ρ_{0:T−1} G_i."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "tis", log_ratio_clip=log_ratio_clip).value
+    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "tis", log_ratio_clip=log_ratio_clip,
+                               log_density=log_density).value
 
 
 def wis(
     rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None,
+    *, log_ratio_clip: float | None = None, log_density: bool = False,
 ) -> float:
     """Weighted trajectory IS (paper eq. 44): Σ_i ρ_{0:T−1} G_i / Σ_i ρ_{0:T−1}."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "wis", log_ratio_clip=log_ratio_clip).value
+    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "wis", log_ratio_clip=log_ratio_clip,
+                               log_density=log_density).value
 
 
 # ------------------------------------------------------------------ policies on logged data
