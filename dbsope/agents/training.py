@@ -30,6 +30,7 @@ One call trains a whole profile, e.g. the paper's 4 configs × 50 episodes × 20
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -215,11 +216,16 @@ def train_controllers(
         raise ValueError(f"config names must be distinct, got {names}")
     env = make_env(env_config(problem, training, n_threads))
     store = cache.Cache(data_dir)
-    ctrls = [_restore(store, problem, n, env, training, seed, fresh) for n in names]
-    for start in sorted({c.start for c in ctrls}):
-        group = [c for c in ctrls if c.start == start]
-        if start < training.n_episodes:
-            _train_group(store, problem, group, env, training, seed, start, progress)
+    with contextlib.ExitStack() as held:  # one run per controller at a time: a second identical run waits, then loads
+        run_keys = [store.key("rl_learner", checkpoint_config(problem, n, env.config, env.reward_config,
+                                                              training.brains_per_controller, seed, 0)) for n in names]
+        for key in sorted(run_keys):
+            held.enter_context(store.lock(f"train-{key}"))
+        ctrls = [_restore(store, problem, n, env, training, seed, fresh) for n in names]
+        for start in sorted({c.start for c in ctrls}):
+            group = [c for c in ctrls if c.start == start]
+            if start < training.n_episodes:
+                _train_group(store, problem, group, env, training, seed, start, progress)
     runs = {}
     for c in ctrls:
         curve = {k: np.asarray(v) for k, v in c.curve.items()}

@@ -7,6 +7,7 @@ unrecorded, then ``duration_ms`` with full-rate voltages of the displayed cells.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +48,10 @@ def simulate_neuron_activity(cfg: NeuronActivityConfig) -> dict[str, Any]:
     for name in ("th_cell", "gpi_cell"):
         if not 0 <= getattr(cfg, name) < 10:
             raise ValueError(f"{name} must be in 0..9, got {getattr(cfg, name)}")
+    for name in ("duration_ms", "warmup_ms"):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.01:
+            raise ValueError(f"{name} must be a finite number >= 0.01 ms (one Euler step), got {value!r}")
     out: dict[str, Any] = {}
     cells = [f"th{cfg.th_cell}", f"gpi{cfg.gpi_cell}"]
     for key, label, hz in PANELS:

@@ -35,6 +35,7 @@ import dataclasses
 import functools
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -389,7 +390,14 @@ def metric_tables(truths: np.ndarray, estimates: dict[str, np.ndarray], n_tuples
     out: dict[str, Any] = {"n_tuples": list(n_tuples), "methods": {}}
     funcs = {"rmse": metrics.rmse, "mae": metrics.mae, "spearman": lambda e, t: metrics.spearman(e, t)[0],
              "regret_at_1": metrics.regret_at_1}  # fmt: skip
+    truths = np.asarray(truths)
+    if truths.ndim != 1 or not np.issubdtype(truths.dtype, np.number) or not np.isfinite(truths).all():
+        raise ValueError(f"truths must be a finite 1-D array (one true value per target), got shape {truths.shape}")
     for m, E in estimates.items():
+        E = np.asarray(E)
+        if E.ndim != 3 or E.shape[1:] != (len(n_tuples), len(truths)):
+            raise ValueError(f"estimates[{m!r}] must have shape (repetitions, {len(n_tuples)} data sizes, "
+                             f"{len(truths)} targets), got {E.shape}")  # fmt: skip
         R, S, _ = E.shape
         row: dict[str, Any] = {}
         for name, fn in funcs.items():
@@ -397,10 +405,15 @@ def metric_tables(truths: np.ndarray, estimates: dict[str, np.ndarray], n_tuples
             ci = np.full((R, S, 2), np.nan)
             for r in range(R):
                 for s in range(S):
-                    if np.all(np.isfinite(E[r, s])):
+                    if not np.all(np.isfinite(E[r, s])):
+                        continue
+                    try:
                         per[r, s] = fn(E[r, s], truths)
                         if name in BOOTSTRAPPED:
                             ci[r, s] = metrics.bootstrap_ci(fn, E[r, s], truths, rng=rng, n_boot=n_bootstrap)
+                    except (ValueError, TypeError, FloatingPointError) as e:
+                        raise ValueError(f"metric {name} of method {m!r}, repetition {r}, data size "
+                                         f"{n_tuples[s]} tuples: {e}") from e  # fmt: skip
             ms = [_mean_std(per[:, s]) for s in range(S)]
             row[name] = {"mean": [a for a, _ in ms], "std": [b for _, b in ms], "per_repetition": _finite(per),
                          "ci95_per_repetition": _finite(ci)}  # fmt: skip
@@ -552,6 +565,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         except json.JSONDecodeError:
             overrides[name] = value
     problems = tr.PROBLEMS if args.problem == "both" else (args.problem,)
+    prog = "python -m dbsope.experiments.ope_benchmark"
+    if args.batch_size < 1:
+        ap.error(f"--batch-size must be >= 1 (brains per simulator call), got {args.batch_size}")
+    try:
+        return _run_main(args, problems, overrides)
+    except (ValueError, TypeError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except (cache.CacheMiss, cache.CacheError, OSError) as e:  # ConnectionError is an OSError
+        print(f"{prog}: {type(e).__name__}: {e.args[0] if e.args else e}", file=sys.stderr)
+        return 1
+
+
+def _run_main(args: argparse.Namespace, problems: Sequence[str], overrides: dict[str, Any]) -> int:
     with parallel.make_executor(args.backend, args.workers, args.scheduler, n_threads=args.n_threads) as ex:
         for p in problems:
             t0 = time.perf_counter()
