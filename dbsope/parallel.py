@@ -300,11 +300,14 @@ class DaskExecutor(Executor):
     backend = "dask"
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, n_threads: int | None = 1,
-                 retries: int = 2, connect_timeout_s: float = 30.0, host: str = LOCAL_HOST) -> None:  # fmt: skip
+                 retries: int = 2, connect_timeout_s: float | None = None, host: str = LOCAL_HOST) -> None:  # fmt: skip
         import dask
+        from dask.utils import parse_timedelta
         from distributed import Client, LocalCluster
 
         self._cluster: Any = None
+        if connect_timeout_s is None:  # Dask's own setting (30 s unless DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT)
+            connect_timeout_s = float(parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), "s"))
         if scheduler is not None:
             try:
                 self._client = Client(scheduler, timeout=connect_timeout_s)
