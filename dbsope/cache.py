@@ -27,8 +27,13 @@ Guarantees:
 - Concurrent: several processes (Dask workers) may compute artifacts at once. Each key has a file lock (``fcntl``)
   so the same artifact is computed once and the others wait and load it; MANIFEST updates happen under one lock,
   so no entry is lost.
-- Verified: ``load`` re-hashes every file and raises ``dbsope.io.ChecksumError`` naming the file on a mismatch;
-  ``verify`` re-checks every artifact, its key and the MANIFEST.
+- Verified: ``load`` re-hashes every file and raises ``ArtifactChecksumError`` (a ``dbsope.io.ChecksumError``)
+  naming the file on a mismatch, and ``CacheError`` naming it when the artifact, its ``meta.json`` or its MANIFEST
+  entry is malformed or missing; a corrupted artifact is never recomputed or skipped silently. ``verify``
+  re-checks every artifact, its key, the MANIFEST and the layout of ``data/`` (stray files, symlinks).
+- Healing: an install killed between its rename and its MANIFEST record leaves a mark in ``data/.tmp/pending``;
+  the next hit records the artifact. ``rebuild_manifest`` (``dbsope cache rebuild-manifest``) rewrites the
+  MANIFEST from the artifacts that verify.
 - No pickles: arrays are deterministic ``.npz`` (``dbsope.io.npz_bytes``), read with ``allow_pickle=False``.
 """
 

@@ -7,9 +7,9 @@ Categories follow the issue: ``hang`` (sizes beyond the machine), ``silent`` (si
 tracebacks or wrong names), ``integrity`` (malformed cache files, non-notebook files) and ``control`` (inputs that
 were already refused clearly, kept so a regression shows).
 
-``python tests/test_bad_input.py`` runs the whole table, each probe in its own subprocess with a time and memory
-limit, and prints how many give clear errors, unclear errors, tracebacks, hangs and silent acceptance (the counts
-of the closing note; run it with PYTHONPATH pointing at another checkout to count that code).
+``python tests/test_bad_input.py [--root CHECKOUT]`` runs the whole table, each probe in its own subprocess (in
+CHECKOUT, default this one) with a time and memory limit, and prints how many give clear errors, unclear errors,
+tracebacks, hangs and silent acceptance (the counts of the closing note).
 """
 
 from __future__ import annotations
@@ -350,4 +350,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--root":  # run the probes against another checkout
+        ROOT = Path(sys.argv[2]).resolve()
     raise SystemExit(main())

@@ -265,3 +265,30 @@ def test_cached_only_mode_refuses_to_compute(tmp_path, monkeypatch) -> None:  # 
     with pytest.raises(ArtifactMissing, match="demo/"):
         store.get_or_compute("demo", {"a": 2}, compute)
     assert calls == [1] and not store.exists("demo", {"a": 2})
+
+
+def _train_once(data: str, start: "mp.synchronize.Barrier", out: "mp.Queue") -> None:
+    import torch
+
+    from dbsope.agents import training as tr
+
+    torch.set_num_threads(1)
+    synth = tr.TrainingConfig(n_episodes=2, horizon=4, simulator="synthetic", xi_beta_mv2=5.0)
+    name = tr.config_names("frequency")[0]
+    start.wait(30)
+    runs = tr.train_controllers("frequency", [name], seed=3, training=synth, data_dir=data)
+    out.put(runs[name].resumed_from)
+
+
+def test_two_identical_training_runs_train_once(tmp_path: Path) -> None:
+    """Two processes start the same ``rl_checkpoint`` training at once: one trains both episodes, the other waits
+    for its run lock and then finds the run finished (resumed from episode 2, nothing retrained)."""
+    start, out = FORK.Barrier(2), FORK.Queue()
+    procs = [FORK.Process(target=_train_once, args=(str(tmp_path), start, out)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0]
+    assert sorted(out.get(timeout=5) for _ in procs) == [0, 2]
+    assert Cache(tmp_path).verify() == []
