@@ -235,14 +235,29 @@ def run_cli(probe: Probe, tmp: Path, timeout_s: float = 90.0) -> tuple[str, str]
     except subprocess.TimeoutExpired:
         return "hang", f"no answer within {timeout_s} s"
     out = res.stdout + res.stderr
+    message = _without_usage(out)
     if res.returncode < 0 or "MemoryError" in res.stderr:
         return "hang", f"killed (return code {res.returncode})"
     if "Traceback" in res.stderr:
         return "traceback", out
     if res.returncode == 0:
         return "silent", out
-    clear = res.returncode == probe.rc and probe.name in out and not (probe.absent and probe.absent in out)
-    return ("clear" if clear else "unclear"), f"rc={res.returncode}\n{out}"
+    clear = res.returncode == probe.rc and probe.name in message and not (probe.absent and probe.absent in out)
+    return ("clear" if clear else "unclear"), f"rc={res.returncode}\n{message}"
+
+
+def _without_usage(out: str) -> str:
+    """The output without argparse's usage block, which lists every option and so names any parameter."""
+    lines, in_usage = [], False
+    for line in out.splitlines():
+        if line.startswith("usage:"):
+            in_usage = True
+            continue
+        if in_usage and line.startswith(" "):
+            continue
+        in_usage = False
+        lines.append(line)
+    return "\n".join(lines)
 
 
 API_DRIVER = """

@@ -164,4 +164,6 @@ def test_score_actions_contextual_bandit() -> None:
     f = fqe(traj, pi, FQEConfig(n_iterations=2, steps_per_iteration=300), seed=0)
     assert abs(f.value - truth) < 0.1, (f.value, truth)
     assert abs(dr(traj, pi, fqe_result=f).value - truth) < 0.1
-    assert abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0) - truth) < 0.3
+    assert abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0, log_density=True) - truth) < 0.3
+    with pytest.raises(ValueError, match="log_density=True"):  # score log-densities exceed 0: not probabilities
+        imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0)

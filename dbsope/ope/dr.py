@@ -49,9 +49,10 @@ def doubly_robust(
     *,
     weighted: bool = False,
     log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> float:
     """DR (or WDR with ``weighted``) from arrays of shape (n, T): Q̂(s_t, u_t) in ``q_taken``, V̂(s_t) in ``v_state``."""
-    r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma)
+    r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma, log_density=log_density)
     q, v = np.asarray(q_taken, dtype=np.float64), np.asarray(v_state, dtype=np.float64)
     for name, a in (("q_taken", q), ("v_state", v)):
         if a.shape != r.shape or not np.isfinite(a).all():
@@ -71,7 +72,7 @@ def _estimate(traj: Trajectories, target: Policy, cfg: DRConfig, seed: int, fqe_
         raise ValueError(f"fqe_result was fitted on data of shape {fit.q_logged.shape}, not {traj.rewards.shape}")
     value = doubly_robust(
         traj.rewards, traj.behavior_logp, target_logp(traj, target), fit.q_logged, fit.v_logged, traj.gamma,
-        weighted=weighted, log_ratio_clip=cfg.log_ratio_clip,
+        weighted=weighted, log_ratio_clip=cfg.log_ratio_clip, log_density=traj.kind == "scores",
     )
     return DRResult(value=value, weighted=weighted, fqe_value=fit.value, fqe_result=fit)
 
