@@ -162,7 +162,7 @@ def main() -> None:
     tlps = run("target log-probs", lambda k, pi: imp.target_logp(traj, pi))
     for m in imp.IS_METHODS:
         values[m] = run(m, lambda k, pi, m=m: imp.importance_sampling(
-            traj.rewards, traj.behavior_logp, tlps[k], traj.gamma, m).value)
+            traj.rewards, traj.behavior_logp, tlps[k], traj.gamma, m, log_density=traj.kind == "scores").value)
     fits = run("fqe", lambda k, pi: fqe(traj, pi, FQEConfig(), seed=k))
     values["fqe"] = [f.value for f in fits]
     values["dr (given fqe)"] = [r.value for r in run("dr (given fqe)", lambda k, pi: dr(traj, pi, fqe_result=fits[k]))]
@@ -172,7 +172,8 @@ def main() -> None:
     print(f"{'estimator':<18}{'wall s (all targets)':>21}{'CPU s':>10}{'wall/target':>13}{'ratio to pdwis':>16}")
     for name, sec in times.items():
         print(f"{name:<18}{sec:>21.3f}{cpu[name]:>10.3f}{sec / len(targets):>13.3f}{sec / base:>16.0f}")
-    ess = [imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma).ess_per_step for lp in tlps]
+    ess = [imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma,
+                                   log_density=traj.kind == "scores").ess_per_step for lp in tlps]
     print(f"IS diagnostics: mean ESS over targets at t = 0, 1, 5: {np.mean([e[[0, 1, 5]] for e in ess], 0).round(1)}"
           f" of {traj.n_episodes} episodes (synthetic data: accuracy numbers below are a sanity check only)")
     print(f"ground truth ({args.truth_episodes} on-policy episodes each): mean {truth.mean():+.4f}, "
