@@ -48,7 +48,8 @@ class ImportanceSampling(LoggedData):
         for pi in policies:
             lp = target_logp(traj, pi)
             for m in self.methods:
-                res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m)  # type: ignore[arg-type]
+                res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m,  # type: ignore[arg-type]
+                                          log_density=traj.kind == "scores")
                 diag = {"ess_final_step": res.ess} if m == "pdwis" else {}
                 out[m].append(TargetEstimate(res.value, diagnostics=diag))
         return EstimateResult({m: tuple(v) for m, v in out.items()})
