@@ -138,10 +138,10 @@ def test_tpdis_hand_computed_cap() -> None:
     V̂ = (4·1 + 1·2 + 1·3 + 0)/4 = 2.25 (PDIS: (6 + 2 + 3)/4 = 2.75)."""
     r = np.array([[1.0], [2.0], [3.0], [4.0]])
     mu = np.log(np.full((4, 1), 0.5))
-    pi = np.array([[np.log(3.0)], [np.log(0.5)], [np.log(0.5)], [-np.inf]])  # log π − log μ = log of the weights
-    res = truncated_pdis(r, mu, pi, 0.5)
+    pi = np.array([[np.log(3.0)], [np.log(0.5)], [np.log(0.5)], [-np.inf]])
+    res = truncated_pdis(r, mu, pi, 0.5, log_density=True)  # a weight of 6: log π > 0
     assert res.value == pytest.approx(2.25, rel=1e-12) and res.truncated_fraction == 0.25
-    assert imp.pdis(r, mu, pi, 0.5) == pytest.approx(2.75, rel=1e-12)
+    assert imp.pdis(r, mu, pi, 0.5, log_density=True) == pytest.approx(2.75, rel=1e-12)
 
 
 def test_tpdis_on_policy_is_the_monte_carlo_mean() -> None:

@@ -187,7 +187,7 @@ def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConf
         return own
     if not np.isfinite(reward.xi_beta_mv2):
         raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
-    if replace(reward, xi_beta_mv2=0.0) != replace(own, xi_beta_mv2=0.0) or (
+    if replace(reward, xi_beta_mv2=1.0) != replace(own, xi_beta_mv2=1.0) or (
             np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2):
         raise ValueError(f"reward {reward} is not config.reward {own} with its ξ_β resolved")
     return reward
