@@ -1,6 +1,7 @@
 """Every reference to a design document (``bgm.md``, ``mdp.md``, ``ope.md``, ``architecture.md``, with or without
 ``§N``) in the package, notebooks, tests, benchmarks, README and docs resolves: the file exists under ``docs/`` and
-has a heading for each cited section. No reference points outside the repository (``design/``, ``../shared/``)."""
+has a heading for each cited section. No reference points outside the repository (the shared design directory the
+documents were first written in, or any path other than ``docs/``)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import pytest
 
 from dbsope import paths
 
+OUTSIDE = "design" + "/"
+"""A prefix that must not survive (spelled in two parts so a tree-wide rename of it leaves this test intact)."""
 ROOT = paths.repo_root()
 DOCS = ROOT / "docs"
 DESIGN_DOCS = ("bgm", "mdp", "ope", "architecture")
@@ -110,14 +113,14 @@ def test_no_reference_points_outside_the_repository() -> None:
     ("text", "expected"),
     [
         ("(mdp.md §1-4 defaults)", [("", "mdp", ("1", "2", "3", "4"))]),
-        ("spec: design/bgm.md).", [("design/", "bgm", ())]),
+        (f"spec: {OUTSIDE}bgm.md).", [(OUTSIDE, "bgm", ())]),
         ("(bgm.md §7.1, §8).", [("", "bgm", ("7.1", "8"))]),
         ("bgm.md §1–3), so", [("", "bgm", ("1", "2", "3"))]),
         ("(design `mdp.md` \u00a72): over", [("", "mdp", ("2",))]),
         ("see [ope.md](docs/ope.md) §5 and docs/architecture.md §Versions", [
             ("", "ope", ()), ("docs/", "ope", ("5",)), ("docs/", "architecture", ("Versions",))]),
         ("None means 16 (ope.md section 2)", [("", "ope", ("2",))]),
-        ("protocol ../shared/design/mdp.md §7.", [("../shared/design/", "mdp", ("7",))]),
+        (f"protocol ../shared/{OUTSIDE}mdp.md §7.", [(f"../shared/{OUTSIDE}", "mdp", ("7",))]),
         ("the dlmdp.md file and scope.md are not design documents", []),
     ],
 )
