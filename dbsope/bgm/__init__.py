@@ -1,4 +1,4 @@
-"""The basal-ganglia network of So, Kent & Grill (2012) with DBS (paper Appendix B; spec design/bgm.md).
+"""The basal-ganglia network of So, Kent & Grill (2012) with DBS (paper Appendix B; spec docs/bgm.md).
 
 ``BrainBatch`` advances B independent brains in lockstep, one window at a time, on the compiled kernel
 (``impl="kernel"``, the default) or the plain-numpy oracle (``impl="reference"``).

@@ -1,4 +1,4 @@
-/* Compiled hot loop of the So, Kent & Grill (2012) basal-ganglia network with DBS (spec: design/bgm.md).
+/* Compiled hot loop of the So, Kent & Grill (2012) basal-ganglia network with DBS (spec: docs/bgm.md).
  *
  * One call advances B independent brains by n_steps forward-Euler steps of dt ms, brains in parallel
  * (OpenMP, static schedule: a brain's arithmetic never depends on the thread or the batch it runs in).

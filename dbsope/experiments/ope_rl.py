@@ -1,5 +1,5 @@
 """Algorithm 1 of Gao et al. (ICCPS 2022): OPE-enriched offline RL when the patient is rarely available
-(§4.2, §5.2, Appendix E, Fig. 11; protocol ../shared/design/mdp.md §7).
+(§4.2, §5.2, Appendix E, Fig. 11; protocol docs/mdp.md §7).
 
 Four candidate controllers Π = {π^(1), …, π^(4)} (the DQN α_q of §5.1.2, or the actor-critic pairs of §5.1.1 for
 the variant the paper mentions at the end of §4.2) train for ``n_episodes`` (max_epi = 50) episodes of ``horizon``
