@@ -143,7 +143,8 @@ PROFILES = {
         "data_sizes": (1, 2, 3), "n_gt_episodes": 2, "gt_tolerance": 0.05, "n_bootstrap": 20,
         "estimators": {"dlmdp_steps": 20, "dlmdp_batch_size": 32, "dlmdp_eval_every": 10, "model_rollouts": 3,
                        "deis_steps": 4, "deis_batch_size": 32, "fqe_iterations": 2, "fqe_steps_per_iteration": 3,
-                       "fqe_batch_size": 32, "fqe_action_samples": 2},
+                       "fqe_batch_size": 32, "fqe_action_samples": 2, "plus_steps": 20, "plus_eval_every": 10,
+                       "plus_rollouts": 10},
     },
     "paper": {"training": {"n_episodes": 50, "horizon": 200}, "train_if_missing": False},
 }  # fmt: skip

@@ -10,9 +10,12 @@ one fit between the methods it reports):
   ``pdwis``, ``tis``, ``wis`` (with the final-step effective sample size);
 - ``"deis"``: the density-ratio estimator of Liu et al. [32] (the paper's DEIS baseline) → ``deis``;
 - ``"fqe"``: fitted Q evaluation, and DR / WDR on that one Q fit → ``fqe``, ``dr``, ``wdr``;
-- ``"feedforward"``: the no-latent model ablation of the DL-MDP, rollouts as the DL-MDP → ``feedforward``.
+- ``"feedforward"``: the no-latent model ablation of the DL-MDP, rollouts as the DL-MDP → ``feedforward``;
+- ``"dlmdp_plus"``: DL-MDP+ (``dbsope.ope.dlmdp_plus``, docs/dlmdp_plus.md): the paper's structure as an ensemble
+  with a bounded decoder σ, weight decay and selection by the held-out k-step return error → ``dlmdp_plus``.
 
-Nothing here sees a ground-truth return: model selection is the DL-MDP's held-out ELBO (eq. 21), the other
+Nothing here sees a ground-truth return: model selection is the DL-MDP's held-out ELBO (eq. 21) or DL-MDP+'s
+held-out k-step error on behaviour episodes, the other
 estimators have fixed hyperparameters. The data of a task is the first k episodes of each behaviour policy
 (``Trajectories.first_k_per_policy``), so |ρ^μ| = 4·k·T tuples of whole episodes.
 """
@@ -34,18 +37,19 @@ from dbsope.policy import Policy
 
 ESTIMATES_KIND = "ope_estimates"
 ESTIMATES_FILE = "estimates.json"
-Family = Literal["dlmdp", "is", "deis", "fqe", "feedforward"]
-FAMILIES: tuple[str, ...] = ("dlmdp", "is", "deis", "fqe", "feedforward")
+Family = Literal["dlmdp", "is", "deis", "fqe", "feedforward", "dlmdp_plus"]
+FAMILIES: tuple[str, ...] = ("dlmdp", "is", "deis", "fqe", "feedforward", "dlmdp_plus")
 FAMILY_METHODS: dict[str, tuple[str, ...]] = {
     "dlmdp": ("dlmdp",), "is": ("pdis", "pdwis", "tis", "wis"), "deis": ("deis",), "fqe": ("fqe", "dr", "wdr"),
-    "feedforward": ("feedforward",),
+    "feedforward": ("feedforward",), "dlmdp_plus": ("dlmdp_plus",),
 }  # fmt: skip
 PAPER_METHODS: tuple[str, ...] = ("dlmdp", "deis", "pdwis")
 """The three estimators of the paper's Figs. 9-10."""
-EXTRA_METHODS: tuple[str, ...] = ("fqe", "dr", "wdr", "feedforward", "pdis", "wis")
+EXTRA_METHODS: tuple[str, ...] = ("dlmdp_plus", "fqe", "dr", "wdr", "feedforward", "pdis", "wis")
 METHOD_LABELS: dict[str, str] = {
     "dlmdp": "DL-MDP (ours, paper)", "deis": "DEIS [32]", "pdwis": "IS (step-wise WIS [40])", "pdis": "PDIS",
     "tis": "trajectory IS", "wis": "WIS", "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model",
+    "dlmdp_plus": "DL-MDP+ (ensemble, bounded σ, k-step selection)",
 }  # fmt: skip
 
 
@@ -70,6 +74,14 @@ class EstimatorSettings:
     fqe_batch_size: int = 256
     fqe_action_samples: int = 8
     """Monte-Carlo actions of π per state in the pattern FQE's expectation (ope.md §5)."""
+    plus_steps: int = 3000
+    plus_eval_every: int = 100
+    plus_patience: int = 10
+    plus_rollouts: int = 200
+    """DL-MDP+ (docs/dlmdp_plus.md): at most ``plus_steps`` AdamW steps, the held-out k-step error every
+    ``plus_eval_every`` steps, stopped after ``plus_patience`` evaluations without improvement; ``plus_rollouts``
+    model episodes per target (one ensemble member per episode). The rest of its configuration is
+    ``dlmdp_plus_config``'s."""
 
     def __post_init__(self) -> None:
         bad = [f for f, v in self.__dict__.items() if not isinstance(v, int) or v < 1]
@@ -79,7 +91,8 @@ class EstimatorSettings:
     def family_params(self, family: str) -> dict[str, int]:
         """The settings a family's result depends on (its cache key holds only these)."""
         check_family(family)
-        prefix = {"dlmdp": "dlmdp_", "feedforward": "dlmdp_", "deis": "deis_", "fqe": "fqe_", "is": "-"}[family]
+        prefix = {"dlmdp": "dlmdp_", "feedforward": "dlmdp_", "deis": "deis_", "fqe": "fqe_", "is": "-",
+                  "dlmdp_plus": "plus_"}[family]
         out = {k: v for k, v in self.__dict__.items() if k.startswith(prefix)}
         if family in ("dlmdp", "feedforward"):
             out["model_rollouts"] = self.model_rollouts
@@ -145,6 +158,8 @@ def run_family(family: str, params: dict[str, int], env: EnvConfigT, traj: Traje
         return _deis(traj, targets, params, seed)
     if family == "fqe":
         return _fqe(traj, targets, params, seed)
+    if family == "dlmdp_plus":
+        return _plus(params, env, traj, targets, horizon, seed)
     return _model(family, params, env, traj, targets, horizon, seed)
 
 
@@ -213,6 +228,34 @@ def _model(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajector
             "diagnostics": {"model_stderr": [e.stderr for e in est], "best_step": int(fit.best_step),
                             "steps_run": int(fit.history.step[-1]),
                             "fit_s": fit_s, "rollout_s": time.perf_counter() - t0 - fit_s}}  # fmt: skip
+
+
+def dlmdp_plus_config(params: dict[str, int], env: EnvConfigT, gamma: float, horizon: int, seed: int) -> Any:
+    """The DL-MDP+ configuration of Experiment 5.1 (``DLMDPPlusConfig`` defaults, the selected design)."""
+    from dbsope.ope.dlmdp_plus import DLMDPPlusConfig
+
+    return DLMDPPlusConfig(action=action_encoding(env), n_steps=params["plus_steps"],
+                           eval_every=min(params["plus_eval_every"], params["plus_steps"]),
+                           patience=params["plus_patience"], selection_horizon=horizon, gamma=float(gamma),
+                           seed=seed)  # fmt: skip
+
+
+def _plus(params: dict[str, int], env: EnvConfigT, traj: Trajectories, targets: list[Policy], horizon: int,
+          seed: int) -> dict[str, Any]:
+    from dbsope.ope.dlmdp_plus import evaluate_policies_plus, fit_dlmdp_plus
+
+    pf = fit_dlmdp_plus(traj, dlmdp_plus_config(params, env, traj.gamma, horizon, seed))
+    t0 = time.perf_counter()
+    est = evaluate_policies_plus(pf.model, targets, traj, params["plus_rollouts"], horizon, seed)
+    b = list(pf.kstep["step"]).index(pf.best_step)
+    return {"values": {"dlmdp_plus": [e.value for e in est]},
+            "diagnostics": {"model_stderr": [e.stderr for e in est], "best_step": int(pf.best_step),
+                            "steps_run": int(pf.fit.history.step[-1]), "fit_s": pf.fit_s,
+                            "rollout_s": time.perf_counter() - t0,
+                            "heldout_kstep": {k: float(v[b]) for k, v in pf.kstep.items() if k != "step"},
+                            "heldout_elbo": float(pf.fit.history.heldout_elbo[b]),
+                            "active_latent_dims": int((pf.kl_dims[b] > 0.01).sum()),
+                            "decoder_std": pf.decoder_std[b].tolist()}}  # fmt: skip
 
 
 def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = None) -> dict[str, Any]:

@@ -33,7 +33,8 @@ from dbsope.ope.fqe import Standardizer, _check_positive, make_mlp, seed_streams
 from dbsope.ope.importance import flat_states, target_logp
 from dbsope.policy import Policy
 
-__all__ = ["DEISConfig", "DEISResult", "DensityRatio", "deis", "fit_density_ratio", "kernel_loss", "median_bandwidth"]
+__all__ = ["DEISConfig", "DEISResult", "DensityRatio", "deis", "fit_density_ratio", "kernel_loss", "median_bandwidth",
+           "weight_diagnosis"]
 
 
 @dataclass(frozen=True)
@@ -183,3 +184,41 @@ def deis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, 
     z_T = (1 - g**T) / (1 - g) if g < 1 else float(T)
     value = float(z_T * (q * traj.rewards).sum() / q.sum()) if q.sum() > 0 else 0.0
     return DEISResult(value=value, ratio=ratio, w_logged=w, bandwidth=h, loss_history=losses)
+
+
+def weight_diagnosis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0,
+                     result: DEISResult | None = None, top: int = 3) -> dict[str, object]:
+    """Where the normalised weights q_i ∝ γ^{t_i} w(s_i) β_i of eq. 48 put their mass (docs/dlmdp_plus.md §DEIS).
+
+    Returns the Kish effective sample size Σq²-normalised (``ess`` = (Σq)²/Σq², out of ``n_transitions``), the
+    largest share, the ``top`` transitions (episode, step, reward, share), the share on t = 0, the share on each
+    distinct reward value, the largest log β, and the same ESS with w ≡ 1 (``ess_without_w``: how much of the
+    collapse the per-step ratios β alone explain). ``result``: a stored ``deis`` fit of the same inputs (else
+    refitted with ``seed``)."""
+    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
+    log_beta = target_logp(traj, target) - traj.behavior_logp
+    res = result if result is not None else deis(traj, target, cfg, seed=seed)
+    if cfg.log_ratio_clip is not None:
+        log_beta = np.minimum(log_beta, cfg.log_ratio_clip)
+    log_t = np.arange(T) * np.log(g if g > 0 else 1e-300)
+
+    def normalised(log_q: np.ndarray) -> np.ndarray:
+        q = np.exp(log_q - log_q.max())
+        return q / q.sum()
+
+    with np.errstate(divide="ignore"):
+        q = normalised(np.log(res.w_logged) + log_beta + log_t)
+    q1 = normalised(log_beta + log_t)
+    order = np.argsort(q.ravel())[::-1][:top]
+    rewards = traj.rewards
+    levels = np.unique(rewards)
+    return {
+        "value": res.value, "n_transitions": int(n * T), "ess": float(1.0 / np.square(q).sum()),
+        "ess_without_w": float(1.0 / np.square(q1).sum()), "max_share": float(q.max()),
+        "top": [{"episode": int(i // T), "step": int(i % T), "reward": float(rewards.ravel()[i]),
+                 "share": float(q.ravel()[i])} for i in order],
+        "share_t0": float(q[:, 0].sum()),
+        "share_by_reward": {f"{v:g}": float(q[rewards == v].sum()) for v in levels} if len(levels) <= 10 else {},
+        "max_log_beta": float(log_beta.max()), "median_log_beta": float(np.median(log_beta)),
+        "z_T": (1 - g**T) / (1 - g) if g < 1 else float(T),
+    }  # fmt: skip

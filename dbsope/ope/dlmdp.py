@@ -30,7 +30,7 @@ import copy
 import dataclasses
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -431,11 +431,12 @@ def split_episodes(n_episodes: int, heldout_fraction: float, stream: np.random.S
 
 
 def train_model(model: LearnedMDP, traj: Trajectories, streams: list[np.random.SeedSequence],
-                progress: bool | None = None) -> FitResult:
+                progress: bool | None = None, on_eval: Callable[[int, LearnedMDP], None] | None = None) -> FitResult:
     """Adam on the per-transition loss κ·KL + NLL (negative eq. 21) with held-out model selection.
 
     ``streams``: [split, init (already used to build ``model``), minibatches+noise, held-out noise]. Deterministic
-    given the streams (CPU). ``progress=None`` shows a tqdm bar unless ``DBSOPE_QUIET`` is set.
+    given the streams (CPU). ``progress=None`` shows a tqdm bar unless ``DBSOPE_QUIET`` is set. ``on_eval(step,
+    model)`` is called at every held-out evaluation (diagnostics only; it must not change the model or its RNGs).
     """
     cfg = model.config
     kappa = float(getattr(cfg, "kappa", 0.0))
@@ -483,6 +484,8 @@ def train_model(model: LearnedMDP, traj: Trajectories, streams: list[np.random.S
             tr_loss, tr_kl, tr_nll = (running / n_running).tolist()
             objective = -(kappa * h_kl + h_nll)
             rows.append((step, tr_loss, tr_kl, tr_nll, -(h_kl + h_nll), h_kl, h_nll, objective))
+            if on_eval is not None:
+                on_eval(step, model)
             running.zero_()
             n_running = 0
             if objective > best_objective:

@@ -1,0 +1,428 @@
+"""DL-MDP+: the paper's deep latent MDP (§4.1, eqs. 16–25) with what the diagnosis says it lacks (docs/dlmdp_plus.md).
+
+Structure unchanged from ``dbsope.ope.dlmdp``: prior p(z) = N(0, I), encoder q_φ(z|s) (eq. 22), decoder
+p_ψ(s_{j+1}, r_j | z_j, u_j) (eq. 23), the κ-weighted ELBO of eq. 21 with the reparameterisations of eqs. 24–25,
+rollouts by eqs. 16–17. What is added, each against a measured failure of the paper's variant on the stored
+behaviour data (docs/dlmdp_plus.md §Diagnosis):
+
+- an **ensemble** of ``ensemble_size`` encoder–decoder pairs trained as one batched network, each member on its own
+  minibatches; rollouts give each member an equal share of the episodes (PETS "TS-∞": one member per episode), so
+  the estimate averages over the members' disagreement where the data are thin;
+- a **bounded decoder σ**: σ_ψ ∈ [``min_std``, ``max_std``] with soft bounds (PETS), against held-out NLL blowing
+  up from overconfident σ while the held-out squared error stays flat;
+- **weight decay** (AdamW), against the means overfitting the 200-dimensional pattern action;
+- **free bits** (optional): KL per latent dimension below ``free_bits`` nats is not penalised (eq. 21 otherwise);
+- **selection by the held-out k-step error**: every ``eval_every`` steps the model rolls the held-out behaviour
+  episodes forward ``selection_horizon`` steps through their logged actions from every start time, and the checkpoint
+  with the smallest mean squared error of the predicted discounted reward sum Σ_j γ^j r_j is kept (the quantity OPE
+  needs); the held-out ELBO is recorded beside it. Never a ground-truth return.
+
+Rollouts use the decoder's mean reward (``sample_reward=False``: the same expectation, less Monte-Carlo noise).
+The module reads top to bottom: config → ensemble networks → model → k-step error → training → evaluation.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from dbsope.data import Trajectories
+from dbsope.ope.dlmdp import (ActionEncoding, FitResult, LearnedMDP, RolloutConfig, TrainingHistory, ValueEstimate,
+                              gaussian_nll, rollout, seeded_streams, split_episodes, torch_generator,
+                              transitions)
+from dbsope.policy import Policy
+
+__all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluate_policies_plus", "kstep_error"]
+
+
+# ============================================================================================ 1. config
+@dataclass(frozen=True)
+class DLMDPPlusConfig:
+    """Hyperparameters of DL-MDP+ (docs/dlmdp_plus.md lists the candidates tried and the selection rule).
+
+    ``hidden_units``, ``latent_dim``, ``kappa``, ``learning_rate``, ``batch_size`` and ``heldout_fraction`` as the
+    paper's variant (``DLMDPConfig``). ``min_std``/``max_std`` bound the decoder σ (standardised units; the encoder
+    keeps the paper's 1e-3 floor). ``weight_decay``: AdamW's decoupled decay. ``free_bits``: nats per latent
+    dimension exempt from the KL penalty (0: eq. 21 as written). ``patience``: stop after that many evaluations
+    without a better held-out k-step error (the best checkpoint is kept either way).
+    """
+
+    action: ActionEncoding
+    latent_dim: int = 16
+    hidden_units: tuple[int, ...] = (64, 64)
+    ensemble_size: int = 5
+    kappa: float = 1.0
+    free_bits: float = 0.0
+    min_std: float = 0.05
+    max_std: float = 2.0
+    weight_decay: float = 1e-4
+    learning_rate: float = 1e-3
+    n_steps: int = 3000
+    batch_size: int = 256
+    heldout_fraction: float = 0.2
+    eval_every: int = 100
+    patience: int | None = 10
+    selection_horizon: int = 15
+    window_stride: int = 5
+    state_noise: float = 0.0
+    """Scale of ε_ψ on s_{j+1} in rollouts and the k-step error (1: eq. 25 as written; 0: the decoder mean)."""
+    gamma: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.action, ActionEncoding):
+            raise TypeError(f"action must be an ActionEncoding, got {type(self.action).__name__}")
+        positive = ("latent_dim", "ensemble_size", "n_steps", "batch_size", "eval_every", "selection_horizon",
+                    "window_stride")
+        bad = [f for f in positive if not isinstance(getattr(self, f), int) or getattr(self, f) < 1]
+        if bad or not self.hidden_units or any(h < 1 for h in self.hidden_units):
+            raise ValueError(f"DLMDPPlusConfig fields {bad or ['hidden_units']} must be positive ints")
+        if not 0 < self.min_std < self.max_std:
+            raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
+        if self.kappa < 0 or self.free_bits < 0 or self.weight_decay < 0 or self.learning_rate <= 0:
+            raise ValueError("kappa, free_bits, weight_decay must be >= 0 and learning_rate > 0, got "
+                             f"{self.kappa}, {self.free_bits}, {self.weight_decay}, {self.learning_rate}")
+        if not 0.0 < self.heldout_fraction < 1.0 or not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"heldout_fraction must be in (0, 1) and gamma in [0, 1), got "
+                             f"{self.heldout_fraction}, {self.gamma}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be None or >= 1 evaluations, got {self.patience}")
+        if not 0.0 <= self.state_noise <= 1.0:
+            raise ValueError(f"state_noise must be in [0, 1], got {self.state_noise}")
+
+
+# ============================================================================================ 2. ensemble networks
+class EnsembleLinear(nn.Module):
+    """K independent affine maps applied to (K, B, n_in) at once (PyTorch's default initialisation per member)."""
+
+    def __init__(self, k: int, n_in: int, n_out: int, generator: torch.Generator):
+        super().__init__()
+        bound = 1.0 / math.sqrt(n_in)
+        self.weight = nn.Parameter(torch.empty(k, n_in, n_out).uniform_(-bound, bound, generator=generator))
+        self.bias = nn.Parameter(torch.empty(k, 1, n_out).uniform_(-bound, bound, generator=generator))
+
+    def forward(self, x: torch.Tensor, member: int | None = None) -> torch.Tensor:
+        """(K, B, n_in) → (K, B, n_out); with ``member`` m: (B, n_in) → (B, n_out) through member m only."""
+        if member is not None:
+            return torch.addmm(self.bias[member], x, self.weight[member])
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleGaussianMLP(nn.Module):
+    """x ↦ N(μ(x), diag σ²(x)) per member, σ softly bounded to [min_std, max_std] (PETS' log-σ bounds)."""
+
+    def __init__(self, k: int, n_in: int, hidden_units: Sequence[int], n_out: int, min_std: float, max_std: float,
+                 generator: torch.Generator):
+        super().__init__()
+        self.n_in, self.hidden_units, self.n_out = n_in, tuple(hidden_units), n_out
+        layers: list[nn.Module] = []
+        width = n_in
+        for h in hidden_units:
+            layers += [EnsembleLinear(k, width, h, generator), nn.ReLU()]
+            width = h
+        layers.append(EnsembleLinear(k, width, 2 * n_out, generator))
+        self.net = nn.Sequential(*layers)
+        self.log_min, self.log_max = math.log(min_std), math.log(max_std)
+
+    def forward(self, x: torch.Tensor, member: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        for layer in self.net:
+            x = layer(x, member) if isinstance(layer, EnsembleLinear) else layer(x)
+        mean, raw = x.chunk(2, dim=-1)
+        log_sd = self.log_max - nn.functional.softplus(self.log_max - raw)
+        log_sd = self.log_min + nn.functional.softplus(log_sd - self.log_min)
+        return mean, log_sd.exp()
+
+
+# ============================================================================================ 3. the model
+class DLMDPPlus(LearnedMDP):
+    """K DL-MDPs (eqs. 22–23) in one module; inputs and outputs carry a leading member axis (K, B, ·)."""
+
+    model_name = "dlmdp_plus"
+
+    def __init__(self, config: DLMDPPlusConfig, state_shape: tuple[int, ...], generator: torch.Generator):
+        super().__init__(config, state_shape)
+        K, d = config.ensemble_size, config.latent_dim
+        self.n_members, self.latent_dim = K, d
+        self.noise_dim = d + self.state_dim + 1
+        self.encoder = EnsembleGaussianMLP(K, self.state_dim, config.hidden_units, d, 1e-3, 1e3, generator)
+        self.decoder = EnsembleGaussianMLP(K, d + self.action.dim, config.hidden_units, self.state_dim + 1,
+                                           config.min_std, config.max_std, generator)
+        self.member: int | None = None
+        """None: every member (training); m: only member m (``step``/``transition`` in rollouts)."""
+
+    def members_forward(self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, member: int | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(μ_z, σ_z, μ_y, σ_y) for (K, B, ·) inputs, or (B, ·) inputs of one ``member``; z = μ_φ + σ_φ·ε
+        (eq. 24)."""
+        mu_z, sd_z = self.encoder(s, member)
+        z = mu_z + sd_z * noise[..., : self.latent_dim]
+        mu_y, sd_y = self.decoder(torch.cat([z, u], dim=-1), member)
+        return mu_z, sd_z, mu_y, sd_y
+
+    def loss_terms(self, s: torch.Tensor, u: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per member and transition (K, B): ``kl`` = KL(q_φ(z|s) ‖ p(z)) (eq. 21), its per-dimension terms
+        ``kl_dims`` (K, B, d), and ``nll`` = one-sample −log p_ψ(y | z, u) with z reparameterised (eq. 24)."""
+        mu_z, sd_z, mu_y, sd_y = self.members_forward(s, u, noise)
+        kl_dims = 0.5 * (mu_z**2 + sd_z**2 - 1.0 - 2.0 * torch.log(sd_z))
+        return {"kl": kl_dims.sum(-1), "kl_dims": kl_dims, "nll": gaussian_nll(y, mu_y, sd_y)}
+
+    def transition(self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, sample_reward: bool) -> torch.Tensor:
+        """z ~ q_φ(z|s) (eqs. 16, 24), then [s', r] ~ p_ψ(·|z, u) (eqs. 17, 25) with member ``self.member``."""
+        if self.member is None:
+            raise RuntimeError("DLMDPPlus.transition needs a member: set model.member (evaluate_policies_plus does)")
+        _, _, mu_y, sd_y = self.members_forward(s, u, noise, self.member)
+        eps = noise[:, self.latent_dim:]
+        eps = torch.cat([self.config.state_noise * eps[:, :-1], eps[:, -1:] if sample_reward else 0 * eps[:, -1:]],
+                        dim=-1)
+        return mu_y + sd_y * eps
+
+    def architecture(self) -> dict[str, Any]:
+        d, S, A, K = self.latent_dim, self.state_dim, self.action.dim, self.n_members
+        widths = lambda net: [net.n_in, *net.hidden_units, 2 * net.n_out]  # noqa: E731
+        cfg = self.config
+        return {
+            "model": self.model_name, "ensemble_size": K,
+            "blocks": [
+                {"name": "prior", "symbol": "p(z_j)", "distribution": f"N(0, I_{d})", "inputs": [], "output": "z_j",
+                 "layers": []},
+                {"name": "encoder", "symbol": "q_φ(z_j | s_j)", "distribution": f"N(μ_φ, diag σ_φ²), dim {d}",
+                 "inputs": [f"s_j ({S})"], "output": "z_j", "layers": widths(self.encoder)},
+                {"name": "decoder", "symbol": "p_ψ(s_{j+1}, r_j | z_j, u_j)",
+                 "distribution": f"N(μ_ψ, diag σ_ψ²), σ_ψ in [{cfg.min_std}, {cfg.max_std}], dim {S + 1}",
+                 "inputs": [f"z_j ({d})", f"u_j ({A})"], "output": "s_{j+1}, r_j", "layers": widths(self.decoder)},
+            ],
+            "action_encoding": dataclasses.asdict(self.action), "state_shape": list(self.state_shape),
+            "n_parameters": int(sum(p.numel() for p in self.parameters())),
+        }  # fmt: skip
+
+
+# ============================================================================================ 4. k-step error
+@dataclass(frozen=True)
+class KStepData:
+    """Held-out windows for the k-step error: start states (W, S), logged encoded actions (W, k, A), logged rewards
+    (W, k) and logged next-state window means of the EI and beta rows (W, k, 2), all raw."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    biomarkers: np.ndarray
+
+    @staticmethod
+    def from_trajectories(traj: Trajectories, action: ActionEncoding, horizon: int, stride: int = 1) -> "KStepData":
+        """The windows of ``horizon`` consecutive logged steps of every episode starting at 0, stride, … ≤ T − horizon."""
+        n, T = traj.n_episodes, traj.horizon
+        k = min(horizon, T)
+        starts = [(i, t) for i in range(n) for t in range(0, T - k + 1, stride)]
+        ep, t0 = np.array([a for a, _ in starts]), np.array([b for _, b in starts])
+        steps = t0[:, None] + np.arange(k)
+        u = action.encode(traj.executed_actions)
+        u = u.reshape(n, T, action.dim)
+        nxt = traj.next_states.reshape(n, T, *traj.state_shape)
+        bio = nxt.reshape(n, T, traj.state_shape[0], -1).mean(-1)[..., :2] if len(traj.state_shape) == 2 and \
+            traj.state_shape[0] >= 2 else nxt.reshape(n, T, -1)[..., :2]
+        return KStepData(traj.states[ep, t0].reshape(len(ep), -1).astype(np.float32), u[ep[:, None], steps],
+                         traj.rewards[ep[:, None], steps].astype(np.float64), bio[ep[:, None], steps])
+
+
+@torch.no_grad()
+def kstep_error(model: DLMDPPlus, data: KStepData, gamma: float, noise: torch.Tensor) -> dict[str, float]:
+    """Open-loop k-step prediction of every member through the logged actions (eqs. 16–17, s' sampled with the
+    fixed ``noise`` (k, W, noise_dim) scaled by ``state_noise``, the mean reward): the mean squared error of the
+    ensemble-mean discounted reward sum Σ_j γ^j r̂_j (``return_mse``, the selection criterion; per member:
+    ``return_mse_members``) and, averaged over members, of the per-step reward
+    (``reward_mse``) and of the next-state EI / beta window means (``ei_mse``, ``beta_mse``; standardised by
+    the logged data's std)."""
+    K, (W, k) = model.n_members, data.rewards.shape
+    s = model.state_norm(torch.as_tensor(data.states)).unsqueeze(0).expand(K, W, -1)
+    rhat = np.zeros((K, W, k))
+    bhat = np.zeros((K, W, k, 2))
+    rows = model.state_shape[0] if len(model.state_shape) == 2 else 1
+    for j in range(k):
+        u = model.action_norm(torch.as_tensor(data.actions[:, j])).unsqueeze(0).expand(K, W, -1)
+        eps = noise[j].unsqueeze(0).expand(K, W, -1)
+        _, _, mu_y, sd_y = model.members_forward(s, u, eps)
+        e = eps[..., model.latent_dim:] * model.config.state_noise
+        e[..., -1] = 0.0
+        y = model.target_norm.inverse(mu_y + sd_y * e)
+        rhat[:, :, j] = y[..., -1].numpy()
+        nxt = y[..., :-1]
+        bhat[:, :, j] = nxt.reshape(K, W, rows, -1).mean(-1)[..., :2].numpy() if rows >= 2 else nxt[..., :2].numpy()
+        s = model.state_norm(nxt)
+    disc = gamma ** np.arange(k)
+    scale = data.biomarkers.reshape(-1, 2).std(0) + 1e-12
+    return {"return_mse": float(((rhat.mean(0) @ disc - data.rewards @ disc) ** 2).mean()),
+            "return_mse_members": float(((rhat @ disc - data.rewards @ disc) ** 2).mean()),
+            "reward_mse": float(((rhat - data.rewards) ** 2).mean()),
+            "reward_mse_first": float(((rhat[:, :, 0] - data.rewards[:, 0]) ** 2).mean()),
+            "ei_mse": float((((bhat[..., 0] - data.biomarkers[..., 0]) / scale[0]) ** 2).mean()),
+            "beta_mse": float((((bhat[..., 1] - data.biomarkers[..., 1]) / scale[1]) ** 2).mean())}
+
+
+# ============================================================================================ 5. training
+@dataclass(frozen=True)
+class PlusFit:
+    """A trained DL-MDP+ (parameters of ``best_step``), the ELBO history (``TrainingHistory``, per transition,
+    member mean), the k-step history (``kstep``: step → errors), per-latent-dimension held-out KL at each
+    evaluation (``kl_dims``, (E, d) member mean), the decoder σ (``decoder_std``, (E, 3): EI rows, beta rows,
+    reward; held-out mean), the split and the fit time."""
+
+    fit: FitResult
+    kstep: dict[str, np.ndarray]
+    kl_dims: np.ndarray
+    decoder_std: np.ndarray
+    fit_s: float
+
+    @property
+    def model(self) -> DLMDPPlus:
+        return self.fit.model  # type: ignore[return-value]
+
+    @property
+    def best_step(self) -> int:
+        return self.fit.best_step
+
+
+def _group_means(v: torch.Tensor, state_shape: tuple[int, ...]) -> list[float]:
+    """[EI rows, beta rows, reward] means of a (..., S + 1) tensor (a flat state gives [all, all, reward])."""
+    flat = v.reshape(-1, v.shape[-1])
+    S = flat.shape[1] - 1
+    half = S // 2 if len(state_shape) == 2 and state_shape[0] == 2 else S
+    return [float(flat[:, :half].mean()), float(flat[:, S - half if half < S else 0:S].mean()), float(flat[:, S].mean())]
+
+
+def stratified_split(traj: Trajectories, heldout_fraction: float, stream: np.random.SeedSequence
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``split_episodes`` within each behaviour policy (``traj.policy_ids``), so every behaviour is held out in
+    proportion: with 3 episodes per behaviour one of each, not possibly both of one behaviour's."""
+    ids = np.asarray(traj.policy_ids)
+    groups = np.unique(ids)
+    if any((ids == g).sum() < 2 for g in groups):
+        return split_episodes(traj.n_episodes, heldout_fraction, stream)
+    train, held = [], []
+    for g, sub in zip(groups, stream.spawn(len(groups))):
+        eps = np.flatnonzero(ids == g)
+        tr, ho = split_episodes(len(eps), heldout_fraction, sub)
+        train.append(eps[tr])
+        held.append(eps[ho])
+    return np.sort(np.concatenate(train)), np.sort(np.concatenate(held))
+
+
+def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
+    """Train DL-MDP+ on logged trajectories: AdamW on κ·KL (free bits per dimension) + NLL (negative eq. 21) per
+    member, each member on its own minibatches; keep the checkpoint with the smallest held-out k-step return error.
+
+    Deterministic given ``config.seed``: streams [split, init, minibatches + noise, held-out noise]."""
+    t0 = time.perf_counter()
+    cfg = config
+    streams = seeded_streams(cfg.seed, 4)
+    model = DLMDPPlus(cfg, traj.state_shape, torch_generator(streams[1]))
+    train_ep, held_ep = stratified_split(traj, cfg.heldout_fraction, streams[0])
+    s_tr, u_tr, y_tr = transitions(traj.select(train_ep), cfg.action)
+    s_ho, u_ho, y_ho = transitions(traj.select(held_ep), cfg.action)
+    model.fit_normalisers(s_tr, u_tr, y_tr)
+    with torch.no_grad():
+        S_tr, U_tr, Y_tr = (model.state_norm(torch.as_tensor(s_tr)), model.action_norm(torch.as_tensor(u_tr)),
+                            model.target_norm(torch.as_tensor(y_tr)))
+        S_ho, U_ho, Y_ho = (model.state_norm(torch.as_tensor(s_ho)), model.action_norm(torch.as_tensor(u_ho)),
+                            model.target_norm(torch.as_tensor(y_ho)))
+    K = cfg.ensemble_size
+    gen, held_gen = torch_generator(streams[2]), torch_generator(streams[3])
+    noise_ho = torch.randn(len(S_ho), model.noise_dim, generator=held_gen)
+    windows = KStepData.from_trajectories(traj.select(held_ep), cfg.action, cfg.selection_horizon, cfg.window_stride)
+    noise_k = torch.randn(windows.rewards.shape[1], len(windows.rewards), model.noise_dim, generator=held_gen)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+    ex = lambda t: t.unsqueeze(0).expand(K, *t.shape)  # noqa: E731
+
+    def evaluate() -> tuple[dict[str, float], float, float, np.ndarray, list[float]]:
+        model.eval()
+        with torch.no_grad():
+            terms = model.loss_terms(ex(S_ho), ex(U_ho), ex(Y_ho), ex(noise_ho))
+            mu_z, _ = model.encoder(ex(S_ho))
+            _, sd_y = model.decoder(torch.cat([mu_z, ex(U_ho)], -1))
+        err = kstep_error(model, windows, cfg.gamma, noise_k)
+        model.train()
+        return (err, float(terms["kl"].mean()), float(terms["nll"].mean()),
+                terms["kl_dims"].mean(dim=(0, 1)).numpy(), _group_means(sd_y, model.state_shape))
+
+    rows: list[tuple[float, ...]] = []
+    kstep: dict[str, list[float]] = {"step": []}
+    kl_dims: list[np.ndarray] = []
+    dec_std: list[list[float]] = []
+
+    def record(step: int, train: tuple[float, float, float]) -> float:
+        err, h_kl, h_nll, kd, sd = evaluate()
+        rows.append((step, *train, -(h_kl + h_nll), h_kl, h_nll, -(cfg.kappa * h_kl + h_nll)))
+        kstep["step"].append(step)
+        for name, v in err.items():
+            kstep.setdefault(name, []).append(v)
+        kl_dims.append(kd)
+        dec_std.append(sd)
+        return err["return_mse"]
+
+    best = record(0, (math.nan, math.nan, math.nan))
+    best_step, best_state = 0, copy.deepcopy(model.state_dict())
+    running, n_running = torch.zeros(3), 0
+    for step in range(1, cfg.n_steps + 1):
+        idx = torch.randint(len(S_tr), (K, cfg.batch_size), generator=gen)
+        noise = torch.randn(K, cfg.batch_size, model.noise_dim, generator=gen)
+        terms = model.loss_terms(S_tr[idx], U_tr[idx], Y_tr[idx], noise)
+        kl_pen = torch.clamp(terms["kl_dims"].mean(1), min=cfg.free_bits).sum(-1).mean()
+        kl, nll = terms["kl"].mean(), terms["nll"].mean()
+        loss = cfg.kappa * kl_pen + nll
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        running += torch.stack([(cfg.kappa * kl + nll).detach(), kl.detach(), nll.detach()])
+        n_running += 1
+        if step % cfg.eval_every == 0 or step == cfg.n_steps:
+            err = record(step, tuple((running / n_running).tolist()))  # type: ignore[arg-type]
+            running.zero_()
+            n_running = 0
+            if err < best:
+                best, best_step, best_state = err, step, copy.deepcopy(model.state_dict())
+            if cfg.patience is not None and (step - best_step) >= cfg.patience * cfg.eval_every:
+                break
+    model.load_state_dict(best_state)
+    model.eval()
+    cols = np.asarray(rows, dtype=np.float64).T
+    history = TrainingHistory(cols[0].astype(np.int64), *cols[1:])
+    fit = FitResult(model, history, best_step, train_ep, held_ep)
+    return PlusFit(fit, {k: np.asarray(v) for k, v in kstep.items()}, np.asarray(kl_dims), np.asarray(dec_std),
+                   time.perf_counter() - t0)
+
+
+# ============================================================================================ 6. evaluation
+def evaluate_policies_plus(model: DLMDPPlus, policies: Sequence[Policy], traj: Trajectories, n_episodes: int,
+                           horizon: int, seed: int) -> list[ValueEstimate]:
+    """Model-based OPE (§4.1, eqs. 16–17) with one ensemble member per episode: member m simulates
+    ``n_episodes / K`` episodes from logged initial states (its own seed stream, common to all targets), with the
+    decoder's mean reward; V̂ is the mean over all episodes, its standard error over episodes."""
+    K = model.n_members
+    if n_episodes < 2 * K:
+        raise ValueError(f"n_episodes must be >= 2 * ensemble_size = {2 * K}, got {n_episodes}")
+    per = [n_episodes // K + (m < n_episodes % K) for m in range(K)]
+    streams = np.random.SeedSequence(seed).spawn(K)
+    returns: list[list[np.ndarray]] = [[] for _ in policies]
+    try:
+        for m in range(K):
+            model.member = m
+            cfg = RolloutConfig(n_episodes=per[m], horizon=horizon, sample_reward=False,
+                                seed=int(streams[m].generate_state(1)[0]))
+            ro = rollout(model, policies, traj.states[:, 0], traj.gamma, cfg)
+            for i, g in enumerate(ro.returns):
+                returns[i].append(g)
+    finally:
+        model.member = None
+    out = []
+    for g in returns:
+        v = np.concatenate(g)
+        out.append(ValueEstimate(float(v.mean()), float(v.std(ddof=1) / math.sqrt(len(v))), v, horizon))
+    return out
