@@ -255,7 +255,10 @@ def _plus(params: dict[str, int], env: EnvConfigT, traj: Trajectories, targets: 
                             "heldout_kstep": {k: float(v[b]) for k, v in pf.kstep.items() if k != "step"},
                             "heldout_elbo": float(pf.fit.history.heldout_elbo[b]),
                             "active_latent_dims": int((pf.kl_dims[b] > 0.01).sum()),
-                            "decoder_std": pf.decoder_std[b].tolist()}}  # fmt: skip
+                            "decoder_std": pf.decoder_std[b].tolist(),
+                            "history": {**pf.fit.history.to_dict(), **{f"kstep_{k}": v.tolist() for k, v in
+                                                                        pf.kstep.items() if k != "step"},
+                                        "kl_dims": pf.kl_dims.tolist(), "decoder_std": pf.decoder_std.tolist()}}}
 
 
 def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = None) -> dict[str, Any]:
