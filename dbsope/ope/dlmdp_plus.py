@@ -8,7 +8,7 @@ behaviour data (docs/dlmdp_plus.md §Diagnosis):
 - an **ensemble** of ``ensemble_size`` encoder–decoder pairs trained as one batched network, each member on its own
   minibatches; rollouts give each member an equal share of the episodes (PETS "TS-∞": one member per episode), so
   the estimate averages over the members' disagreement where the data are thin;
-- a **bounded decoder σ**: σ_ψ ∈ [``min_std``, ``max_std``] with soft bounds (PETS), against held-out NLL blowing
+- a **bounded decoder σ**: σ_ψ ∈ (``min_std``, ``min_std + max_std``) with soft bounds (PETS), against held-out NLL blowing
   up from overconfident σ while the held-out squared error stays flat;
 - **weight decay** (AdamW), against the means overfitting the 200-dimensional pattern action;
 - **free bits** (optional): KL per latent dimension below ``free_bits`` nats is not penalised (eq. 21 otherwise);
@@ -49,9 +49,10 @@ __all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluat
 class DLMDPPlusConfig:
     """Hyperparameters of DL-MDP+ (docs/dlmdp_plus.md lists the candidates tried and the selection rule).
 
-    ``hidden_units``, ``latent_dim``, ``kappa``, ``learning_rate``, ``batch_size`` and ``heldout_fraction`` as the
-    paper's variant (``DLMDPConfig``). ``min_std``/``max_std`` bound the decoder σ (standardised units; the encoder
-    keeps the paper's 1e-3 floor). ``weight_decay``: AdamW's decoupled decay. ``free_bits``: nats per latent
+    ``latent_dim``, ``kappa``, ``learning_rate``, ``batch_size`` and ``heldout_fraction`` as the paper's variant
+    (``DLMDPConfig``); ``hidden_units`` per member (paper: 384, 128 for the single model). ``min_std``/``max_std``
+    softly bound the decoder σ to (min_std, min_std + max_std) (standardised units; the encoder keeps the paper's
+    1e-3 floor). ``weight_decay``: AdamW's decoupled decay. ``free_bits``: nats per latent
     dimension exempt from the KL penalty (0: eq. 21 as written). ``patience``: stop after that many evaluations
     without a better held-out k-step error (the best checkpoint is kept either way).
     """
@@ -118,7 +119,8 @@ class EnsembleLinear(nn.Module):
 
 
 class EnsembleGaussianMLP(nn.Module):
-    """x ↦ N(μ(x), diag σ²(x)) per member, σ softly bounded to [min_std, max_std] (PETS' log-σ bounds)."""
+    """x ↦ N(μ(x), diag σ²(x)) per member with PETS' soft log-σ bounds: log σ is softly capped at log max_std, then
+    softly floored at log min_std, so min_std < σ < min_std + max_std."""
 
     def __init__(self, k: int, n_in: int, hidden_units: Sequence[int], n_out: int, min_std: float, max_std: float,
                  generator: torch.Generator):
