@@ -56,6 +56,10 @@ prefixes of the sources as they were when the paper-profile estimates were made;
 hand."""
 
 
+DLMDP_DIAGNOSIS = "diag1"
+"""The Fig. 8 diagnosis fits of the paper's DL-MDP on stored behaviour data (``dbsope.experiments.dlmdp_diagnosis``)."""
+
+
 def simulated(simulator: str) -> str:
     """The code version of an artifact simulated with ``simulator`` ("bgm" or "synthetic")."""
     if simulator not in SIMULATOR:

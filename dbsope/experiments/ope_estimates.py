@@ -76,7 +76,7 @@ class EstimatorSettings:
     """Monte-Carlo actions of π per state in the pattern FQE's expectation (ope.md §5)."""
     plus_steps: int = 3000
     plus_eval_every: int = 100
-    plus_patience: int = 10
+    plus_patience: int = 5
     plus_rollouts: int = 200
     """DL-MDP+ (docs/dlmdp_plus.md): at most ``plus_steps`` AdamW steps, the held-out k-step error every
     ``plus_eval_every`` steps, stopped after ``plus_patience`` evaluations without improvement; ``plus_rollouts``

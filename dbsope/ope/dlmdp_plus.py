@@ -71,7 +71,7 @@ class DLMDPPlusConfig:
     batch_size: int = 256
     heldout_fraction: float = 0.2
     eval_every: int = 100
-    patience: int | None = 10
+    patience: int | None = 5
     selection_horizon: int = 15
     window_stride: int = 5
     state_noise: float = 0.0
