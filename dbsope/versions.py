@@ -57,7 +57,7 @@ hand."""
 
 
 DLMDP_DIAGNOSIS = "diag1"
-"""The Fig. 8 diagnosis fits of the paper's DL-MDP on stored behaviour data (``dbsope.experiments.dlmdp_diagnosis``)."""
+"""The Fig. 8 diagnosis fits of the paper's DL-MDP on stored behaviour data (``dbsope.experiments.ope_diagnosis``)."""
 
 
 def simulated(simulator: str) -> str:

@@ -179,20 +179,28 @@ class _QModel:
         return torch.cat(out)
 
 
-def fqe(traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0) -> FQEResult:
-    """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5); deterministic under ``seed``."""
+def fqe(traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0,
+        horizon: int | None = None) -> FQEResult:
+    """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5); deterministic under ``seed``.
+
+    ``horizon=None``: the γ-discounted (infinite-horizon) value, every transition bootstrapping. ``horizon=H`` (a
+    diagnosis, docs/dlmdp_plus.md §FQE): the H-step value the IS family and the ground truth estimate — Q_0 ≡ 0 and
+    exactly H backups (``cfg.n_iterations`` is ignored), so Q_H(s, u) = E[Σ_{j<H} γ^j r_j]."""
     gen, rng = seed_streams(seed)
     model = _QModel(traj, target, cfg, gen, rng)
     r = torch.as_tensor(traj.rewards.reshape(-1), dtype=torch.float32)
     N = len(r)
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    total_steps = cfg.n_iterations * cfg.steps_per_iteration
+    n_iterations = cfg.n_iterations if horizon is None else int(horizon)
+    if n_iterations < 1:
+        raise ValueError(f"horizon must be None or >= 1, got {horizon}")
+    total_steps = n_iterations * cfg.steps_per_iteration
     decay = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(total_steps - 1, 1)
     )
     losses = []
-    for _ in range(cfg.n_iterations):
-        y = r + float(traj.gamma) * model.v(nxt=True)
+    for it in range(n_iterations):
+        y = r if horizon is not None and it == 0 else r + float(traj.gamma) * model.v(nxt=True)
         acc = 0.0
         for _ in range(cfg.steps_per_iteration):
             idx = torch.randint(N, (min(cfg.batch_size, N),), generator=gen)

@@ -1,11 +1,17 @@
-"""Why the paper's DL-MDP generalises poorly, measured on the stored Experiment 5.1 behaviour data (docs/dlmdp_plus.md
-§Diagnosis; Fig. 8's loss panels).
+"""Diagnoses of Experiment 5.1 estimators on the stored behaviour data (docs/dlmdp_plus.md); nothing here reads
+ground truth.
+
+1. Why the paper's DL-MDP generalises poorly (§Diagnosis; Fig. 8's loss panels), below.
+2. ``deis_weight_table``: why DEIS returns exactly r_b / (1 − γ) = 0.200 for the pattern problem's trained targets
+   (the effective sample size of its weights and the transitions that carry them; §DEIS).
+3. ``fqe_horizon_gap``: the infinite-horizon FQE value against the T_gt-step one the IS family and the ground truth
+   estimate (§FQE).
 
 ``DiagnosisTask``: the paper's DL-MDP (``dbsope.ope.dlmdp``, the Experiment 5.1 configuration and seed of the
 (problem, repetition, data size) cell) trained ``n_steps`` steps with a held-out evaluation every ``eval_every``,
 recording per evaluation on the held-out episodes (z = μ_φ(s), standardised units): the NLL of each output group
 (EI rows, beta rows, reward), the squared error of the decoder mean, the decoder σ, and KL(q‖p) per latent dimension
-(active units: KL > 0.01 nats). One cache artifact ``dlmdp_diagnosis`` per task; nothing here reads ground truth.
+(active units: KL > 0.01 nats). One cache artifact ``dlmdp_diagnosis`` per task.
 ``plus_history`` reads the same cell's DL-MDP+ histories from its stored ``ope_estimates`` artifact.
 """
 
@@ -127,3 +133,76 @@ def plus_history(problem: str, repetition: int, episodes_per_behaviour: int,
 def active_units(kl_dims: np.ndarray | list[float], threshold: float = 0.01) -> int:
     """Latent dimensions whose held-out KL(q‖p) exceeds ``threshold`` nats."""
     return int((np.asarray(kl_dims) > threshold).sum())
+
+
+def _cell_inputs(problem: str, repetition: int, episodes_per_behaviour: int, family: str,
+                 data_dir: str | Path | None) -> tuple[est.EstimateTask, Any, list[Any]]:
+    root = str(paths.data_dir(data_dir))
+    task = estimate_task(problem, repetition, episodes_per_behaviour, family, root)
+    return task, est.task_data(task, root), [tg.build_policy(s, root) for s in task.targets]
+
+
+def deis_weight_table(problem: str = "pattern", data_dir: str | Path | None = None,
+                      roles: tuple[str, ...] = ("target",)) -> list[dict[str, Any]]:
+    """Per (repetition, data size, target of ``roles``): the stored DEIS estimate and where the self-normalised
+    weights q_i ∝ γ^{t_i} β_i of eq. 48 put their mass with w ≡ 1 (the per-step ratios β = π/μ alone): Kish ESS
+    (Σq)²/Σq² out of the n transitions, the largest share, the reward of that transition, the largest and median
+    log β, and Z_T · r_top, the value a single transition carrying all the mass gives (Z_T = (1 − γ^T)/(1 − γ)).
+    Cheap (log-propensities only, no fit); ``dbsope.ope.deis.weight_diagnosis`` adds the fitted w(s) for one cell."""
+    from dbsope.ope.importance import target_logp
+
+    root = str(paths.data_dir(data_dir))
+    cfg = ob.benchmark_config(problem, "paper")
+    store = cache.Cache(root)
+    rows: list[dict[str, Any]] = []
+    for r in range(cfg.n_repetitions):
+        for k in cfg.data_sizes:
+            task, traj, policies = _cell_inputs(problem, r, k, "deis", root)
+            stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
+                "deis"))).json(est.ESTIMATES_FILE)["values"]["deis"]  # fmt: skip
+            n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
+            for i, spec in enumerate(task.targets):
+                if spec.role not in roles:
+                    continue
+                log_beta = target_logp(traj, policies[i]) - traj.behavior_logp
+                log_q = log_beta + np.arange(T) * math.log(g)
+                q = np.exp(log_q - log_q.max())
+                q /= q.sum()
+                top = int(np.argmax(q))
+                z_T = (1 - g**T) / (1 - g)
+                rows.append({"repetition": r, "n_tuples": int(n * T), "target": spec.name,
+                             "deis_stored": float(stored[i]), "ess": float(1.0 / np.square(q).sum()),
+                             "n_transitions": int(n * T), "max_share": float(q.max()),
+                             "top_episode": top // T, "top_step": top % T,
+                             "top_reward": float(traj.rewards.ravel()[top]), "single_transition_value":
+                             float(z_T * traj.rewards.ravel()[top]), "max_log_beta": float(log_beta.max()),
+                             "median_log_beta": float(np.median(log_beta))})  # fmt: skip
+    return rows
+
+
+def fqe_horizon_gap(problem: str, repetition: int = 0, episodes_per_behaviour: int = 3,
+                    targets: tuple[int, ...] = (0, 1, 2, 3, 4), data_dir: str | Path | None = None
+                    ) -> list[dict[str, Any]]:
+    """Per target: the stored (infinite-horizon) FQE value, the T_gt-step FQE (``fqe(horizon=T_gt)``, same
+    seed and sizes) and, as the scale of fit noise, the infinite-horizon FQE refitted with another seed. The tail
+    bound γ^T_gt·max|Q| is what the horizon alone can account for."""
+    from dbsope.ope.fqe import FQEConfig, fqe
+
+    root = str(paths.data_dir(data_dir))
+    task, traj, policies = _cell_inputs(problem, repetition, episodes_per_behaviour, "fqe", root)
+    store = cache.Cache(root)
+    stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
+        "fqe"))).json(est.ESTIMATES_FILE)["values"]["fqe"]  # fmt: skip
+    p = task.params
+    cfg = FQEConfig(n_iterations=p["fqe_iterations"], steps_per_iteration=p["fqe_steps_per_iteration"],
+                    batch_size=p["fqe_batch_size"], n_action_samples=p["fqe_action_samples"])  # fmt: skip
+    rows = []
+    with tg.task_threads():
+        for k in targets:
+            truncated = fqe(traj, policies[k], cfg, seed=task.seed + k, horizon=task.horizon).value
+            reseeded = fqe(traj, policies[k], cfg, seed=task.seed + k + 10_000).value
+            rows.append({"target": task.targets[k].name, "fqe_stored": float(stored[k]),
+                         "fqe_T_gt": float(truncated), "fqe_other_seed": float(reseeded),
+                         "horizon_gap": float(stored[k] - truncated), "seed_gap": float(stored[k] - reseeded),
+                         "T_gt": task.horizon, "n_tuples": int(traj.n_transitions)})  # fmt: skip
+    return rows
