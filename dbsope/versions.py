@@ -49,7 +49,7 @@ ESTIMATORS: dict[str, str] = {
     "deis": "src.048fdc365ef8",
     "fqe": "src.ff499b9bafef",
     "feedforward": "src.4182279b4cb0",
-    "dlmdp_plus": "plus1",
+    "dlmdp_plus": "plus2",
 }
 """Experiment 5.1 estimator families (``dbsope.experiments.ope_estimates``). The stored values are the sha256
 prefixes of the sources as they were when the paper-profile estimates were made; from now on they are bumped by

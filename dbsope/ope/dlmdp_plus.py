@@ -6,7 +6,7 @@ rollouts by eqs. 16–17. What is added, each against a measured failure of the 
 behaviour data (docs/dlmdp_plus.md §Diagnosis):
 
 - an **ensemble** of ``ensemble_size`` encoder–decoder pairs trained as one batched network, each member on its own
-  minibatches; rollouts give each member an equal share of the episodes (PETS "TS-∞": one member per episode), so
+  minibatches; in rollouts episode e is simulated by member e mod K (PETS "TS-∞": one member per episode), so
   the estimate averages over the members' disagreement where the data are thin;
 - a **bounded decoder σ**: σ_ψ ∈ (``min_std``, ``min_std + max_std``) with soft bounds (PETS), against held-out NLL blowing
   up from overconfident σ while the held-out squared error stays flat;
@@ -158,8 +158,8 @@ class DLMDPPlus(LearnedMDP):
         self.encoder = EnsembleGaussianMLP(K, self.state_dim, config.hidden_units, d, 1e-3, 1e3, generator)
         self.decoder = EnsembleGaussianMLP(K, d + self.action.dim, config.hidden_units, self.state_dim + 1,
                                            config.min_std, config.max_std, generator)
-        self.member: int | None = None
-        """None: every member (training); m: only member m (``step``/``transition`` in rollouts)."""
+        self.row_members: torch.Tensor | None = None
+        """The member simulating each row of a rollout batch (``transition``); None outside rollouts."""
 
     def members_forward(self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, member: int | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -178,10 +178,16 @@ class DLMDPPlus(LearnedMDP):
         return {"kl": kl_dims.sum(-1), "kl_dims": kl_dims, "nll": gaussian_nll(y, mu_y, sd_y)}
 
     def transition(self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, sample_reward: bool) -> torch.Tensor:
-        """z ~ q_φ(z|s) (eqs. 16, 24), then [s', r] ~ p_ψ(·|z, u) (eqs. 17, 25) with member ``self.member``."""
-        if self.member is None:
-            raise RuntimeError("DLMDPPlus.transition needs a member: set model.member (evaluate_policies_plus does)")
-        _, _, mu_y, sd_y = self.members_forward(s, u, noise, self.member)
+        """z ~ q_φ(z|s) (eqs. 16, 24), then [s', r] ~ p_ψ(·|z, u) (eqs. 17, 25), row i through member
+        ``self.row_members[i]`` (set by ``evaluate_policies_plus``)."""
+        if self.row_members is None or len(self.row_members) != len(s):
+            raise RuntimeError("DLMDPPlus.transition needs row_members (one member per row; evaluate_policies_plus "
+                               "sets them)")
+        K = self.n_members
+        x = lambda t: t.unsqueeze(0).expand(K, *t.shape)  # noqa: E731
+        _, _, mu_y, sd_y = self.members_forward(x(s), x(u), x(noise))
+        rows = torch.arange(len(s))
+        mu_y, sd_y = mu_y[self.row_members, rows], sd_y[self.row_members, rows]
         eps = noise[:, self.latent_dim:]
         eps = torch.cat([self.config.state_noise * eps[:, :-1], eps[:, -1:] if sample_reward else 0 * eps[:, -1:]],
                         dim=-1)
@@ -404,27 +410,17 @@ def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
 # ============================================================================================ 6. evaluation
 def evaluate_policies_plus(model: DLMDPPlus, policies: Sequence[Policy], traj: Trajectories, n_episodes: int,
                            horizon: int, seed: int) -> list[ValueEstimate]:
-    """Model-based OPE (§4.1, eqs. 16–17) with one ensemble member per episode: member m simulates
-    ``n_episodes / K`` episodes from logged initial states (its own seed stream, common to all targets), with the
-    decoder's mean reward; V̂ is the mean over all episodes, its standard error over episodes."""
+    """Model-based OPE (§4.1, eqs. 16–17) with one ensemble member per episode (PETS "TS-∞"): episode e of every
+    target is simulated by member e mod K from the same logged initial state and noise (common random numbers,
+    ``dbsope.ope.dlmdp.rollout``), with the decoder's mean reward; V̂ is the mean over the episodes, its standard
+    error over episodes."""
     K = model.n_members
     if n_episodes < 2 * K:
         raise ValueError(f"n_episodes must be >= 2 * ensemble_size = {2 * K}, got {n_episodes}")
-    per = [n_episodes // K + (m < n_episodes % K) for m in range(K)]
-    streams = np.random.SeedSequence(seed).spawn(K)
-    returns: list[list[np.ndarray]] = [[] for _ in policies]
+    model.row_members = torch.arange(len(policies) * n_episodes) % n_episodes % K
     try:
-        for m in range(K):
-            model.member = m
-            cfg = RolloutConfig(n_episodes=per[m], horizon=horizon, sample_reward=False,
-                                seed=int(streams[m].generate_state(1)[0]))
-            ro = rollout(model, policies, traj.states[:, 0], traj.gamma, cfg)
-            for i, g in enumerate(ro.returns):
-                returns[i].append(g)
+        ro = rollout(model, policies, traj.states[:, 0], traj.gamma,
+                     RolloutConfig(n_episodes=n_episodes, horizon=horizon, sample_reward=False, seed=seed))
     finally:
-        model.member = None
-    out = []
-    for g in returns:
-        v = np.concatenate(g)
-        out.append(ValueEstimate(float(v.mean()), float(v.std(ddof=1) / math.sqrt(len(v))), v, horizon))
-    return out
+        model.row_members = None
+    return [ValueEstimate(float(g.mean()), float(g.std(ddof=1) / math.sqrt(len(g))), g, horizon) for g in ro.returns]
