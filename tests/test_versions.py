@@ -40,7 +40,8 @@ def test_stored_key_is_rederived_under_a_current_version(meta_path: Path) -> Non
 
 @pytest.mark.parametrize("problem", ["pattern", "frequency"])
 def test_paper_plan_of_experiment_5_1_is_stored(problem: str) -> None:
-    """The keys ``run_benchmark`` derives for the paper profile (behaviour data, ground truth, estimates) all exist."""
+    """The keys ``run_benchmark`` derives for the paper profile (behaviour data, ground truth, 6 estimator families ×
+    15 cells incl. ``dlmdp_plus``) all exist."""
     cfg = ob.benchmark_config(problem, "paper")
     store = cache.Cache(REPO_DATA)
     targets, behaviours = ob.policy_specs(cfg, REPO_DATA)
@@ -54,7 +55,7 @@ def test_paper_plan_of_experiment_5_1_is_stored(problem: str) -> None:
     keys += [(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, t, est.estimator_code_version(t.family)))
              for t in ob.estimate_tasks(cfg, targets, reps)]
     missing = [f"{k}/{h}" for k, h in keys if not (REPO_DATA / k / h / cache.META_NAME).is_file()]
-    assert len(keys) == 12 + 24 + 75 and not missing, f"{len(missing)} of {len(keys)} planned keys not stored"
+    assert len(keys) == 12 + 24 + 90 and not missing, f"{len(missing)} of {len(keys)} planned keys not stored"
 
 
 @pytest.mark.parametrize("simulator", sorted(versions.SIMULATOR))
