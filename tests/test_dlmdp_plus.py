@@ -144,3 +144,20 @@ def test_fit_and_selection_run_without_any_ground_truth(tmp_path: Path, monkeypa
     assert values.shape == (20,) and np.all(np.isfinite(values))
     diag = doc["diagnostics"]
     assert diag["best_step"] in diag["history"]["step"] and diag["steps_run"] == 40
+
+
+def test_claims_include_the_dlmdp_plus_row() -> None:
+    """Known tables: DL-MDP+ beats FQE at 2 of 3 sizes (the rule: all but one) and ranks ≥ 0.9 at every size."""
+    rows = [("dlmdp", [1, 1, 1], [0, 0, 0]), ("dlmdp_plus", [0.1, 0.3, 0.1], [0.95, 0.92, 0.91]),
+            ("fqe", [0.2, 0.2, 0.2], [0.9, 0.9, 0.9]), ("pdwis", [2, 2, 2], [0, 0, 0]), ("deis", [2, 2, 2], [0, 0, 0])]
+    tables = {"methods": {m: {"rmse": {"mean": r}, "spearman": {"mean": s}} for m, r, s in rows}}
+    claims = {c["claim"]: c["holds"] for c in ob.paper_claims(tables, (1, 2, 3), [10, 20, 30])}
+    assert len(claims) == 10
+    assert claims["DL-MDP+ RMSE <= FQE RMSE at >= 2 of 3 data sizes (issue 16)"] is True
+    assert claims["DL-MDP+ Spearman >= 0.9 at every data size (issue 16)"] is True
+    assert claims["DL-MDP Spearman > PDWIS Spearman at every data size"] is False
+    tables["methods"]["dlmdp_plus"]["spearman"]["mean"] = [0.95, 0.89, 0.91]
+    tables["methods"]["dlmdp_plus"]["rmse"]["mean"] = [0.1, 0.3, 0.3]
+    claims = {c["claim"]: c["holds"] for c in ob.paper_claims(tables, (1, 2, 3), [10, 20, 30])}
+    assert claims["DL-MDP+ Spearman >= 0.9 at every data size (issue 16)"] is False
+    assert claims["DL-MDP+ RMSE <= FQE RMSE at >= 2 of 3 data sizes (issue 16)"] is False

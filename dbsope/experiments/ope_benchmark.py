@@ -420,29 +420,39 @@ def _mean_std(v: np.ndarray) -> tuple[float | None, float | None]:
 
 def paper_claims(tables: dict[str, Any], data_sizes: Sequence[int], n_tuples: Sequence[int]) -> list[dict[str, Any]]:
     """The paper's claims of §5.1 checked on the mean over repetitions: DL-MDP RMSE below PDWIS at every size and
-    below DEIS at the two largest sizes; DL-MDP Spearman above both (at every size). ``holds`` is None
-    (undetermined) where a compared number is undefined, e.g. Spearman ρ when every true value is equal."""
+    below DEIS at the two largest sizes; DL-MDP Spearman above both (at every size). The same four for DL-MDP+
+    (``dlmdp_plus``) when it is in the tables, and issue 16's targets for it: RMSE ≤ FQE's at ≥ 4 of the sizes (all
+    but one) and Spearman ≥ 0.9 at every size. ``holds`` is None (undetermined) where a compared number is
+    undefined, e.g. Spearman ρ when every true value is equal."""
     meth = tables["methods"]
     out: list[dict[str, Any]] = []
 
-    def check(claim: str, metric: str, other: str, sizes: range, lower: bool) -> None:
-        if "dlmdp" not in meth or other not in meth:
+    def check(claim: str, metric: str, ours_m: str, other: str | float, sizes: range, op: str,
+              need: int | None = None) -> None:
+        if ours_m not in meth or (isinstance(other, str) and other not in meth):
             return
-        ours, theirs = meth["dlmdp"][metric]["mean"], meth[other][metric]["mean"]
+        ours = meth[ours_m][metric]["mean"]
+        theirs = meth[other][metric]["mean"] if isinstance(other, str) else [other] * len(ours)
+        name = other if isinstance(other, str) else "threshold"
         rows = []
         for s in sizes:
             a, b = ours[s], theirs[s]
-            ok = None if a is None or b is None else bool(a < b if lower else a > b)
-            rows.append({"n_tuples": n_tuples[s], "dlmdp": a, other: b, "holds": ok})
+            ok = None if a is None or b is None else bool({"<": a < b, ">": a > b, "<=": a <= b, ">=": a >= b}[op])
+            rows.append({"n_tuples": n_tuples[s], ours_m: a, name: b, "holds": ok})
         verdicts = [r["holds"] for r in rows]
-        holds = None if None in verdicts else all(verdicts)
+        holds = None if None in verdicts else (all(verdicts) if need is None else sum(verdicts) >= need)
         out.append({"claim": claim, "holds": holds, "per_size": rows})
 
     S = len(data_sizes)
-    check("DL-MDP RMSE < PDWIS RMSE at every data size", "rmse", "pdwis", range(S), True)
-    check("DL-MDP RMSE < DEIS RMSE at the two largest data sizes", "rmse", "deis", range(max(0, S - 2), S), True)
-    check("DL-MDP Spearman > PDWIS Spearman at every data size", "spearman", "pdwis", range(S), False)
-    check("DL-MDP Spearman > DEIS Spearman at every data size", "spearman", "deis", range(S), False)
+    for m, label in (("dlmdp", "DL-MDP"), ("dlmdp_plus", "DL-MDP+")):
+        check(f"{label} RMSE < PDWIS RMSE at every data size", "rmse", m, "pdwis", range(S), "<")
+        check(f"{label} RMSE < DEIS RMSE at the two largest data sizes", "rmse", m, "deis", range(max(0, S - 2), S),
+              "<")
+        check(f"{label} Spearman > PDWIS Spearman at every data size", "spearman", m, "pdwis", range(S), ">")
+        check(f"{label} Spearman > DEIS Spearman at every data size", "spearman", m, "deis", range(S), ">")
+    check(f"DL-MDP+ RMSE <= FQE RMSE at >= {max(S - 1, 1)} of {S} data sizes (issue 16)", "rmse", "dlmdp_plus", "fqe",
+          range(S), "<=", need=max(S - 1, 1))
+    check("DL-MDP+ Spearman >= 0.9 at every data size (issue 16)", "spearman", "dlmdp_plus", 0.9, range(S), ">=")
     return out
 
 
