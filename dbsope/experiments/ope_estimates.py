@@ -49,7 +49,7 @@ EXTRA_METHODS: tuple[str, ...] = ("dlmdp_plus", "fqe", "dr", "wdr", "feedforward
 METHOD_LABELS: dict[str, str] = {
     "dlmdp": "DL-MDP (ours, paper)", "deis": "DEIS [32]", "pdwis": "IS (step-wise WIS [40])", "pdis": "PDIS",
     "tis": "trajectory IS", "wis": "WIS", "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model",
-    "dlmdp_plus": "DL-MDP+ (ensemble, bounded σ, k-step selection)",
+    "dlmdp_plus": "DL-MDP+",
 }  # fmt: skip
 
 
