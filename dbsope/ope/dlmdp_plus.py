@@ -8,16 +8,18 @@ behaviour data (docs/dlmdp_plus.md §Diagnosis):
 - an **ensemble** of ``ensemble_size`` encoder–decoder pairs trained as one batched network, each member on its own
   minibatches; in rollouts episode e is simulated by member e mod K (PETS "TS-∞": one member per episode), so
   the estimate averages over the members' disagreement where the data are thin;
-- a **bounded decoder σ**: σ_ψ ∈ (``min_std``, ``min_std + max_std``) with soft bounds (PETS), against held-out NLL blowing
-  up from overconfident σ while the held-out squared error stays flat;
+- a **bounded decoder σ**: σ_ψ ∈ (``min_std``, ``min_std + max_std``) with soft bounds (PETS), against held-out
+  NLL blowing up from overconfident σ while the held-out squared error stays flat;
 - **weight decay** (AdamW), against the means overfitting the 200-dimensional pattern action;
 - **free bits** (optional): KL per latent dimension below ``free_bits`` nats is not penalised (eq. 21 otherwise);
 - **selection by the held-out k-step error**: every ``eval_every`` steps the model rolls the held-out behaviour
-  episodes forward ``selection_horizon`` steps through their logged actions from every start time, and the checkpoint
+  episodes forward ``selection_horizon`` steps through their logged actions from every ``window_stride``-th start
+  time (the held-out split is stratified by behaviour policy), and the checkpoint
   with the smallest mean squared error of the predicted discounted reward sum Σ_j γ^j r_j is kept (the quantity OPE
   needs); the held-out ELBO is recorded beside it. Never a ground-truth return.
 
-Rollouts use the decoder's mean reward (``sample_reward=False``: the same expectation, less Monte-Carlo noise).
+Rollouts use the decoder's mean reward (``sample_reward=False``: the same expectation, less Monte-Carlo noise) and,
+by default, its mean next state (``state_noise = 0``, chosen by the k-step error over eq. 25's sample).
 The module reads top to bottom: config → ensemble networks → model → k-step error → training → evaluation.
 """
 
