@@ -89,7 +89,7 @@ def test_policy_specs_are_four_targets_sixteen_mixtures_and_four_behaviours(tmp_
     assert len({t.seed for t in gt}) == 1, "every policy on the same ground-truth brains"
     assert sum(t.brain_seconds for t in tasks) == pytest.approx(3 * 4 * 15 * 201 * 2.0)
     keys = [[f"k{r}{i}" for i in range(4)] for r in range(3)]
-    assert len(ob.estimate_tasks(cfg, targets, keys)) == 5 * 3 * 5
+    assert len(ob.estimate_tasks(cfg, targets, keys)) == 6 * 3 * 5, "6 estimator families (incl. dlmdp_plus)"
     pickle.dumps((tasks, gt))
 
 
