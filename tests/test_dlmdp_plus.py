@@ -161,3 +161,20 @@ def test_claims_include_the_dlmdp_plus_row() -> None:
     claims = {c["claim"]: c["holds"] for c in ob.paper_claims(tables, (1, 2, 3), [10, 20, 30])}
     assert claims["DL-MDP+ Spearman >= 0.9 at every data size (issue 16)"] is False
     assert claims["DL-MDP+ RMSE <= FQE RMSE at >= 2 of 3 data sizes (issue 16)"] is False
+
+
+def test_deis_weight_diagnosis_reports_where_the_mass_is() -> None:
+    """Issue 16 item 4's diagnosis on a small synthetic MDP: ESS within [1, n], shares of the top transitions and of
+    the reward levels consistent, and a target far from the behaviour collapses the ESS."""
+    from dbsope.ope.deis import DEISConfig, weight_diagnosis
+
+    mdp = lg.LinearGaussianMDP(lg.LinearGaussianConfig(kind="discrete"))
+    traj = lg.sample(mdp, [lg.frequency_policy(mdp, 0.5, 0.5, width=0.4)], 20, 10, seed=1)
+    cfg = DEISConfig(n_steps=20, batch_size=32, n_initial=8, bandwidth_sample=50)
+    near = weight_diagnosis(traj, lg.frequency_policy(mdp, 0.5, 0.5, width=0.4), cfg, seed=0)
+    far = weight_diagnosis(traj, lg.frequency_policy(mdp, 1.0, 3.0, width=0.05), cfg, seed=0)
+    for d in (near, far):
+        assert 1.0 - 1e-9 <= d["ess"] <= d["n_transitions"] and 0 < d["max_share"] <= 1.0
+        assert d["top"][0]["share"] == pytest.approx(d["max_share"])
+        assert d["z_T"] == pytest.approx((1 - 0.5**10) / 0.5)
+    assert far["ess"] < near["ess"] / 5, (far["ess"], near["ess"])
