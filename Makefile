@@ -16,7 +16,7 @@ PYTEST_ARGS ?=
 help:
 	@echo "make env              create/update $(VENV) from environment.lock (no-op when up to date)"
 	@echo "make figures          run every notebooks/fig*.ipynb at PROFILE=$(PROFILE) (ONLY='fig02 fig05' to pick;"
-	@echo "                      PROFILE=smoke writes to the ignored figures/smoke/ and data/smoke/)"
+	@echo "                      PROFILE=smoke writes to the ignored smoke/figures/ and smoke/data/)"
 	@echo "make test             the test suite, smoke notebooks included (PYTEST_ARGS='-k cache' to pick)"
 	@echo "make check-notebooks  source-notebook hygiene (no outputs, one parameters cell)"
 	@echo "make verify-cache     re-hash every artifact in data/ against meta.json and MANIFEST.json"

@@ -23,7 +23,7 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
 
 ``run_notebook`` rejects parameters the notebook does not declare (papermill itself only warns), passes
 ``profile``, ``figures_dir`` and ``data_dir`` ("" for a directory left to the profile's default: ``figures/`` and
-``data/`` at "paper", ``figures/smoke/`` and ``data/smoke/`` at "smoke", see ``dbsope.paths``), runs kernel
+``data/`` at "paper", ``smoke/figures/`` and ``smoke/data/`` at "smoke", see ``dbsope.paths``), runs kernel
 ``python3`` (with the inline matplotlib backend) with papermill's per-cell execution timeout in
 the notebook's own directory, and writes the executed notebook to ``<output_dir or figures_dir>/<name>.ipynb`` --
 renamed into place only on success; a failed run leaves ``<name>.failed.ipynb`` (with the traceback) instead.

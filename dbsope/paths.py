@@ -60,18 +60,18 @@ def _choose(override: str | os.PathLike[str] | None, env_var: str, default: str,
     if from_env:
         return Path(from_env).expanduser().resolve()
     root = default_root()
-    return root / default if profile in (None, PAPER_PROFILE) else root / default / profile
+    return root / default if profile in (None, PAPER_PROFILE) else root / profile / default
 
 
 def data_dir(override: str | os.PathLike[str] | None = None, profile: str | None = None) -> Path:
     """The artifact cache: ``override``, else ``$DBSOPE_DATA_DIR``, else ``<root>/data`` (profile None or "paper")
-    or ``<root>/data/<profile>`` (e.g. ``data/smoke``, ignored by git); ``<root>`` is ``default_root()``."""
+    or ``<root>/<profile>/data`` (e.g. ``smoke/data``, ignored by git); ``<root>`` is ``default_root()``."""
     return _choose(override, DATA_DIR_ENV, "data", profile)
 
 
 def figures_dir(override: str | os.PathLike[str] | None = None, profile: str | None = None) -> Path:
     """Figure outputs and executed notebooks: ``override``, else ``$DBSOPE_FIGURES_DIR``, else ``<root>/figures``
-    (profile None or "paper") or ``<root>/figures/<profile>`` (e.g. ``figures/smoke``, ignored by git)."""
+    (profile None or "paper") or ``<root>/<profile>/figures`` (e.g. ``smoke/figures``, ignored by git)."""
     return _choose(override, FIGURES_DIR_ENV, "figures", profile)
 
 

@@ -87,7 +87,7 @@ def save_figure(fig: Figure, name: str, sidecar: Mapping[str, Any],
 
     ``sidecar`` holds the plotted numbers (arrays allowed) and whatever a reader needs to check them; non-finite
     floats are written as ``null``. ``figures_dir`` "" or None means ``dbsope.paths.figures_dir(profile=...)`` with
-    the sidecar's ``profile``: ``figures/`` at "paper", ``figures/smoke/`` at "smoke". A figure whose sidecar names a
+    the sidecar's ``profile``: ``figures/`` at "paper", ``smoke/figures/`` at "smoke". A figure whose sidecar names a
     profile other than "paper" carries a visible mark saying so (``mark_profile``).
     """
     from dbsope import __version__

@@ -55,10 +55,15 @@ ESTIMATORS: dict[str, str] = {
     "fqe": "src.ff499b9bafef",
     "feedforward": "src.4182279b4cb0",
     "tpdis": "tpdis.1",
+    "dlmdp_plus": "plus2",
 }
 """Experiment 5.1 estimator families (``dbsope.experiments.ope_estimates``). The stored values are the sha256
 prefixes of the sources as they were when the paper-profile estimates were made; from now on they are bumped by
 hand."""
+
+
+DLMDP_DIAGNOSIS = "diag1"
+"""The Fig. 8 diagnosis fits of the paper's DL-MDP on stored behaviour data (``dbsope.experiments.ope_diagnosis``)."""
 
 
 def simulated(simulator: str) -> str:

@@ -16,7 +16,7 @@ from dbsope import paths
 from dbsope.verdicts import TABLE_CLASS
 
 EXECUTED = sorted((paths.repo_root() / "figures").glob("fig*.ipynb"))
-PENDING = {"fig08_dlmdp_architecture": "fig08 is rewritten on another branch (verdict, no PosixPath/absolute paths)"}
+PENDING: dict[str, str] = {}
 """Notebooks whose rendering is fixed on another branch; xfail (not strict) until that branch is merged."""
 ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:home|tmp|work|Users|root|var|private|mnt|opt)/[\w.-]")
 PROGRESS_BAR = re.compile(r"\d+%\|[█▏▎▍▌▋▊▉ #]*\||\d+(?:\.\d+)?(?:it|s)/s\]")

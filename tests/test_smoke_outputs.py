@@ -1,5 +1,5 @@
 """A smoke run never modifies tracked files: plain papermill with the notebook's defaults (profile "smoke") and the
-project's runner both write under the ignored ``figures/smoke/`` and ``data/smoke/``, never ``figures/``, ``data/``
+project's runner both write under the ignored ``smoke/figures/`` and ``smoke/data/``, never ``figures/``, ``data/``
 or ``data/MANIFEST.json``; a smoke figure carries the visible profile mark.
 
 These tests write into the repository's ignored smoke directories on purpose (that is the behaviour under test) and
@@ -52,12 +52,12 @@ def repo_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_profile_dirs_separate_smoke_from_paper(repo_defaults: None) -> None:
     assert paths.figures_dir(profile="paper") == paths.figures_dir() == REPO / "figures"
     assert paths.data_dir(profile="paper") == REPO / "data"
-    assert paths.figures_dir(profile="smoke") == REPO / "figures" / "smoke"
-    assert paths.data_dir("", profile="smoke") == REPO / "data" / "smoke"
-    assert paths.profile_dirs("smoke", "/x/f", "") == (str(Path("/x/f").resolve()), str(REPO / "data" / "smoke"))
-    ignored = subprocess.run(["git", "check-ignore", "figures/smoke/a.png", "data/smoke/k/a/meta.json"], cwd=REPO,
+    assert paths.figures_dir(profile="smoke") == REPO / "smoke" / "figures"
+    assert paths.data_dir("", profile="smoke") == REPO / "smoke" / "data"
+    assert paths.profile_dirs("smoke", "/x/f", "") == (str(Path("/x/f").resolve()), str(REPO / "smoke" / "data"))
+    ignored = subprocess.run(["git", "check-ignore", "smoke/figures/a.png", "smoke/data/k/a/meta.json"], cwd=REPO,
                              capture_output=True, text=True).stdout.split()
-    assert ignored == ["figures/smoke/a.png", "data/smoke/k/a/meta.json"]
+    assert ignored == ["smoke/figures/a.png", "smoke/data/k/a/meta.json"]
 
 
 @pytest.mark.timeout(600)
@@ -70,7 +70,7 @@ def test_plain_papermill_at_smoke_leaves_the_checkout_clean(repo_defaults: None,
                    cwd=REPO, env=env, check=True, capture_output=True, text=True, timeout=540)
     assert porcelain() == before, "a plain papermill run at the default (smoke) profile changed the checkout"
     assert tracked_digest() == digest
-    sidecar = json.loads((REPO / "figures" / "smoke" / "fig02_neuron_activity.json").read_text())
+    sidecar = json.loads((REPO / "smoke" / "figures" / "fig02_neuron_activity.json").read_text())
     assert sidecar["profile"] == "smoke"
 
 
@@ -79,9 +79,9 @@ def test_runner_at_smoke_leaves_tracked_data_and_figures_unchanged(repo_defaults
     before, digest = porcelain(), tracked_digest()
     run = run_notebook(FIG02, profile="smoke", timeout_s=300)
     cached = run_notebook(fixtures_dir / "fixture_cached.ipynb", profile="smoke", timeout_s=300)
-    assert run.executed == REPO / "figures" / "smoke" / "fig02_neuron_activity.ipynb"
-    assert cached.executed.parent == REPO / "figures" / "smoke"
-    assert list((REPO / "data" / "smoke" / "fixture_value").glob("*/meta.json")), "the artifact went elsewhere"
+    assert run.executed == REPO / "smoke" / "figures" / "fig02_neuron_activity.ipynb"
+    assert cached.executed.parent == REPO / "smoke" / "figures"
+    assert list((REPO / "smoke" / "data" / "fixture_value").glob("*/meta.json")), "the artifact went elsewhere"
     assert porcelain() == before, "a smoke run through the runner changed the checkout"
     assert tracked_digest() == digest
     injected = ["".join(c["source"]) for c in json.loads(run.executed.read_text())["cells"]

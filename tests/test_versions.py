@@ -22,7 +22,8 @@ METAS = sorted(REPO_DATA.glob("*/*/meta.json"))
 def known_versions() -> set[str]:
     sims = {versions.simulated(s) for s in versions.SIMULATOR}
     return {versions.BASE, *sims, *(f"{v}+{versions.OPE_SIMULATION_STAGE}" for v in sims),
-            *(f"{v}+alg1.{versions.ALGORITHM1}" for v in sims), *(versions.estimator(f) for f in versions.ESTIMATORS)}
+            *(f"{v}+alg1.{versions.ALGORITHM1}" for v in sims), *(versions.estimator(f) for f in versions.ESTIMATORS),
+            f"{versions.BASE}+{versions.DLMDP_DIAGNOSIS}"}
 
 
 def test_the_repository_ships_artifacts() -> None:
@@ -39,7 +40,8 @@ def test_stored_key_is_rederived_under_a_current_version(meta_path: Path) -> Non
 
 @pytest.mark.parametrize("problem", ["pattern", "frequency"])
 def test_paper_plan_of_experiment_5_1_is_stored(problem: str) -> None:
-    """The keys ``run_benchmark`` derives for the paper profile (behaviour data, ground truth, estimates) all exist."""
+    """The keys ``run_benchmark`` derives for the paper profile (behaviour data, ground truth, 6 estimator families ×
+    15 cells incl. ``dlmdp_plus``) all exist."""
     cfg = ob.benchmark_config(problem, "paper")
     store = cache.Cache(REPO_DATA)
     targets, behaviours = ob.policy_specs(cfg, REPO_DATA)

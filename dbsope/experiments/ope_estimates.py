@@ -12,9 +12,12 @@ reports:
 - ``"deis"``: the density-ratio estimator of Liu et al. [32] (the paper's DEIS baseline) → ``deis``;
 - ``"fqe"``: fitted Q evaluation, and DR / WDR on that one Q fit → ``fqe``, ``dr``, ``wdr``;
 - ``"feedforward"``: the no-latent model ablation of the DL-MDP, rollouts as the DL-MDP → ``feedforward``;
-- ``"tpdis"``: PDIS with Ionides' √n weight truncation (``dbsope.ope.truncated``) → ``tpdis``.
+- ``"tpdis"``: PDIS with Ionides' √n weight truncation (``dbsope.ope.truncated``) → ``tpdis``;
+- ``"dlmdp_plus"``: DL-MDP+ (``dbsope.ope.dlmdp_plus``, docs/dlmdp_plus.md): the paper's structure as an ensemble
+  with a bounded decoder σ, weight decay and selection by the held-out k-step return error → ``dlmdp_plus``.
 
-Nothing here sees a ground-truth return: model selection is the DL-MDP's held-out ELBO (eq. 21), the other
+Nothing here sees a ground-truth return: model selection is the DL-MDP's held-out ELBO (eq. 21) or DL-MDP+'s
+held-out k-step error on behaviour episodes, the other
 estimators have fixed hyperparameters. The data of a task is the first k episodes of each behaviour policy
 (``Trajectories.first_k_per_policy``), so |ρ^μ| = 4·k·T tuples of whole episodes.
 """
@@ -68,6 +71,14 @@ class EstimatorSettings:
     fqe_batch_size: int = 256
     fqe_action_samples: int = 8
     """Monte-Carlo actions of π per state in the pattern FQE's expectation (ope.md §5)."""
+    plus_steps: int = 3000
+    plus_eval_every: int = 100
+    plus_patience: int = 5
+    plus_rollouts: int = 200
+    """DL-MDP+ (docs/dlmdp_plus.md): at most ``plus_steps`` AdamW steps, the held-out k-step error every
+    ``plus_eval_every`` steps, stopped after ``plus_patience`` evaluations without improvement; ``plus_rollouts``
+    model episodes per target (one ensemble member per episode). The rest of its configuration is
+    ``dbsope.ope.adapters.LearnedModelPlus``'s."""
 
     def __post_init__(self) -> None:
         bad = [f for f, v in self.__dict__.items() if not isinstance(v, int) or v < 1]

@@ -149,3 +149,50 @@ def dlmdp(params: Mapping[str, int], context: EstimatorContext) -> LearnedModel:
 
 def feedforward(params: Mapping[str, int], context: EstimatorContext) -> LearnedModel:
     return LearnedModel(params, context, "feedforward")
+
+
+class LearnedModelPlus:
+    """DL-MDP+ (docs/dlmdp_plus.md; ``dbsope.ope.dlmdp_plus``): the paper's encoder/decoder and κ-ELBO (eq. 21) as
+    an ensemble with a bounded decoder σ, the checkpoint chosen by the held-out k-step return error on behaviour
+    episodes (k = ``context.horizon``), then ``plus_rollouts`` mean-state rollouts per target (eqs. 16-17)."""
+
+    methods = ("dlmdp_plus",)
+
+    def __init__(self, params: Mapping[str, int], context: EstimatorContext) -> None:
+        if context.action is None:
+            raise ValueError("DL-MDP+ needs EstimatorContext.action (an ActionEncoding)")
+        self.params, self.context = dict(params), context
+        self._pf: Any = None
+        self._traj: Trajectories | None = None
+
+    def fit(self, trajectories: Trajectories) -> "LearnedModelPlus":
+        from dbsope.ope.dlmdp_plus import DLMDPPlusConfig, fit_dlmdp_plus
+
+        p = self.params
+        cfg = DLMDPPlusConfig(action=self.context.action, n_steps=p["plus_steps"],
+                              eval_every=min(p["plus_eval_every"], p["plus_steps"]), patience=p["plus_patience"],
+                              selection_horizon=self.context.horizon, gamma=float(trajectories.gamma),
+                              seed=self.context.seed)  # fmt: skip
+        self._pf, self._traj = fit_dlmdp_plus(trajectories, cfg), trajectories
+        return self
+
+    def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
+        from dbsope.ope.dlmdp_plus import evaluate_policies_plus
+
+        pf, traj = self._pf, self._traj
+        if pf is None or traj is None:
+            raise RuntimeError("LearnedModelPlus.estimate called before fit(trajectories)")
+        t0 = time.perf_counter()
+        est = evaluate_policies_plus(pf.model, list(policies), traj, self.params["plus_rollouts"],
+                                     self.context.horizon, self.context.seed)  # fmt: skip
+        b = list(pf.kstep["step"]).index(pf.best_step)
+        kstep = {k: v for k, v in pf.kstep.items() if k != "step"}
+        history = {**pf.fit.history.to_dict(), **{f"kstep_{k}": v.tolist() for k, v in kstep.items()},
+                   "kl_dims": pf.kl_dims.tolist(), "decoder_std": pf.decoder_std.tolist()}
+        return EstimateResult({"dlmdp_plus": tuple(TargetEstimate(e.value, e.stderr) for e in est)},
+                              {"best_step": int(pf.best_step), "steps_run": int(pf.fit.history.step[-1]),
+                               "fit_s": pf.fit_s, "rollout_s": time.perf_counter() - t0,
+                               "heldout_kstep": {k: float(v[b]) for k, v in kstep.items()},
+                               "heldout_elbo": float(pf.fit.history.heldout_elbo[b]),
+                               "active_latent_dims": int((pf.kl_dims[b] > 0.01).sum()),
+                               "decoder_std": pf.decoder_std[b].tolist(), "history": history})  # fmt: skip

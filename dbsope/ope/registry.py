@@ -81,6 +81,9 @@ FAMILIES: tuple[Family, ...] = (
            "dbsope.ope.adapters:feedforward", needs_action=True),
     Family("tpdis", (Method("tpdis", "TPDIS", "extra", 10),), (),
            "dbsope.ope.truncated:TruncatedPDIS"),
+    Family("dlmdp_plus", (Method("dlmdp_plus", "DL-MDP+", "extra", 11),),
+           ("plus_steps", "plus_eval_every", "plus_patience", "plus_rollouts"),
+           "dbsope.ope.adapters:LearnedModelPlus", needs_action=True),
 )  # fmt: skip
 """Every family, in the order of the stored plan (the order of a run's estimate artifacts enters the metric
 table's key: append new families at the end)."""
