@@ -117,17 +117,18 @@ def test_fit_and_selection_run_without_any_ground_truth(tmp_path: Path, monkeypa
     """The stored paper-profile pattern behaviour data of repetition 0 (3 episodes per behaviour) and the
     controller checkpoints copied to a data dir without ``ope_ground_truth``; loading any ground-truth artifact
     raises. A short fit (40 steps) and its selection produce 20 finite estimates."""
-    for kind in (tg.BEHAVIOUR_DATA_KIND, "rl_checkpoint"):
+    for kind in (tg.BEHAVIOUR_DATA_KIND, "rl_checkpoint", "xi_beta_calibration"):
         if not (REPO_DATA / kind).is_dir():
             pytest.skip(f"stored {kind} artifacts not in {REPO_DATA}")
         shutil.copytree(REPO_DATA / kind, tmp_path / kind)
+    cache.Cache(tmp_path).rebuild_manifest()
     cfg = ob.benchmark_config("pattern", "paper", families=("dlmdp_plus",), data_sizes=(3,),
                               estimators={"plus_steps": 40, "plus_eval_every": 20, "plus_rollouts": 10})
     store = cache.Cache(tmp_path)
     targets, behaviours = ob.policy_specs(cfg, tmp_path)
-    data_tasks = ob.behaviour_data_tasks(cfg, behaviours)
+    data_tasks = ob.behaviour_data_tasks(cfg, behaviours, tmp_path)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
-    task = ob.estimate_tasks(cfg, targets, [keys[4 * r:4 * r + 4] for r in range(cfg.n_repetitions)])[0]
+    task = ob.estimate_tasks(cfg, targets, [keys[4 * r:4 * r + 4] for r in range(cfg.n_repetitions)], tmp_path)[0]
     original = cache.Cache.load_key
 
     def guarded(self: cache.Cache, kind: str, key: str) -> cache.Artifact:

@@ -38,11 +38,12 @@ def _tabular(n_per_policy: int = 40, seed: int = 1):
 
 def test_registry_names_every_estimator_once_with_its_version() -> None:
     names = [m.name for m in registry.methods()]
-    assert set(names) == {"pdis", "pdwis", "tis", "wis", "deis", "fqe", "dr", "wdr", "dlmdp", "feedforward", "tpdis"}
+    assert set(names) == {"pdis", "pdwis", "tis", "wis", "deis", "fqe", "dr", "wdr", "dlmdp", "feedforward", "tpdis",
+                          "dlmdp_plus"}
     assert set(est.FAMILIES) == set(versions.ESTIMATORS)
     assert est.FAMILIES[:5] == ("dlmdp", "is", "deis", "fqe", "feedforward"), "stored plan order (metrics key)"
     assert est.PAPER_METHODS == ("dlmdp", "deis", "pdwis")
-    assert est.EXTRA_METHODS == ("fqe", "dr", "wdr", "feedforward", "pdis", "wis", "tpdis")
+    assert est.EXTRA_METHODS == ("fqe", "dr", "wdr", "feedforward", "pdis", "wis", "tpdis", "dlmdp_plus")
     assert est.METHOD_LABELS["pdwis"] == "PDWIS"
     assert {m for f in est.FAMILIES for m in est.FAMILY_METHODS[f]} == set(names)
     with pytest.raises(ValueError, match="estimator family must be one of"):
