@@ -1,0 +1,136 @@
+"""The sidecar, tables and verdict of ``notebooks/fig05_pattern_search.ipynb`` (issue 19), from ``run_plan``'s output.
+
+The claim checked is the paper's (§3.1, Figs. 5-7): with 45-Hz-equivalent pulses (90 per 2-s window) a pattern
+controller brings EI and beta power to healthy levels, i.e. below ξ_e = 0.1 and ξ_β (eq. 4's thresholds). A fixed
+pattern is what an open-loop answer can do; the searched best bounds what the pattern MDP's controllers were shown
+to reach, not what a closed loop could.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dbsope.experiments.pattern_search_plan import PatternSearchConfig
+
+
+def grid_key(grid_ms: float) -> str:
+    return f"{grid_ms:g}"
+
+
+def build_sidecar(cfg: PatternSearchConfig, plan: dict[str, Any], xi_e: float, xi_beta_mv2: float) -> dict[str, Any]:
+    """The JSON numbers: ``best_patterns`` per grid, the efficiency curve, references, progress and the verdict."""
+    searches = plan["searches"]
+    best = {}
+    for g in cfg.grids_ms:
+        s = searches[f"g{g:g}_k{cfg.n_pulses}"]
+        best[grid_key(g)] = {
+            "onsets_ms": s["onsets_ms"], "n_pulses": s["n_pulses"], "grid_ms": g,
+            "heldout_e_bar": s["heldout"]["e_bar"], "heldout_beta_bar": s["heldout"]["beta_bar"],
+            "heldout_per_brain_e_bar": s["heldout"]["per_brain_e_bar"],
+            "heldout_per_brain_beta_bar": s["heldout"]["per_brain_beta_bar"],
+            "train_e_bar": s["train_e_bar"], "train_beta_bar": s["train_beta_bar"],
+            "search_seeds": list(cfg.train_seeds), "validation_seeds": list(cfg.heldout_seeds),
+            "cem_seed": cfg.seed, "n_patterns_evaluated": s["n_patterns_evaluated"]}
+    g0 = cfg.grids_ms[0]
+    efficiency = []
+    for k in (cfg.n_pulses, *cfg.efficiency_pulses):
+        s, per = searches[f"g{g0:g}_k{k}"], plan["periodic"][k]
+        efficiency.append({"n_pulses": k, "pulses_per_s": k * 1000.0 / cfg.window_ms,
+                           "best_heldout_e_bar": s["heldout"]["e_bar"], "best_heldout_beta_bar": s["heldout"]["beta_bar"],
+                           "periodic_hz": k * 1000.0 / cfg.window_ms, "periodic_heldout_e_bar": per["e_bar"],
+                           "periodic_heldout_beta_bar": per["beta_bar"], "best_onsets_ms": s["onsets_ms"]})
+    refs = {name: {"e_bar": r["e_bar"], "beta_bar": r["beta_bar"]} for name, r in plan["references"].items()}
+    progress = {name: {**s["progress"], "grid_ms": s["grid_ms"], "n_pulses": s["n_pulses"]}
+                for name, s in searches.items()}
+    side = {"best_patterns": best, "efficiency": efficiency, "references": refs, "progress": progress,
+            "n_patterns_evaluated": plan["n_patterns_evaluated"],
+            "n_patterns_evaluated_per_search": {n: s["n_patterns_evaluated"] for n, s in searches.items()},
+            "thresholds": {"xi_e": xi_e, "xi_beta_mv2": xi_beta_mv2}}
+    side["verdict"] = verdict_rows(side, cfg)
+    return side
+
+
+def _holds(ok: bool, partly: bool) -> str:
+    return "holds" if ok else ("partly" if partly else "does not")
+
+
+def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[str, str]]:
+    """Claim / this run / verdict rows, from the sidecar's numbers only."""
+    xi_e, xi_b = side["thresholds"]["xi_e"], side["thresholds"]["xi_beta_mv2"]
+    bp = side["best_patterns"]
+    g0 = grid_key(cfg.grids_ms[0])
+    b0 = bp[g0]
+    e0, be0 = b0["heldout_e_bar"], b0["heldout_beta_bar"]
+    n_below = int(np.sum(np.asarray(b0["heldout_per_brain_e_bar"]) < xi_e))
+    n_brains = len(b0["heldout_per_brain_e_bar"])
+    healthy = side["references"]["healthy_no_dbs"]
+    fine = {g: v for g, v in bp.items() if g != g0}
+    best_fine = min(fine.items(), key=lambda kv: kv[1]["heldout_e_bar"]["mean"]) if fine else None
+    eff = side["efficiency"]
+    per45, per_max = eff[0]["periodic_heldout_e_bar"]["mean"], eff[-1]["periodic_heldout_e_bar"]["mean"]
+    rows = [
+        {"claim": f"a 45-Hz-equivalent pattern ({cfg.n_pulses} pulses / 2 s, the MDP's {g0}-ms grid) brings EI "
+                  f"below ξ_e = {xi_e:g}",
+         "this run": f"best held-out ē {e0['mean']:.3f} ± {e0['sd']:.3f} ({n_below} of {n_brains} brains < ξ_e)",
+         "verdict": _holds(e0["mean"] < xi_e, n_below > 0)},
+        {"claim": f"… and beta below ξ_β = {xi_b:.2f} mV²",
+         "this run": f"held-out β̄ {be0['mean']:.2f} ± {be0['sd']:.2f} mV²",
+         "verdict": _holds(be0["mean"] < xi_b, False)},
+        {"claim": "… i.e. to healthy levels",
+         "this run": f"healthy, no DBS: ē {healthy['e_bar']['mean']:.3f}, β̄ {healthy['beta_bar']['mean']:.2f} mV²",
+         "verdict": _holds(e0["mean"] <= healthy["e_bar"]["mean"] + 2 * healthy["e_bar"]["sd"]
+                           and be0["mean"] <= healthy["beta_bar"]["mean"] + 2 * healthy["beta_bar"]["sd"],
+                           e0["mean"] < xi_e or be0["mean"] < xi_b)},
+    ]
+    if best_fine is not None:
+        g, v = best_fine
+        rows.append({"claim": f"a finer grid ({', '.join(fine)} ms) lets {cfg.n_pulses} pulses reach ē < ξ_e",
+                     "this run": f"best: {g} ms, held-out ē {v['heldout_e_bar']['mean']:.3f} ± "
+                                 f"{v['heldout_e_bar']['sd']:.3f}",
+                     "verdict": _holds(v["heldout_e_bar"]["mean"] < xi_e, False)})
+    rows.append({"claim": f"the same effect with fewer pulses: the best {cfg.n_pulses}-pulse pattern matches periodic "
+                          f"DBS at {eff[-1]['periodic_hz']:g} Hz",
+                 "this run": f"best pattern ē {e0['mean']:.3f} vs periodic {eff[0]['periodic_hz']:g} Hz {per45:.3f}, "
+                             f"{eff[-1]['periodic_hz']:g} Hz {per_max:.3f}",
+                 "verdict": _holds(e0["mean"] <= per_max, e0["mean"] < per45)})
+    return rows
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join([*lines, *("| " + " | ".join(r) + " |" for r in rows)])
+
+
+def verdict_markdown(side: dict[str, Any]) -> str:
+    return markdown_table(["paper's claim", "this run", "verdict"],
+                          [[r["claim"], r["this run"], f"**{r['verdict']}**"] for r in side["verdict"]])
+
+
+def _pm(d: dict[str, float], fmt: str) -> str:
+    return f"{d['mean']:{fmt}} ± {d['sd']:{fmt}}"
+
+
+def burst_label(name: str, grid_ms: float) -> str:
+    """"45x2" → "45 bursts of 2 pulses" (the hand-made family of ``pattern_search_plan.burst_family``)."""
+    n_bursts, length = (int(x) for x in name.split("x"))
+    if length == 1:
+        return f"{n_bursts} single pulses, evenly spaced on the {grid_ms:g}-ms grid"
+    what = "one burst" if n_bursts == 1 else f"{n_bursts} bursts"
+    return f"{what} of {length} pulses {grid_ms:g} ms apart"
+
+
+def results_markdown(plan: dict[str, Any], window_ms: float = 2000.0, grid_ms: float = 10.0) -> str:
+    """Every search (grid, k, evaluated, train and held-out numbers), periodic DBS and the references."""
+    rows = [[f"search, {s['grid_ms']:g}-ms grid, {s['n_pulses']} pulses", str(s["n_patterns_evaluated"]),
+             f"{s['train_e_bar']:.3f}", _pm(s["heldout"]["e_bar"], ".3f"), _pm(s["heldout"]["beta_bar"], ".2f")]
+            for s in plan["searches"].values()]
+    rows += [[f"periodic {k * 1000.0 / window_ms:g} Hz", "", "", _pm(v["e_bar"], ".3f"), _pm(v["beta_bar"], ".2f")]
+             for k, v in plan["periodic"].items()]
+    names = {"pd_no_dbs": "PD, no DBS", "healthy_no_dbs": "healthy, no DBS"}
+    for name, v in plan["references"].items():
+        label = names.get(name) or "hand-made: " + burst_label(name.split("_", 1)[1], grid_ms)
+        rows.append([label, "", "", _pm(v["e_bar"], ".3f"), _pm(v["beta_bar"], ".2f")])
+    return markdown_table(["stimulation", "patterns evaluated", "train ē", "held-out ē (mean ± sd)",
+                           "held-out β̄ (mV²)"], rows)
