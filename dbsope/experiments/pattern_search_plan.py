@@ -55,10 +55,10 @@ class PatternSearchConfig:
     """Of the first (uniform-start) search of ``n_pulses`` pulses."""
     fine_population: int = 16
     fine_n_elite: int = 4
-    fine_n_iterations: int = 8
+    fine_n_iterations: int = 6
     efficiency_population: int = 12
     efficiency_n_elite: int = 3
-    efficiency_n_iterations: int = 8
+    efficiency_n_iterations: int = 6
     smoothing: float = 0.5
     beta_penalty: float = 1.0
     """Search objective: mean ē + beta_penalty × mean max(0, β̄ − ξ_β) / ξ_β (ξ_β calibrated, eq. 4)."""

@@ -31,6 +31,7 @@ def build_sidecar(cfg: PatternSearchConfig, plan: dict[str, Any], xi_e: float, x
             "heldout_per_brain_e_bar": s["heldout"]["per_brain_e_bar"],
             "heldout_per_brain_beta_bar": s["heldout"]["per_brain_beta_bar"],
             "train_e_bar": s["train_e_bar"], "train_beta_bar": s["train_beta_bar"],
+            "train_min_e_bar_any_beta": float(s["progress"]["min_e_bar_any_beta"][-1]),
             "search_seeds": list(cfg.train_seeds), "validation_seeds": list(cfg.heldout_seeds),
             "cem_seed": cfg.seed, "n_patterns_evaluated": s["n_patterns_evaluated"]}
     g0 = cfg.grids_ms[0]
@@ -96,6 +97,28 @@ def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[st
                              f"{eff[-1]['periodic_hz']:g} Hz {per_max:.3f}",
                  "verdict": _holds(e0["mean"] <= per_max, e0["mean"] < per45)})
     return rows
+
+
+def consequence_markdown(side: dict[str, Any], cfg: PatternSearchConfig) -> str:
+    """Issue 19's point 4, decided by the held-out numbers: reachable on the MDP's grid, only on a finer one, or a cap."""
+    xi_e = side["thresholds"]["xi_e"]
+    bp = side["best_patterns"]
+    g0 = grid_key(cfg.grids_ms[0])
+    reach = [g for g, v in bp.items() if v["heldout_e_bar"]["mean"] < xi_e]
+    best = min(bp.items(), key=lambda kv: kv[1]["heldout_e_bar"]["mean"])
+    n = side["n_patterns_evaluated"]
+    if g0 in reach:
+        return (f"**Consequence.** A {cfg.n_pulses}-pulse pattern on the MDP's {g0}-ms grid reaches ē < ξ_e on "
+                f"held-out brains ({bp[g0]['heldout_e_bar']['mean']:.3f}): the pattern controllers could earn r_a, "
+                "so their exploration or parameterisation must be able to find such a pattern.")
+    if reach:
+        return (f"**Consequence.** Only a finer grid ({', '.join(reach)} ms) reaches ē < ξ_e with {cfg.n_pulses} "
+                f"pulses; the MDP's {g0}-ms grid does not ({bp[g0]['heldout_e_bar']['mean']:.3f}): the MDP would "
+                "need a finer action grid (more slots) to make r_a reachable.")
+    return (f"**Consequence: a cap.** After {n} patterns evaluated, no {cfg.n_pulses}-pulse pattern on any grid "
+            f"({', '.join(bp)} ms) reaches ē < ξ_e = {xi_e:g} on held-out brains; the best is the {best[0]}-ms grid's, "
+            f"ē {best[1]['heldout_e_bar']['mean']:.3f} ± {best[1]['heldout_e_bar']['sd']:.3f}. With "
+            f"45-Hz-equivalent pulses the pattern MDP earns at most r_b in this model, whatever the controller.")
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
