@@ -58,44 +58,51 @@ def _holds(ok: bool, partly: bool) -> str:
 
 
 def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[str, str]]:
-    """Claim / this run / verdict rows, from the sidecar's numbers only."""
+    """Claim / this run / verdict rows, from the sidecar's numbers only (held-out means; "healthy" = within 2 sd of
+    the held-out healthy brains without DBS)."""
     xi_e, xi_b = side["thresholds"]["xi_e"], side["thresholds"]["xi_beta_mv2"]
     bp = side["best_patterns"]
     g0 = grid_key(cfg.grids_ms[0])
-    b0 = bp[g0]
-    e0, be0 = b0["heldout_e_bar"], b0["heldout_beta_bar"]
-    n_below = int(np.sum(np.asarray(b0["heldout_per_brain_e_bar"]) < xi_e))
-    n_brains = len(b0["heldout_per_brain_e_bar"])
+    e0, be0 = bp[g0]["heldout_e_bar"], bp[g0]["heldout_beta_bar"]
+
+    def below(v: dict[str, Any]) -> tuple[int, int]:
+        e, b = np.asarray(v["heldout_per_brain_e_bar"]), np.asarray(v["heldout_per_brain_beta_bar"])
+        return int(np.sum((e < xi_e) & (b < xi_b))), len(e)
+
+    n0, n_brains = below(bp[g0])
     healthy = side["references"]["healthy_no_dbs"]
-    fine = {g: v for g, v in bp.items() if g != g0}
-    best_fine = min(fine.items(), key=lambda kv: kv[1]["heldout_e_bar"]["mean"]) if fine else None
+    h_e = healthy["e_bar"]["mean"] + 2 * healthy["e_bar"]["sd"]
+    h_b = healthy["beta_bar"]["mean"] + 2 * healthy["beta_bar"]["sd"]
+    gb, vb = min(bp.items(), key=lambda kv: kv[1]["heldout_e_bar"]["mean"])
+    eb, bb = vb["heldout_e_bar"], vb["heldout_beta_bar"]
+    nb, _ = below(vb)
+    fine = [g for g in bp if g != g0]
     eff = side["efficiency"]
     per45, per_max = eff[0]["periodic_heldout_e_bar"]["mean"], eff[-1]["periodic_heldout_e_bar"]["mean"]
     rows = [
-        {"claim": f"a 45-Hz-equivalent pattern ({cfg.n_pulses} pulses / 2 s, the MDP's {g0}-ms grid) brings EI "
-                  f"below ξ_e = {xi_e:g}",
-         "this run": f"best held-out ē {e0['mean']:.3f} ± {e0['sd']:.3f} ({n_below} of {n_brains} brains < ξ_e)",
-         "verdict": _holds(e0["mean"] < xi_e, n_below > 0)},
-        {"claim": f"… and beta below ξ_β = {xi_b:.2f} mV²",
-         "this run": f"held-out β̄ {be0['mean']:.2f} ± {be0['sd']:.2f} mV²",
-         "verdict": _holds(be0["mean"] < xi_b, False)},
+        {"claim": f"a 45-Hz-equivalent pattern ({cfg.n_pulses} pulses / 2 s) on the MDP's {g0}-ms grid brings EI "
+                  f"below ξ_e = {xi_e:g} and beta below ξ_β = {xi_b:.2f} mV²",
+         "this run": f"best held-out ē {e0['mean']:.3f} ± {e0['sd']:.3f}, β̄ {be0['mean']:.2f} ± {be0['sd']:.2f} "
+                     f"({n0} of {n_brains} brains below both)",
+         "verdict": _holds(e0["mean"] < xi_e and be0["mean"] < xi_b, e0["mean"] < xi_e or be0["mean"] < xi_b)}]
+    if fine:
+        rows.append({"claim": f"… on a finer grid ({', '.join(fine)} ms)",
+                     "this run": f"best: {gb}-ms grid, held-out ē {eb['mean']:.3f} ± {eb['sd']:.3f}, β̄ "
+                                 f"{bb['mean']:.2f} ± {bb['sd']:.2f} ({nb} of {n_brains} brains below both)",
+                     "verdict": _holds(eb["mean"] < xi_e and bb["mean"] < xi_b,
+                                       eb["mean"] < xi_e or bb["mean"] < xi_b)})
+    rows += [
         {"claim": "… i.e. to healthy levels",
-         "this run": f"healthy, no DBS: ē {healthy['e_bar']['mean']:.3f}, β̄ {healthy['beta_bar']['mean']:.2f} mV²",
-         "verdict": _holds(e0["mean"] <= healthy["e_bar"]["mean"] + 2 * healthy["e_bar"]["sd"]
-                           and be0["mean"] <= healthy["beta_bar"]["mean"] + 2 * healthy["beta_bar"]["sd"],
-                           e0["mean"] < xi_e or be0["mean"] < xi_b)},
-    ]
-    if best_fine is not None:
-        g, v = best_fine
-        rows.append({"claim": f"a finer grid ({', '.join(fine)} ms) lets {cfg.n_pulses} pulses reach ē < ξ_e",
-                     "this run": f"best: {g} ms, held-out ē {v['heldout_e_bar']['mean']:.3f} ± "
-                                 f"{v['heldout_e_bar']['sd']:.3f}",
-                     "verdict": _holds(v["heldout_e_bar"]["mean"] < xi_e, False)})
-    rows.append({"claim": f"the same effect with fewer pulses: the best {cfg.n_pulses}-pulse pattern matches periodic "
-                          f"DBS at {eff[-1]['periodic_hz']:g} Hz",
-                 "this run": f"best pattern ē {e0['mean']:.3f} vs periodic {eff[0]['periodic_hz']:g} Hz {per45:.3f}, "
-                             f"{eff[-1]['periodic_hz']:g} Hz {per_max:.3f}",
-                 "verdict": _holds(e0["mean"] <= per_max, e0["mean"] < per45)})
+         "this run": f"healthy, no DBS: ē {healthy['e_bar']['mean']:.3f} ± {healthy['e_bar']['sd']:.3f}, β̄ "
+                     f"{healthy['beta_bar']['mean']:.2f} ± {healthy['beta_bar']['sd']:.2f}; best ({gb} ms) ē "
+                     f"{eb['mean']:.3f}, β̄ {bb['mean']:.2f}",
+         "verdict": _holds(eb["mean"] <= h_e and bb["mean"] <= h_b, eb["mean"] <= h_e or bb["mean"] <= h_b)},
+        {"claim": f"the same effect with fewer pulses: the best {cfg.n_pulses}-pulse pattern matches periodic "
+                  f"DBS at {eff[-1]['periodic_hz']:g} Hz",
+         "this run": f"ē {g0} ms {e0['mean']:.3f}, {gb} ms {eb['mean']:.3f}; periodic "
+                     f"{eff[0]['periodic_hz']:g} Hz {per45:.3f}, {eff[-1]['periodic_hz']:g} Hz {per_max:.3f}",
+         "verdict": ("holds" if e0["mean"] <= per_max else
+                     "partly" if eb["mean"] <= per_max or e0["mean"] < per45 else "does not")}]
     return rows
 
 
