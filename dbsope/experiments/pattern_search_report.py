@@ -78,31 +78,41 @@ def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[st
     nb, _ = below(vb)
     fine = [g for g in bp if g != g0]
     eff = side["efficiency"]
-    per45, per_max = eff[0]["periodic_heldout_e_bar"]["mean"], eff[-1]["periodic_heldout_e_bar"]["mean"]
+    refs = {n: r for n, r in side["references"].items() if n.startswith("bursts_")}
+    ref_name, ref = min(refs.items(), key=lambda kv: kv[1]["e_bar"]["mean"])
+
+    def both(e: dict[str, float], b: dict[str, float]) -> bool:
+        return e["mean"] < xi_e and b["mean"] < xi_b
+
+    per_ok = [x["n_pulses"] for x in eff if both(x["periodic_heldout_e_bar"], x["periodic_heldout_beta_bar"])]
+    pat_ok = [x["n_pulses"] for x in eff if both(x["best_heldout_e_bar"], x["best_heldout_beta_bar"])]
+    fine_ok = both(eb, bb) and gb != g0
+    per_txt = (f"periodic DBS needs {per_ok[0] * 1000.0 / cfg.window_ms:g} Hz ({per_ok[0]} pulses / 2 s)" if per_ok
+               else f"no periodic rate up to {eff[-1]['periodic_hz']:g} Hz reaches both")
+    pat_txt = f"searched {g0}-ms patterns need {pat_ok[0]}" if pat_ok else f"no {g0}-ms pattern searched reaches both"
     rows = [
         {"claim": f"a 45-Hz-equivalent pattern ({cfg.n_pulses} pulses / 2 s) on the MDP's {g0}-ms grid brings EI "
                   f"below ξ_e = {xi_e:g} and beta below ξ_β = {xi_b:.2f} mV²",
          "this run": f"best held-out ē {e0['mean']:.3f} ± {e0['sd']:.3f}, β̄ {be0['mean']:.2f} ± {be0['sd']:.2f} "
                      f"({n0} of {n_brains} brains below both)",
-         "verdict": _holds(e0["mean"] < xi_e and be0["mean"] < xi_b, e0["mean"] < xi_e or be0["mean"] < xi_b)}]
+         "verdict": _holds(both(e0, be0), e0["mean"] < xi_e or be0["mean"] < xi_b)}]
     if fine:
         rows.append({"claim": f"… on a finer grid ({', '.join(fine)} ms)",
                      "this run": f"best: {gb}-ms grid, held-out ē {eb['mean']:.3f} ± {eb['sd']:.3f}, β̄ "
                                  f"{bb['mean']:.2f} ± {bb['sd']:.2f} ({nb} of {n_brains} brains below both)",
-                     "verdict": _holds(eb["mean"] < xi_e and bb["mean"] < xi_b,
-                                       eb["mean"] < xi_e or bb["mean"] < xi_b)})
+                     "verdict": _holds(both(eb, bb), eb["mean"] < xi_e or bb["mean"] < xi_b)})
+    rows[0]["this run"] += (f"; lowest held-out ē of any {g0}-ms pattern validated: {ref['e_bar']['mean']:.3f} "
+                            f"(hand-made {ref_name.split('_', 1)[1]}, β̄ {ref['beta_bar']['mean']:.2f})")
     rows += [
         {"claim": "… i.e. to healthy levels",
          "this run": f"healthy, no DBS: ē {healthy['e_bar']['mean']:.3f} ± {healthy['e_bar']['sd']:.3f}, β̄ "
                      f"{healthy['beta_bar']['mean']:.2f} ± {healthy['beta_bar']['sd']:.2f}; best ({gb} ms) ē "
                      f"{eb['mean']:.3f}, β̄ {bb['mean']:.2f}",
          "verdict": _holds(eb["mean"] <= h_e and bb["mean"] <= h_b, eb["mean"] <= h_e or bb["mean"] <= h_b)},
-        {"claim": f"the same effect with fewer pulses: the best {cfg.n_pulses}-pulse pattern matches periodic "
-                  f"DBS at {eff[-1]['periodic_hz']:g} Hz",
-         "this run": f"ē {g0} ms {e0['mean']:.3f}, {gb} ms {eb['mean']:.3f}; periodic "
-                     f"{eff[0]['periodic_hz']:g} Hz {per45:.3f}, {eff[-1]['periodic_hz']:g} Hz {per_max:.3f}",
-         "verdict": ("holds" if e0["mean"] <= per_max else
-                     "partly" if eb["mean"] <= per_max or e0["mean"] < per45 else "does not")}]
+        {"claim": "the same effect (ē < ξ_e and β̄ < ξ_β) with fewer pulses than periodic DBS",
+         "this run": f"{per_txt}; {pat_txt}" + (f"; {cfg.n_pulses} on the {gb}-ms grid" if fine_ok else ""),
+         "verdict": ("holds" if pat_ok and (not per_ok or pat_ok[0] < per_ok[0]) else
+                     "partly" if fine_ok and (not per_ok or cfg.n_pulses < per_ok[0]) else "does not")}]
     return rows
 
 
