@@ -130,12 +130,14 @@ def test_smoke_plan_is_resumable_and_validated(tmp_path: Path) -> None:
     stored = sorted(p.parent.name for p in (tmp_path / "pattern_search_iteration").glob("*/meta.json"))
     again = run_plan(cfg, tmp_path)
     assert sorted(p.parent.name for p in (tmp_path / "pattern_search_iteration").glob("*/meta.json")) == stored
-    assert set(out["searches"]) == {"g10_k90", "g5_k90", "g2_k90", "g1_k90", "g10_k120"}
+    assert set(out["searches"]) == {"g10_k90", "g5_k90", "g2_k90", "g1_k90", "g10_k120", "g10_k90_local"}
     for name, s in out["searches"].items():
         assert len(s["onsets_ms"]) == s["n_pulses"] and np.all(np.diff(s["onsets_ms"]) > 0)
         assert s["onsets_ms"].min() >= 0 and s["onsets_ms"].max() < cfg.window_ms
         assert again["searches"][name]["heldout"]["e_bar"] == s["heldout"]["e_bar"]
-    assert out["n_patterns_evaluated"] == 6 * 2 + 4 * 1 * 3 + 4
+    assert out["n_patterns_evaluated"] == 6 * 2 + 4 * 1 * 3 + 4 + 4
+    local = out["searches"]["g10_k90_local"]
+    assert local["start_slots"] == local["cem"]["injected"][0] and local["cem"]["init_weight"] == cfg.warm_weight
 
 
 def test_notebook_smoke_writes_its_figure(tmp_path: Path) -> None:

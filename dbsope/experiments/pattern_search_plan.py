@@ -65,6 +65,9 @@ class PatternSearchConfig:
     warm_weight: float = 0.9
     """Share of the finer grid's initial proposal on the coarser best pattern (spread over each coarse slot)."""
     seed: int = 19
+    local_refinement: bool = True
+    """After the plan: a local search on the first grid (fine-search sizes) from the injected pattern with the
+    lowest training ē whatever its β̄ (training numbers only), in case the β penalty hid a pattern near ξ_e."""
 
     def __post_init__(self) -> None:
         if set(self.train_seeds) & set(self.heldout_seeds):
@@ -229,18 +232,29 @@ def run_plan(cfg: PatternSearchConfig, data_dir: str | Path | None = None,
     warm, coarse = None, None
     xi_beta = calibrated_xi_beta(cfg, data_dir)
     plan = [(g, cfg.n_pulses) for g in cfg.grids_ms] + [(cfg.grids_ms[0], k) for k in cfg.efficiency_pulses]
-    for i, (grid, k) in enumerate(plan):
-        fine = 0 < i < len(cfg.grids_ms)
-        cem = cem_config(cfg, grid, k, warm if fine else None, coarse if fine else None)
+    def search(cem: CEMConfig, grid: float) -> dict[str, Any]:
         obj_cfg = cfg.objective(cfg.train_seeds, grid, xi_beta_mv2=xi_beta)
         s = _summary(run_search(cfg, cem, obj_cfg, data_dir, log), cem, obj_cfg)
         s["heldout"] = validate(cfg, {"onsets_ms": s["onsets_ms"]}, data_dir, slot_ms=grid)
-        log(f"  grid {grid:g} ms, k={k}: train ē {s['train_e_bar']:.4f}; held-out ē "
+        log(f"  grid {grid:g} ms, k={cem.n_pulses}: train ē {s['train_e_bar']:.4f}; held-out ē "
             f"{s['heldout']['e_bar']['mean']:.4f} ± {s['heldout']['e_bar']['sd']:.4f}, β̄ "
             f"{s['heldout']['beta_bar']['mean']:.2f} ± {s['heldout']['beta_bar']['sd']:.2f}")
+        return s
+
+    for i, (grid, k) in enumerate(plan):
+        fine = 0 < i < len(cfg.grids_ms)
+        s = search(cem_config(cfg, grid, k, warm if fine else None, coarse if fine else None), grid)
         searches[f"g{grid:g}_k{k}"] = s
         if i < len(cfg.grids_ms):
             warm, coarse = s["onsets_ms"], grid
+    if cfg.local_refinement:
+        g0 = cfg.grids_ms[0]
+        s0 = searches[f"g{g0:g}_k{cfg.n_pulses}"]
+        start = tuple(s0["cem"]["injected"][int(np.argmin(s0["injected_train_e_bar"]))])
+        cem = CEMConfig(s0["n_slots"], cfg.n_pulses, cfg.fine_population, cfg.fine_n_elite, cfg.fine_n_iterations,
+                        cfg.smoothing, seed=cfg.seed, init_slots=start, init_weight=cfg.warm_weight,
+                        injected=(start,))
+        searches[f"g{g0:g}_k{cfg.n_pulses}_local"] = {**search(cem, g0), "start_slots": start}
     n_slots0 = int(round(cfg.window_ms / cfg.grids_ms[0]))
     periodic = {k: validate(cfg, {"dbs_hz": k * 1000.0 / cfg.window_ms}, data_dir)
                 for k in (cfg.n_pulses, *cfg.efficiency_pulses)}

@@ -24,8 +24,10 @@ def build_sidecar(cfg: PatternSearchConfig, plan: dict[str, Any], xi_e: float, x
     searches = plan["searches"]
     best = {}
     for g in cfg.grids_ms:
-        s = searches[f"g{g:g}_k{cfg.n_pulses}"]
-        best[grid_key(g)] = {
+        name = min((n for n in searches if n.startswith(f"g{g:g}_k{cfg.n_pulses}")),
+                   key=lambda n: searches[n]["train_score"])
+        s = searches[name]
+        best[grid_key(g)] = {"search": name, "train_score": s["train_score"],
             "onsets_ms": s["onsets_ms"], "n_pulses": s["n_pulses"], "grid_ms": g,
             "heldout_e_bar": s["heldout"]["e_bar"], "heldout_beta_bar": s["heldout"]["beta_bar"],
             "heldout_per_brain_e_bar": s["heldout"]["per_brain_e_bar"],
@@ -37,7 +39,8 @@ def build_sidecar(cfg: PatternSearchConfig, plan: dict[str, Any], xi_e: float, x
     g0 = cfg.grids_ms[0]
     efficiency = []
     for k in (cfg.n_pulses, *cfg.efficiency_pulses):
-        s, per = searches[f"g{g0:g}_k{k}"], plan["periodic"][k]
+        name = best[grid_key(g0)]["search"] if k == cfg.n_pulses else f"g{g0:g}_k{k}"
+        s, per = searches[name], plan["periodic"][k]
         efficiency.append({"n_pulses": k, "pulses_per_s": k * 1000.0 / cfg.window_ms,
                            "best_heldout_e_bar": s["heldout"]["e_bar"], "best_heldout_beta_bar": s["heldout"]["beta_bar"],
                            "periodic_hz": k * 1000.0 / cfg.window_ms, "periodic_heldout_e_bar": per["e_bar"],
@@ -163,7 +166,8 @@ def burst_label(name: str, grid_ms: float) -> str:
 
 def results_markdown(plan: dict[str, Any], window_ms: float = 2000.0, grid_ms: float = 10.0) -> str:
     """Every search (grid, k, evaluated, train and held-out numbers), periodic DBS and the references."""
-    rows = [[f"search, {s['grid_ms']:g}-ms grid, {s['n_pulses']} pulses", str(s["n_patterns_evaluated"]),
+    rows = [[f"{'local search' if 'start_slots' in s else 'search'}, {s['grid_ms']:g}-ms grid, {s['n_pulses']} pulses",
+             str(s["n_patterns_evaluated"]),
              f"{s['train_e_bar']:.3f}", _pm(s["heldout"]["e_bar"], ".3f"), _pm(s["heldout"]["beta_bar"], ".2f")]
             for s in plan["searches"].values()]
     rows += [[f"periodic {k * 1000.0 / window_ms:g} Hz", "", "", _pm(v["e_bar"], ".3f"), _pm(v["beta_bar"], ".2f")]
