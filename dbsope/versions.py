@@ -85,6 +85,11 @@ def base() -> str:
     return BASE
 
 
+def dlmdp_diagnosis() -> str:
+    """The code version of the Fig. 8 diagnosis fits (``dbsope.experiments.ope_diagnosis``)."""
+    return f"{BASE}+{DLMDP_DIAGNOSIS}"
+
+
 def ope_simulation(simulator: str) -> str:
     """The code version of Experiment 5.1's simulated stages (behaviour data, ground truth)."""
     return f"{simulated(simulator)}+{OPE_SIMULATION_STAGE}"
@@ -107,12 +112,15 @@ ARTIFACT_VERSIONS: dict[str, Callable[..., str]] = {
     "ope_ground_truth": ope_simulation,
     "ope_rl_run": algorithm1,
     "ope_estimates": estimator,
+    "dlmdp_diagnosis": dlmdp_diagnosis,
+    "pattern_search_iteration": simulated,
+    "pattern_search_validation": simulated,
 }
 """Every artifact kind the package writes → the function of its code version; its argument is what the version
 depends on: nothing (``base``), the simulator ("bgm", "synthetic") or the estimator family."""
 
 VERSION_ARGUMENTS: dict[Callable[..., str], tuple[tuple[str, ...], ...]] = {
-    base: ((),), simulated: tuple((s,) for s in SIMULATOR), ope_simulation: tuple((s,) for s in SIMULATOR),
+    base: ((),), dlmdp_diagnosis: ((),), simulated: tuple((s,) for s in SIMULATOR), ope_simulation: tuple((s,) for s in SIMULATOR),
     algorithm1: tuple((s,) for s in SIMULATOR), estimator: tuple((f,) for f in ESTIMATORS),
 }  # fmt: skip
 """The arguments each version function takes, for the versions the code can produce."""

@@ -32,7 +32,7 @@ from dbsope.experiments import ope_targets as tg
 
 DIAGNOSIS_KIND = "dlmdp_diagnosis"
 DIAGNOSIS_FILE = "diagnosis.json"
-CODE_VERSION = f"{versions.BASE}+{versions.DLMDP_DIAGNOSIS}"
+CODE_VERSION = versions.dlmdp_diagnosis()
 GROUPS: tuple[str, ...] = ("EI rows", "beta rows", "reward")
 
 
