@@ -462,7 +462,7 @@ def paper_claims(tables: dict[str, Any], data_sizes: Sequence[int], n_tuples: Se
             rows.append({"n_tuples": n_tuples[s], ours_m: a, name: b, "holds": ok})
         verdicts = [r["holds"] for r in rows]
         holds = None if None in verdicts else (all(verdicts) if need is None else sum(verdicts) >= need)
-        out.append({"claim": claim, "holds": holds, "per_size": rows})
+        out.append({"claim": claim, "holds": holds, "per_size": rows, "ours": ours_m, "other": name, "need": need})
 
     S = len(data_sizes)
     for m, label in (("dlmdp", "DL-MDP"), ("dlmdp_plus", "DL-MDP+")):

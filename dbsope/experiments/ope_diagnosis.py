@@ -60,10 +60,10 @@ def estimate_task(problem: str, repetition: int, episodes_per_behaviour: int, fa
     store = cache.Cache(root)
     cfg = ob.benchmark_config(problem, "paper")
     targets, behaviours = ob.policy_specs(cfg, root)
-    data_tasks = ob.behaviour_data_tasks(cfg, behaviours)
+    data_tasks = ob.behaviour_data_tasks(cfg, behaviours, root)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
     n_b = len(behaviours)
-    tasks = ob.estimate_tasks(cfg, targets, [keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)])
+    tasks = ob.estimate_tasks(cfg, targets, [keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)], root)
     return next(t for t in tasks if t.family == family and t.repetition == repetition
                 and t.episodes_per_behaviour == episodes_per_behaviour)
 

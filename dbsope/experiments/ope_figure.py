@@ -10,6 +10,8 @@ PDWIS is the paper's step-wise weighted IS), else ``ope_estimates.METHOD_LABELS`
 
 from __future__ import annotations
 
+import re
+
 from typing import Any, Sequence
 
 import numpy as np
@@ -19,7 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from dbsope.experiments.ope_estimates import METHOD_LABELS, PAPER_METHODS
-from dbsope.verdicts import UNDETERMINED, Verdict, from_count
+from dbsope.verdicts import DOES_NOT_HOLD, HOLDS, PARTLY, UNDETERMINED, Verdict, from_count
 
 PROBLEM_TITLES = {"pattern": "DBS pattern control (§5.1.1)", "frequency": "DBS frequency control (§5.1.2)"}
 DISPLAY_NAMES = {"dlmdp": "DL-MDP", "deis": "DEIS", "pdwis": "PDWIS", "pdis": "PDIS", "wis": "WIS", "tis": "TIS",
@@ -30,10 +32,10 @@ _STYLE: dict[str, dict[str, Any]] = {
     "dr": {"color": "#8c564b", "marker": "v"}, "wdr": {"color": "#e377c2", "marker": "<"},
     "feedforward": {"color": "#ff7f0e", "marker": ">"}, "pdis": {"color": "#7f7f7f", "marker": "x"},
     "wis": {"color": "#bcbd22", "marker": "+"}, "tis": {"color": "#17becf", "marker": "*"},
-    "tpdis": {"color": "#393b79", "marker": "P"},
+    "tpdis": {"color": "#393b79", "marker": "P"}, "dlmdp_plus": {"color": "#000000", "marker": "o", "lw": 2.0},
 }  # fmt: skip
-_RESERVE_COLORS = ("#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354")
-_RESERVE_MARKERS = ("P", "X", "h", "p", "d", "H", "8", "1")
+_RESERVE_COLORS = ("#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354")
+_RESERVE_MARKERS = ("X", "h", "p", "d", "H", "8", "1")
 OFFSET_FRACTION = 0.012
 """Each estimator's points are shifted by this fraction of the x span per rank, so equal values stay visible."""
 
@@ -75,8 +77,8 @@ def draw_panel(ax: Axes, result: Any, metric: str, methods: Sequence[str], refer
         dx = (k - (len(shown) - 1) / 2) * OFFSET_FRACTION * span
         yerr = np.vstack([np.maximum(lower, 0.0), np.maximum(upper, 0.0)])
         ax.errorbar(x + dx, mean, yerr=yerr, ls="--" if m == reference else "-",
-                    label=display_name(m) + (" (reference)" if m == reference else ""), capsize=2.5, ms=4.5, lw=1.2,
-                    **styles[m])
+                    label=display_name(m) + (" (reference)" if m == reference else ""), capsize=2.5, ms=4.5,
+                    **{"lw": 1.2, **styles[m]})
     ax.set_xticks(x)
     ax.set_xticklabels([f"{int(v):,}" for v in x], fontsize=8)
     ax.set_xlabel(r"$|\rho^\mu|$ (logged transitions)")
@@ -168,18 +170,29 @@ def costs_frame(result: Any) -> pd.DataFrame:
 
 
 def verdicts(sidecar: dict[str, Any]) -> list[Verdict]:
-    """The paper's §5.1 claims (``paper_claims`` of the sidecar), per data size: ``holds`` at every size checked,
-    ``partly`` at some, ``does not hold`` at none; sizes where a number is undefined are left out."""
+    """The paper's §5.1 claims (``paper_claims`` of the sidecar), per data size: ``holds`` at every size checked
+    (or at ``need`` sizes, where the claim says so), ``partly`` at some, ``does not hold`` at none; sizes where a
+    number is undefined are left out."""
     out = []
     for c in sidecar["paper_claims"]:
         rows = c["per_size"]
-        other = next(k for k in rows[0] if k not in ("n_tuples", "dlmdp", "holds"))
+        compared = [k for k in rows[0] if k not in ("n_tuples", "holds")]  # [ours, other] in paper_claims' order
+        ours, other = c.get("ours", compared[0]), c.get("other", compared[-1])
+        stated = re.search(r"at >= (\d+) of \d+", c["claim"])  # claims stored before "need" was recorded
+        need = c.get("need") or (int(stated.group(1)) if stated else None)
         decided = [r for r in rows if r["holds"] is not None]
-        numbers = "; ".join(f"{r['n_tuples']:,}: {_num(r['dlmdp'])} vs {_num(r[other])}" for r in rows)
-        status = from_count(sum(r["holds"] for r in decided), len(decided)) if decided else UNDETERMINED
+        n_ok = sum(bool(r["holds"]) for r in decided)
+        numbers = "; ".join(f"{r['n_tuples']:,}: {_num(r[ours])} vs {_num(r[other])}" for r in rows)
+        if not decided:
+            status = UNDETERMINED
+        elif need:
+            status = HOLDS if n_ok >= need else DOES_NOT_HOLD if n_ok == 0 else PARTLY
+        else:
+            status = from_count(n_ok, len(decided))
+        versus = display_name(other) if other != "threshold" else "the threshold"
         out.append(Verdict(c["claim"].replace("PDWIS", display_name("pdwis")),
-                           f"DL-MDP vs {display_name(other)} by |ρ^μ| — {numbers}", status,
-                           f"holds at {sum(bool(r['holds']) for r in decided)} of {len(decided)} sizes"
+                           f"{display_name(ours)} vs {versus} by |ρ^μ| — {numbers}", status,
+                           f"holds at {n_ok} of {len(decided)} sizes" + (f" ({need} needed)" if need else "")
                            if decided else "a compared number is undefined at every size"))
     return out
 
