@@ -84,11 +84,11 @@ def test_unknown_estimators_are_drawn_with_their_own_style_and_spearman_bars_sta
     styles = ope_figure.method_styles(methods)
     pairs = [(s["color"], s["marker"]) for s in styles.values()]
     assert len(set(pairs)) == len(pairs), "every estimator needs its own colour and marker"
-    assert ope_figure.display_name("pdwis") == "PDWIS" and ope_figure.display_name("dlmdp_plus") == "dlmdp_plus"
+    assert ope_figure.display_name("pdwis") == "PDWIS" and ope_figure.display_name("dlmdp_plus") == "DL-MDP+"
     fig = plt.figure()
     axes = ope_figure.draw_benchmark(fig, _fake_result(methods))
     labels = [t.get_text() for t in axes[1, 1].get_legend().get_texts()]
-    assert labels == ["DL-MDP (reference)", "FQE", "DR", "dlmdp_plus", "new_estimator"]
+    assert labels == ["DL-MDP (reference)", "FQE", "DR", "DL-MDP+", "new_estimator"]
     for container in axes[0, 1].containers:
         for segs in container.lines[2]:
             ys = np.concatenate([s[:, 1] for s in segs.get_segments()])

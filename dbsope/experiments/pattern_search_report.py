@@ -57,7 +57,7 @@ def build_sidecar(cfg: PatternSearchConfig, plan: dict[str, Any], xi_e: float, x
 
 
 def _holds(ok: bool, partly: bool) -> str:
-    return "holds" if ok else ("partly" if partly else "does not")
+    return "holds" if ok else ("partly" if partly else "does not hold")
 
 
 def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[str, str]]:
@@ -115,7 +115,7 @@ def verdict_rows(side: dict[str, Any], cfg: PatternSearchConfig) -> list[dict[st
         {"claim": "the same effect (ē < ξ_e and β̄ < ξ_β) with fewer pulses than periodic DBS",
          "this run": f"{per_txt}; {pat_txt}" + (f"; {cfg.n_pulses} on the {gb}-ms grid" if fine_ok else ""),
          "verdict": ("holds" if pat_ok and (not per_ok or pat_ok[0] < per_ok[0]) else
-                     "partly" if fine_ok and (not per_ok or cfg.n_pulses < per_ok[0]) else "does not")}]
+                     "partly" if fine_ok and (not per_ok or cfg.n_pulses < per_ok[0]) else "does not hold")}]
     return rows
 
 
