@@ -1,0 +1,140 @@
+"""Mutation testing of dbsope's core modules with mutmut (issue 23; ``make mutation``, not part of ``make test``).
+
+Each module is mutated in its own staging copy of the repository (``build/mutation/<module>/``) and run against only
+the test files that cover it (``MODULE_TESTS``); within those, mutmut runs per mutant only the tests that call the
+mutated function. ``--sample N`` runs a seeded random sample of N mutants per module instead of all of them.
+Per-module scores are written to ``build/mutation/scores.json``; survivors are listed in ``docs/mutation.md``.
+
+    python tests/mutation/run.py [--module dbsope/cache.py ...] [--sample N] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+STAGE = ROOT / "build" / "mutation"
+
+MODULE_TESTS: dict[str, list[str]] = {
+    "dbsope/ope/importance.py": ["tests/test_ope_importance.py", "tests/test_mutation_kills.py"],
+    "dbsope/ope/metrics.py": ["tests/test_ope_metrics.py", "tests/test_mutation_kills.py"],
+    "dbsope/bgm/biomarkers.py": ["tests/test_biomarkers.py", "tests/test_ei_boundaries.py", "tests/test_mutation_kills.py"],
+    "dbsope/bgm/stimulus.py": [
+        "tests/test_stimulus_statistics.py", "tests/test_bgm_kernel.py", "tests/test_bgm_api.py", "tests/test_mutation_kills.py",
+    ],
+    "dbsope/envs/rewards.py": ["tests/test_envs.py", "tests/test_mutation_kills.py"],
+    "dbsope/envs/state.py": ["tests/test_envs.py", "tests/test_mutation_kills.py"],
+    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_mutation_kills.py"],
+    "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_mutation_kills.py"],
+}
+"""The test files that cover each mutated module (missing files are left out, so the 'before' run works too)."""
+
+
+def _slug(module: str) -> str:
+    return module.removeprefix("dbsope/").removesuffix(".py").replace("/", ".")
+
+
+def _stage(module: str, tests: list[str]) -> Path:
+    d = STAGE / _slug(module)
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(ROOT / "dbsope", d / "dbsope", ignore=ignore)
+    shutil.copytree(ROOT / "tests", d / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "mutation"))
+    cfg = (ROOT / "pyproject.toml").read_text()
+    cfg += "\n[tool.mutmut]\n" + "\n".join(
+        [
+            'source_paths = ["dbsope"]',
+            f"only_mutate = [{json.dumps(module)}]",
+            f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts="]',
+            "use_git_change_detection = false",
+            "timeout_multiplier = 5.0",
+            "timeout_constant = 10.0",
+        ]
+    ) + "\n"
+    (d / "pyproject.toml").write_text(cfg)
+    return d
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)  # mutmut puts its mutants/ copy first on sys.path
+    env.update(DBSOPE_QUIET="1", TQDM_DISABLE="1", MPLBACKEND="Agg", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")  # fmt: skip
+    return env
+
+
+def _mutmut(d: Path, *args: str) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("mutmut")
+    return subprocess.run([str(exe), *args], cwd=d, env=_env(), text=True, capture_output=True)
+
+
+def _all_mutants(d: Path) -> list[str]:
+    r = _mutmut(d, "results", "--all", "true")
+    return [ln.split(":")[0].strip() for ln in r.stdout.splitlines() if ":" in ln]
+
+
+def _results(d: Path) -> dict[str, str]:
+    r = _mutmut(d, "results", "--all", "true")
+    out = {}
+    for ln in r.stdout.splitlines():
+        if ":" in ln:
+            name, status = ln.rsplit(":", 1)
+            out[name.strip()] = status.strip()
+    return out
+
+
+def run_module(module: str, sample: int | None, seed: int) -> dict:
+    tests = [t for t in MODULE_TESTS[module] if (ROOT / t).exists()]
+    d = _stage(module, tests)
+    if sample is None:
+        r = _mutmut(d, "run", "--max-children", "1")
+    else:
+        gen = _mutmut(d, "run", "--max-children", "1", "__no_such_mutant__")  # generates mutants, runs stats only
+        names = sorted(_all_mutants(d))
+        chosen = sorted(random.Random(f"{seed}:{module}").sample(names, min(sample, len(names))))
+        r = _mutmut(d, "run", "--max-children", "1", *chosen)
+        r = subprocess.CompletedProcess(r.args, r.returncode, gen.stdout + r.stdout, gen.stderr + r.stderr)
+    (d / "run.log").write_text(r.stdout[-20000:] + "\n--- stderr ---\n" + r.stderr[-20000:])
+    res = _results(d)
+    ran = {k: v for k, v in res.items() if v not in ("not checked",)}
+    killed = sum(v in ("killed", "timeout", "caught by type check", "segfault") for v in ran.values())
+    survived = sorted(k for k, v in ran.items() if v in ("survived", "no tests"))
+    return {"module": module, "tests": tests, "n_mutants": len(res), "n_run": len(ran), "killed": killed,
+            "survived": survived, "other": sorted(f"{k}: {v}" for k, v in ran.items()
+                                                 if v not in ("killed", "timeout", "survived", "no tests",
+                                                              "caught by type check", "segfault")),
+            "diffs": {k: _mutmut(d, "show", k).stdout for k in survived},
+            "score": killed / len(ran) if ran else float("nan"), "sample": sample, "seed": seed}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--module", action="append", choices=sorted(MODULE_TESTS), help="default: all eight")
+    ap.add_argument("--sample", type=int, default=None, help="mutants per module, seeded sample (default: all)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(STAGE / "scores.json"))
+    a = ap.parse_args(argv)
+    scores = []
+    for module in a.module or list(MODULE_TESTS):
+        s = run_module(module, a.sample, a.seed)
+        scores.append(s)
+        print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
+              f"{len(s['survived'])} survived", flush=True)  # fmt: skip
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(scores, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
