@@ -11,7 +11,7 @@ ONLY ?=
 TIMEOUT_S ?=
 PYTEST_ARGS ?=
 
-.PHONY: help env figures test check-notebooks verify-cache
+.PHONY: help env figures test check-notebooks verify-cache mutation
 
 help:
 	@echo "make env              create/update $(VENV) from environment.lock (no-op when up to date)"
@@ -19,6 +19,7 @@ help:
 	@echo "make test             the test suite, smoke notebooks included (PYTEST_ARGS='-k cache' to pick)"
 	@echo "make check-notebooks  source-notebook hygiene (no outputs, one parameters cell)"
 	@echo "make verify-cache     re-hash every artifact in data/ against meta.json and MANIFEST.json"
+	@echo "make mutation         mutmut on the core modules, each against its own tests (MUTATION_ARGS='--sample 40')"
 
 env:
 	@if [ -x "$(BIN)/python" ] && [ "$$(cat '$(STAMP)' 2>/dev/null)" = "$(ENV_KEY)" ]; then \
@@ -43,3 +44,8 @@ check-notebooks: env
 
 verify-cache: env
 	"$(BIN)/dbsope" cache verify
+
+# Mutation testing (docs/mutation.md); not part of `make test`. Needs the `dev` extra (mutmut, pinned in environment.lock).
+MUTATION_ARGS ?=
+mutation: env
+	nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$(BIN)/python" tests/mutation/run.py $(MUTATION_ARGS)
