@@ -21,18 +21,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 STAGE = ROOT / "build" / "mutation"
+SOURCE = ROOT
+"""Where the mutated sources and the tests are copied from (``--source``: e.g. an older commit's export)."""
 
 MODULE_TESTS: dict[str, list[str]] = {
-    "dbsope/ope/importance.py": ["tests/test_ope_importance.py", "tests/test_mutation_kills.py"],
-    "dbsope/ope/metrics.py": ["tests/test_ope_metrics.py", "tests/test_mutation_kills.py"],
-    "dbsope/bgm/biomarkers.py": ["tests/test_biomarkers.py", "tests/test_ei_boundaries.py", "tests/test_mutation_kills.py"],
-    "dbsope/bgm/stimulus.py": [
-        "tests/test_stimulus_statistics.py", "tests/test_bgm_kernel.py", "tests/test_bgm_api.py", "tests/test_mutation_kills.py",
-    ],
-    "dbsope/envs/rewards.py": ["tests/test_envs.py", "tests/test_mutation_kills.py"],
-    "dbsope/envs/state.py": ["tests/test_envs.py", "tests/test_mutation_kills.py"],
-    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_mutation_kills.py"],
-    "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_mutation_kills.py"],
+    "dbsope/ope/importance.py": ["tests/test_ope_importance.py", "tests/test_importance_edges.py"],
+    "dbsope/ope/metrics.py": ["tests/test_ope_metrics.py", "tests/test_metrics_edges.py"],
+    "dbsope/bgm/biomarkers.py": ["tests/test_biomarkers.py", "tests/test_ei_boundaries.py", "tests/test_biomarkers_edges.py"],
+    "dbsope/bgm/stimulus.py": ["tests/test_stimulus_statistics.py", "tests/test_bgm_kernel.py", "tests/test_bgm_api.py"],
+    "dbsope/envs/rewards.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
+    "dbsope/envs/state.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
+    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_cache_edges.py"],
+    "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_data_edges.py"],
 }
 """The test files that cover each mutated module (missing files are left out, so the 'before' run works too)."""
 
@@ -47,9 +47,9 @@ def _stage(module: str, tests: list[str]) -> Path:
         shutil.rmtree(d)
     d.mkdir(parents=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    shutil.copytree(ROOT / "dbsope", d / "dbsope", ignore=ignore)
-    shutil.copytree(ROOT / "tests", d / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "mutation"))
-    cfg = (ROOT / "pyproject.toml").read_text()
+    shutil.copytree(SOURCE / "dbsope", d / "dbsope", ignore=ignore)
+    shutil.copytree(SOURCE / "tests", d / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "mutation"))
+    cfg = (SOURCE / "pyproject.toml").read_text()
     cfg += "\n[tool.mutmut]\n" + "\n".join(
         [
             'source_paths = ["dbsope"]',
@@ -94,7 +94,7 @@ def _results(d: Path) -> dict[str, str]:
 
 
 def run_module(module: str, sample: int | None, seed: int) -> dict:
-    tests = [t for t in MODULE_TESTS[module] if (ROOT / t).exists()]
+    tests = [t for t in MODULE_TESTS[module] if (SOURCE / t).exists()]
     d = _stage(module, tests)
     if sample is None:
         r = _mutmut(d, "run", "--max-children", "1")
@@ -118,21 +118,25 @@ def run_module(module: str, sample: int | None, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global SOURCE, STAGE
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--module", action="append", choices=sorted(MODULE_TESTS), help="default: all eight")
     ap.add_argument("--sample", type=int, default=None, help="mutants per module, seeded sample (default: all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(STAGE / "scores.json"))
+    ap.add_argument("--source", default=str(ROOT), help="tree to copy dbsope/, tests/ and pyproject.toml from")
+    ap.add_argument("--stage", default=str(STAGE), help="staging directory (one subdirectory per module)")
     a = ap.parse_args(argv)
+    SOURCE, STAGE = Path(a.source).resolve(), Path(a.stage).resolve()
     scores = []
     for module in a.module or list(MODULE_TESTS):
         s = run_module(module, a.sample, a.seed)
         scores.append(s)
         print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
               f"{len(s['survived'])} survived", flush=True)  # fmt: skip
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(scores, indent=1))
+        out = Path(a.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(scores, indent=1))
     return 0
 
 
