@@ -31,7 +31,7 @@ MODULE_TESTS: dict[str, list[str]] = {
     "dbsope/bgm/stimulus.py": ["tests/test_stimulus_statistics.py", "tests/test_bgm_kernel.py", "tests/test_bgm_api.py"],
     "dbsope/envs/rewards.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
     "dbsope/envs/state.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
-    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_cache_edges.py"],
+    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_cache_manifest_hashes.py", "tests/test_cache_edges.py"],
     "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_data_edges.py"],
 }
 """The test files that cover each mutated module (missing files are left out, so the 'before' run works too)."""
@@ -55,7 +55,8 @@ def _stage(module: str, tests: list[str]) -> Path:
             'source_paths = ["dbsope"]',
             f"only_mutate = [{json.dumps(module)}]",
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts="]',
+            # the shipped-data test needs data/, which the stage leaves out (55 MB per module)
+            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts=", "-k", "not shipped_data"]',
             "use_git_change_detection = false",
             "timeout_multiplier = 5.0",
             "timeout_constant = 10.0",
