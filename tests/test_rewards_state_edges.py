@@ -1,0 +1,106 @@
+"""Edges of dbsope.envs.rewards (paper eqs. 4, 13) and dbsope.envs.state that their mutation runs
+(docs/mutation.md) showed untested: strict thresholds, the reward ordering at its bounds, exact messages, the
+state tracker's argument checks and its trailing buffers."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
+from dbsope.envs.state import StateTracker, stack_onsets
+from dbsope.envs.synthetic import SyntheticBrainBatch
+
+CFG = RewardConfig(xi_e=0.1, xi_beta_mv2=5.0)
+
+
+def test_thresholds_are_strict() -> None:
+    """Eq. 4: ē < ξ_e and β̄ < ξ_β; a mean exactly at its threshold does not count as controlled."""
+    e = np.array([0.1, 0.0999, 0.1, 0.0999, 0.2])
+    b = np.array([5.0, 5.0, 4.999, 4.999, 6.0])
+    np.testing.assert_array_equal(qoc_reward(e, b, CFG), [-1.0, 0.1, 0.1, 1.0, -1.0])
+    assert qoc_reward(e, b, CFG).dtype == np.float64
+
+
+def test_custom_reward_levels_are_used() -> None:
+    cfg = RewardConfig(xi_e=0.1, xi_beta_mv2=5.0, r_a=3.0, r_b=0.5, r_c=-2.0)
+    np.testing.assert_array_equal(qoc_reward(np.array([0.0, 0.0, 1.0]), np.array([0.0, 9.0, 9.0]), cfg), [3.0, 0.5, -2.0])
+    got = frequency_reward(np.array([0.0]), np.array([0.0]), np.array([100], dtype=np.int64), cfg, 0.002)
+    assert got.dtype == np.float64 and got[0] == pytest.approx(3.0 - 0.2)
+
+
+@pytest.mark.parametrize("levels", [(1.0, 1.0, -1.0), (1.0, 0.0, -1.0), (1.0, 0.1, 0.0), (0.1, 1.0, -1.0)])
+def test_reward_ordering_bounds(levels: tuple[float, float, float]) -> None:
+    r_a, r_b, r_c = levels
+    with pytest.raises(ValueError, match=re.escape(f"rewards must satisfy r_a > r_b > 0 > r_c, got {r_a}, {r_b}, {r_c}")):
+        RewardConfig(r_a=r_a, r_b=r_b, r_c=r_c)
+    RewardConfig(r_a=1.0, r_b=1e-9, r_c=-1e-9)
+
+
+def test_unset_or_infinite_beta_threshold_is_refused() -> None:
+    for xi in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=re.escape("RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β")):
+            qoc_reward(np.zeros(1), np.zeros(1), RewardConfig(xi_beta_mv2=xi))
+
+
+def test_window_means_rows_and_messages() -> None:
+    s = np.zeros((3, 2, 4))
+    s[:, 0] = [[1, 2, 3, 4]]
+    s[:, 1] = [[10, 10, 10, 14]]
+    e, b = window_means(s)
+    np.testing.assert_array_equal(e, [2.5] * 3)
+    np.testing.assert_array_equal(b, [11.0] * 3)
+    e, b = window_means(s[0])
+    assert float(e) == 2.5 and float(b) == 11.0
+    for bad in (np.zeros(4), np.zeros((3, 4))):
+        with pytest.raises(ValueError, match=re.escape(f"states must have shape (..., 2, l) (EI row, beta row), got {bad.shape}")):
+            window_means(bad)
+
+
+def test_state_tracker_arguments() -> None:
+    with pytest.raises(ValueError, match=r"^n_brains must be >= 1, got 0$"):
+        StateTracker(0)
+    StateTracker(1, state_period_ms=1.0)
+    for period in (0.0, -100.0, 100.5):
+        with pytest.raises(ValueError, match=re.escape(f"state_period_ms must be a positive whole number of ms, got {period}")):
+            StateTracker(1, state_period_ms=period)
+    tracker = StateTracker(1)
+    assert tracker.n_samples(100.0) == 1 and tracker.n_samples(2000.0) == 20
+    for duration in (50.0, 150.0, 0.0):
+        with pytest.raises(ValueError, match=re.escape(f"the window ({duration} ms) must be a whole number of state periods (100.0 ms)")):
+            tracker.n_samples(duration)
+
+
+def test_state_tracker_checks_the_recording() -> None:
+    sim = SyntheticBrainBatch("pd", [5, 6])
+    with pytest.raises(ValueError, match=r"^recording has 2 brains, the tracker 1$"):
+        StateTracker(1).update(sim.run(100.0))
+    tracker = StateTracker(2)
+    tracker.update(sim.run(200.0))
+    sim.run(100.0)
+    with pytest.raises(ValueError, match=re.escape("recording starts at 400.0 ms, expected 300.0 ms (windows must abut)")):
+        tracker.update(sim.run(100.0))
+
+
+def test_state_tracker_keeps_exactly_the_trailing_interval() -> None:
+    """After each window the tracker holds the last 1000 ms of GPi samples, spikes and SMC onsets, nothing older."""
+    sim = SyntheticBrainBatch("pd", [3])
+    tracker = StateTracker(1)
+    for _ in range(3):
+        rec = sim.run(700.0)
+        state = tracker.update(rec)
+        assert state.shape == (1, 2, 7) and state.dtype == np.float32
+    t_end = sim.t_ms
+    assert tracker._gpi.shape == (1, 1000, 10)
+    assert tracker._smc[0].size and tracker._smc[0].min() >= t_end - 1000.0
+    assert tracker._spk_t[0].size and tracker._spk_t[0].min() >= t_end - 1000.0
+    assert tracker._spk_t[0].max() < t_end
+
+
+def test_stack_onsets() -> None:
+    slots = np.array([[1, 0, 1, 0], [0, 0, 0, 1]])
+    got = stack_onsets(slots, 2.5)
+    np.testing.assert_array_equal(got[0], [0.0, 5.0])
+    np.testing.assert_array_equal(got[1], [7.5])
