@@ -104,3 +104,31 @@ def test_stack_onsets() -> None:
     got = stack_onsets(slots, 2.5)
     np.testing.assert_array_equal(got[0], [0.0, 5.0])
     np.testing.assert_array_equal(got[1], [7.5])
+
+
+class _FakeRecording:
+    """A RecordingLike window: 3 TH cells, given SMC onsets and TH spikes, flat GPi."""
+
+    def __init__(self, t_start_ms: float, duration_ms: float, smc: list[float], spikes: list[tuple[float, int]]):
+        self.t_start_ms, self.duration_ms = t_start_ms, duration_ms
+        self.gpi_v_1khz = np.random.default_rng(int(t_start_ms)).normal(size=(1, int(duration_ms), 3)).astype(np.float32)
+        self.smc_onsets_ms = [np.array(smc, dtype=np.float64)]
+        self.dbs_onsets_ms = [np.zeros(0)]
+        self._spikes = spikes
+
+    def spike_times(self, nucleus: str, brain: int) -> tuple[np.ndarray, np.ndarray]:
+        assert nucleus == "th" and brain == 0
+        return np.array([t for t, _ in self._spikes], dtype=np.float64), np.array([c for _, c in self._spikes], np.int64)
+
+
+def test_state_tracker_carries_the_last_ei_into_a_window_without_scored_pulses() -> None:
+    """Trailing 150 ms, 3 cells. Window 1 (0–300 ms): pulse at 50 ms answered by no cell (3 misses), pulse at 160 ms
+    answered once by every cell. e(100) = 3/3 = 1, e(200) = 3/6 = 0.5, e(300) = 0/3 = 0 (only the 160-ms pulse is
+    in [150, 275]). Window 2 (300–600 ms) has no pulse: no pulse is scored at 400, 500, 600, so e repeats the
+    last value of window 1, 0 (not the one before it, and not NaN)."""
+    tracker = StateTracker(1, trailing_ms=150.0, n_cells=3)
+    s1 = tracker.update(_FakeRecording(0.0, 300.0, [50.0, 160.0], [(165.0, c) for c in range(3)]))
+    np.testing.assert_allclose(s1[0, 0], [1.0, 0.5, 0.0])
+    s2 = tracker.update(_FakeRecording(300.0, 300.0, [], []))
+    np.testing.assert_array_equal(s2[0, 0], [0.0, 0.0, 0.0])
+    assert np.isfinite(s2).all() and s2.shape == (1, 2, 3)

@@ -5,7 +5,7 @@ the test files that cover it (``MODULE_TESTS``); within those, mutmut runs per m
 mutated function. ``--sample N`` runs a seeded random sample of N mutants per module instead of all of them.
 Per-module scores are written to ``build/mutation/scores.json``; survivors are listed in ``docs/mutation.md``.
 
-    python tests/mutation/run.py [--module dbsope/cache.py ...] [--sample N] [--seed 0]
+    python tests/mutation/run.py [--module dbsope/cache.py ...] [--sample N] [--seed 0] [--rerun scores.json]
 """
 
 from __future__ import annotations
@@ -94,28 +94,39 @@ def _results(d: Path) -> dict[str, str]:
     return out
 
 
-def run_module(module: str, sample: int | None, seed: int) -> dict:
+def run_module(module: str, sample: int | None, seed: int, previous: dict | None = None) -> dict:
+    """Mutate ``module``: every mutant, a seeded sample of ``sample``, or (``previous``: that module's entry of an
+    earlier scores file) only the earlier survivors, the earlier kills carried over (tests were only added)."""
     tests = [t for t in MODULE_TESTS[module] if (SOURCE / t).exists()]
     d = _stage(module, tests)
-    if sample is None:
+    if sample is None and previous is None:
         r = _mutmut(d, "run", "--max-children", "1")
     else:
-        gen = _mutmut(d, "run", "--max-children", "1", "__no_such_mutant__")  # generates mutants, runs stats only
+        gen = _mutmut(d, "run", "--max-children", "1", "__no_such_mutant__")  # only generates the mutants
         names = sorted(_all_mutants(d))
-        chosen = sorted(random.Random(f"{seed}:{module}").sample(names, min(sample, len(names))))
-        r = _mutmut(d, "run", "--max-children", "1", *chosen)
+        if previous is not None:
+            chosen = [n for n in previous["survived"] if n in names]
+        else:
+            chosen = sorted(random.Random(f"{seed}:{module}").sample(names, min(sample, len(names))))
+        r = _mutmut(d, "run", "--max-children", "1", *chosen) if chosen else gen
         r = subprocess.CompletedProcess(r.args, r.returncode, gen.stdout + r.stdout, gen.stderr + r.stderr)
     (d / "run.log").write_text(r.stdout[-20000:] + "\n--- stderr ---\n" + r.stderr[-20000:])
     res = _results(d)
     ran = {k: v for k, v in res.items() if v not in ("not checked",)}
+    carried = 0
+    if previous is not None:
+        carried = previous["killed"]
+        sample = previous.get("sample")
     killed = sum(v in ("killed", "timeout", "caught by type check", "segfault") for v in ran.values())
     survived = sorted(k for k, v in ran.items() if v in ("survived", "no tests"))
-    return {"module": module, "tests": tests, "n_mutants": len(res), "n_run": len(ran), "killed": killed,
+    killed += carried
+    return {"module": module, "tests": tests, "n_mutants": len(res), "n_run": len(ran) + carried, "killed": killed,
             "survived": survived, "other": sorted(f"{k}: {v}" for k, v in ran.items()
                                                  if v not in ("killed", "timeout", "survived", "no tests",
                                                               "caught by type check", "segfault")),
             "diffs": {k: _mutmut(d, "show", k).stdout for k in survived},
-            "score": killed / len(ran) if ran else float("nan"), "sample": sample, "seed": seed}  # fmt: skip
+            "score": killed / (len(ran) + carried) if ran or carried else float("nan"), "sample": sample,
+            "seed": seed, "rerun_of_survivors": previous is not None}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,11 +138,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(STAGE / "scores.json"))
     ap.add_argument("--source", default=str(ROOT), help="tree to copy dbsope/, tests/ and pyproject.toml from")
     ap.add_argument("--stage", default=str(STAGE), help="staging directory (one subdirectory per module)")
+    ap.add_argument("--rerun", action="append", default=[],
+                    help="scores file of an earlier run: re-run only its survivors of the modules it holds")
     a = ap.parse_args(argv)
     SOURCE, STAGE = Path(a.source).resolve(), Path(a.stage).resolve()
+    previous = {e["module"]: e for f in a.rerun for e in json.loads(Path(f).read_text())}
     scores = []
     for module in a.module or list(MODULE_TESTS):
-        s = run_module(module, a.sample, a.seed)
+        s = run_module(module, a.sample, a.seed, previous.get(module))
         scores.append(s)
         print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
               f"{len(s['survived'])} survived", flush=True)  # fmt: skip
