@@ -35,6 +35,9 @@ def test_meta_records_everything(tmp_path: Path) -> None:
     assert meta["config"] == {"a": 1} and meta["code_version"] == versions.BASE
     assert meta["files"]["x.bin"]["size"] == 3 and meta["files"]["sub/y.bin"]["size"] == 5
     assert meta["stats"]["n"] == 3 and meta["stats"]["wall_s"] >= 0
+    from datetime import datetime
+
+    assert datetime.fromisoformat(meta["created_utc"]).utcoffset().total_seconds() == 0
     assert art.key == config_hash({"a": 1}, versions.BASE, kind="edge") == store.key("edge", {"a": 1})
     assert art.files == ["sub/y.bin", "x.bin"] and art.config == {"a": 1} and art.stats["n"] == 3
     assert store.exists("edge", {"a": 1}) and not store.exists("edge", {"a": 2})
@@ -110,7 +113,7 @@ def test_each_artifact_defect_is_named(tmp_path: Path) -> None:
 
     assert any("size does not match" in p for p in with_meta(files={"x": {**good["files"]["x"], "size": 9}}))
     assert any("key does not match" in p for p in with_meta(config={"a": 2}))
-    assert any("meta says" in p for p in with_meta(kind="other"))
+    assert any(f"meta says other/{art.key}, stored as edge/{art.key}" in p for p in with_meta(kind="other"))
     meta_path.write_text(json.dumps({**good, "files": {"x": {**good["files"]["x"], "size": 9}}}))
     with pytest.raises(CacheError) as info:
         store.load_key("edge", art.key)
@@ -126,7 +129,11 @@ def test_fresh_replaces_and_cached_only(tmp_path: Path, monkeypatch: pytest.Monk
     store.get_or_compute("edge", {"a": 1}, _write({"x": b"1"}))
     again = store.get_or_compute("edge", {"a": 1}, _write({"x": b"2"}))
     assert again.read_bytes("x") == b"1"
-    fresh = store.get_or_compute("edge", {"a": 1}, _write({"x": b"2"}), fresh=True)
+    import tempfile
+
+    with monkeypatch.context() as mp:
+        mp.setattr(tempfile, "tempdir", str(tmp_path / "no-such-dir"))  # all staging stays inside data/.tmp
+        fresh = store.get_or_compute("edge", {"a": 1}, _write({"x": b"2"}), fresh=True)
     assert fresh.read_bytes("x") == b"2" and store.verify() == []
     monkeypatch.setenv(cache.CACHED_ONLY_ENV, "0")
     assert not cache.cached_only()
