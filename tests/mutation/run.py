@@ -35,6 +35,11 @@ MODULE_TESTS: dict[str, list[str]] = {
     "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_data_edges.py"],
 }
 """The test files that cover each mutated module (missing files are left out, so the 'before' run works too)."""
+FORKSERVER_MODULES = {"dbsope/bgm/stimulus.py"}
+"""Modules whose tests run the multi-threaded simulator kernel: workers are forked from a fork server that has only
+collected the tests (mutmut's default forks from the process that ran them, and its kernel threads left forked
+workers deadlocked on a futex)."""
+
 
 
 def _slug(module: str) -> str:
@@ -58,6 +63,7 @@ def _stage(module: str, tests: list[str]) -> Path:
             # the shipped-data test needs data/, which the stage leaves out (55 MB per module)
             'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts=", "-k", "not shipped_data"]',
             "use_git_change_detection = false",
+            f'process_isolation = "{"forkserver" if module in FORKSERVER_MODULES else "fork"}"',
             "timeout_multiplier = 5.0",
             "timeout_constant = 10.0",
         ]
