@@ -135,3 +135,16 @@ def test_dbs_windows_own_their_last_onset_once(freq_hz: float) -> None:
     np.testing.assert_allclose(b, a, atol=1e-9)
     period = int(round(1000.0 / freq_hz / DT_MS))
     np.testing.assert_allclose(a, np.arange(0, 10_000, period) * DT_MS, atol=1e-9)
+
+
+def test_as_csr_hands_the_kernel_int64() -> None:
+    """The kernel's onset buffer is int64 whatever the per-brain arrays were; an all-empty batch is one dummy slot."""
+    from dbsope.bgm.stimulus import as_csr
+
+    flat, ptr = as_csr([np.array([3, 9], dtype=np.int32), np.zeros(0, dtype=np.int32), np.array([5], dtype=np.int32)])
+    assert flat.dtype == np.int64 and ptr.dtype == np.int64 and flat.flags.c_contiguous
+    np.testing.assert_array_equal(flat, [3, 9, 5])
+    np.testing.assert_array_equal(ptr, [0, 2, 2, 3])
+    flat, ptr = as_csr([np.zeros(0, dtype=np.int64)] * 2)
+    assert flat.shape == (1,) and flat.dtype == np.int64
+    np.testing.assert_array_equal(ptr, [0, 0, 0])
