@@ -52,9 +52,9 @@ def test_error_messages_name_the_parameter() -> None:
         imp.validate_is_inputs(r, np.zeros((1, 2)), r, 0.5)
     with pytest.raises(ValueError, match=r"^rewards must be finite$"):
         imp.validate_is_inputs(r + np.nan, r, r, 0.5)
-    with pytest.raises(ValueError, match=re.escape("behavior_logp must be finite (μ(u|s) > 0 for every logged action)")):
+    with pytest.raises(ValueError, match="^" + re.escape("behavior_logp must be finite (μ(u|s) > 0 for every logged action)") + "$"):
         imp.validate_is_inputs(r, r - np.inf, r, 0.5)
-    with pytest.raises(ValueError, match=re.escape("target_logp must be a log-probability: finite or -inf, never nan")):
+    with pytest.raises(ValueError, match="^" + re.escape("target_logp must be a log-probability: finite or -inf, never nan or +inf") + "$"):
         imp.validate_is_inputs(r, r, r + np.inf, 0.5)
     with pytest.raises(ValueError, match=r"^gamma must be in \[0, 1\], got -0.1$"):
         imp.validate_is_inputs(r, r, r, -0.1)
@@ -87,6 +87,14 @@ def test_step_means_with_huge_weights_where_the_mean_is_zero_warns_not() -> None
         warnings.filterwarnings("error", message="overflow")
         got = imp.step_means(log_w, np.zeros((2, 2)), normalize=False)
     np.testing.assert_array_equal(got, [0.0, 0.0])
+
+
+def test_ess_is_float64_for_float32_weights() -> None:
+    log_w = np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32)
+    got = imp.effective_sample_size(log_w)
+    w = np.exp(log_w.astype(np.float64) - log_w.astype(np.float64).max(axis=0))
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, w.sum(axis=0) ** 2 / (w**2).sum(axis=0), rtol=1e-12)
 
 
 def test_ess_of_one_and_of_no_weight() -> None:

@@ -26,6 +26,9 @@ def test_bootstrap_ci_is_the_percentile_interval_of_its_resamples() -> None:
         assert got == (float(np.quantile(vals, a)), float(np.quantile(vals, 1 - a)))
     default = m.bootstrap_ci(m.mae, est, tru, rng=np.random.default_rng(4))
     assert default == m.bootstrap_ci(m.mae, est, tru, rng=np.random.default_rng(4), n_boot=2000, level=0.95)
+    calls = []
+    m.bootstrap_ci(lambda e, t: calls.append(1) or m.mae(e, t), est, tru, rng=np.random.default_rng(4))
+    assert len(calls) == 2000  # the default n_boot
 
 
 def test_bootstrap_ci_resamples_every_target() -> None:
