@@ -100,7 +100,8 @@ def _results(d: Path) -> dict[str, str]:
     return out
 
 
-def run_module(module: str, sample: int | None, seed: int, previous: dict | None = None) -> dict:
+def run_module(module: str, sample: int | None, seed: int, previous: dict | None = None,
+               exclude: frozenset[str] = frozenset()) -> dict:
     """Mutate ``module``: every mutant, a seeded sample of ``sample``, or (``previous``: that module's entry of an
     earlier scores file) only the earlier survivors, the earlier kills carried over (tests were only added)."""
     tests = [t for t in MODULE_TESTS[module] if (SOURCE / t).exists()]
@@ -113,7 +114,8 @@ def run_module(module: str, sample: int | None, seed: int, previous: dict | None
         if previous is not None:
             chosen = [n for n in previous["survived"] if n in names]
         else:
-            chosen = sorted(random.Random(f"{seed}:{module}").sample(names, min(sample, len(names))))
+            pool = [n for n in names if n not in exclude]
+            chosen = sorted(random.Random(f"{seed}:{module}").sample(pool, min(sample, len(pool))))
         r = _mutmut(d, "run", "--max-children", "1", *chosen) if chosen else gen
         r = subprocess.CompletedProcess(r.args, r.returncode, gen.stdout + r.stdout, gen.stderr + r.stderr)
     (d / "run.log").write_text(r.stdout[-20000:] + "\n--- stderr ---\n" + r.stderr[-20000:])
@@ -131,7 +133,7 @@ def run_module(module: str, sample: int | None, seed: int, previous: dict | None
                                                  if v not in ("killed", "timeout", "survived", "no tests",
                                                               "caught by type check", "segfault")),
             "diffs": {k: _mutmut(d, "show", k).stdout for k in survived},
-            "score": killed / (len(ran) + carried) if ran or carried else float("nan"), "sample": sample,
+            "mutants_run": sorted(ran), "score": killed / (len(ran) + carried) if ran or carried else float("nan"), "sample": sample,
             "seed": seed, "rerun_of_survivors": previous is not None}  # fmt: skip
 
 
@@ -144,14 +146,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(STAGE / "scores.json"))
     ap.add_argument("--source", default=str(ROOT), help="tree to copy dbsope/, tests/ and pyproject.toml from")
     ap.add_argument("--stage", default=str(STAGE), help="staging directory (one subdirectory per module)")
+    ap.add_argument("--exclude", action="append", default=[],
+                    help="scores file of an earlier sample: draw the new sample from the mutants it did not run")
     ap.add_argument("--rerun", action="append", default=[],
                     help="scores file of an earlier run: re-run only its survivors of the modules it holds")
     a = ap.parse_args(argv)
     SOURCE, STAGE = Path(a.source).resolve(), Path(a.stage).resolve()
     previous = {e["module"]: e for f in a.rerun for e in json.loads(Path(f).read_text())}
+    excluded = {}
+    for f in a.exclude:
+        for e in json.loads(Path(f).read_text()):
+            excluded.setdefault(e["module"], set()).update(e.get("mutants_run", []))
     scores = []
     for module in a.module or list(MODULE_TESTS):
-        s = run_module(module, a.sample, a.seed, previous.get(module))
+        s = run_module(module, a.sample, a.seed, previous.get(module), frozenset(excluded.get(module, ())))
         scores.append(s)
         print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
               f"{len(s['survived'])} survived", flush=True)  # fmt: skip
