@@ -43,7 +43,7 @@ def test_meta_records_everything(tmp_path: Path) -> None:
     assert store.exists("edge", {"a": 1}) and not store.exists("edge", {"a": 2})
     assert not store.exists("edge", {"a": 1}, code_version="other")
     assert art.read_bytes("sub/y.bin") == b"hello"
-    with pytest.raises(KeyError, match="no file 'z.bin'"):
+    with pytest.raises(KeyError, match=f"artifact edge/{art.key[:12]} has no file 'z.bin'"):
         art.file("z.bin")
     entry = store.manifest()["artifacts"][f"edge/{art.key}"]
     assert set(entry["files"]) == {f"edge/{art.key}/{n}" for n in ("x.bin", "sub/y.bin", "meta.json")}
@@ -174,3 +174,14 @@ def test_arrays_round_trip_via_the_shortcuts(tmp_path: Path) -> None:
     art = cache.get_or_compute("edge", {"z": 1}, compute, data_dir=tmp_path)
     np.testing.assert_array_equal(art.arrays("a.npz")["x"], np.arange(4))
     assert art.json("s.json") == {"b": [1, 2]}
+
+
+def test_a_compute_that_removed_its_own_staging_dir_still_reports_its_error(tmp_path: Path) -> None:
+    import shutil
+
+    def compute(out: Path) -> None:
+        shutil.rmtree(out)
+        raise RuntimeError("the producer's own error")
+
+    with pytest.raises(RuntimeError, match="the producer's own error"):
+        Cache(tmp_path).get_or_compute("edge", {"gone": 1}, compute)

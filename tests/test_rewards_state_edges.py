@@ -132,3 +132,10 @@ def test_state_tracker_carries_the_last_ei_into_a_window_without_scored_pulses()
     s2 = tracker.update(_FakeRecording(300.0, 300.0, [], []))
     np.testing.assert_array_equal(s2[0, 0], [0.0, 0.0, 0.0])
     assert np.isfinite(s2).all() and s2.shape == (1, 2, 3)
+
+
+def test_state_tracker_uses_its_response_window() -> None:
+    """response_ms = 10: a spike 15 ms after the pulse is a miss plus a spurious spike (2 errors per cell, not 0)."""
+    tracker = StateTracker(1, trailing_ms=150.0, response_ms=10.0, n_cells=3)
+    s = tracker.update(_FakeRecording(0.0, 100.0, [50.0], [(65.0, c) for c in range(3)]))
+    np.testing.assert_allclose(s[0, 0], [2.0])
