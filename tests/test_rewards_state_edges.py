@@ -41,7 +41,8 @@ def test_reward_ordering_bounds(levels: tuple[float, float, float]) -> None:
 
 def test_unset_or_infinite_beta_threshold_is_refused() -> None:
     for xi in (float("nan"), float("inf")):
-        with pytest.raises(ValueError, match=re.escape("RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β")):
+        msg = "RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β (dbsope.envs.calibration)"
+        with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
             qoc_reward(np.zeros(1), np.zeros(1), RewardConfig(xi_beta_mv2=xi))
 
 
@@ -54,6 +55,10 @@ def test_window_means_rows_and_messages() -> None:
     np.testing.assert_array_equal(b, [11.0] * 3)
     e, b = window_means(s[0])
     assert float(e) == 2.5 and float(b) == 11.0
+    e, b = window_means(np.broadcast_to(s, (5, 3, 2, 4)))  # any leading shape
+    assert e.shape == b.shape == (5, 3)
+    np.testing.assert_array_equal(e, 2.5)
+    np.testing.assert_array_equal(b, 11.0)
     for bad in (np.zeros(4), np.zeros((3, 4))):
         with pytest.raises(ValueError, match=re.escape(f"states must have shape (..., 2, l) (EI row, beta row), got {bad.shape}")):
             window_means(bad)

@@ -148,3 +148,17 @@ def test_as_csr_hands_the_kernel_int64() -> None:
     flat, ptr = as_csr([np.zeros(0, dtype=np.int64)] * 2)
     assert flat.shape == (1,) and flat.dtype == np.int64
     np.testing.assert_array_equal(ptr, [0, 0, 0])
+
+
+def test_a_pulse_exactly_at_the_window_end_is_handed_to_that_window() -> None:
+    """The kernel reads inputs at (k0, k1], so an onset at k1 must reach the window ending there (and the next)."""
+    want = _expected_onsets(np.random.default_rng(7), 200_000)
+    train = SMCTrain(np.random.default_rng(7), SMC_SHAPE, SMC_SCALE_HZ)
+    k1 = int(want[2])
+    np.testing.assert_array_equal(train.onsets(0, k1), want[:3])
+    np.testing.assert_array_equal(train.onsets(k1, int(want[5])), want[2:6])
+    dbs = PeriodicDBS()
+    np.testing.assert_array_equal(dbs.onsets(1000.0 / 3.0, 0, 600), [0, 300, 600])
+    dbs.own(np.array([0, 300, 600]), 600)
+    assert dbs.last_onset == 300  # the onset at k1 belongs to the next window
+    np.testing.assert_array_equal(dbs.onsets(1000.0 / 3.0, 600, 1200), [600, 900, 1200])

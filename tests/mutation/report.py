@@ -12,7 +12,20 @@ from pathlib import Path
 
 
 def _load(files: list[str]) -> dict[str, dict]:
-    return {e["module"]: e for f in files for e in json.loads(Path(f).read_text())}
+    """Per module, the entries of every file summed (disjoint samples of one module add up)."""
+    out: dict[str, dict] = {}
+    for f in files:
+        for e in json.loads(Path(f).read_text()):
+            m = out.setdefault(e["module"], {"n_mutants": e["n_mutants"], "killed": 0, "n_run": 0, "survived": [],
+                                             "diffs": {}, "samples": []})  # fmt: skip
+            m["killed"] += e["killed"]
+            m["n_run"] += e["n_run"]
+            m["survived"] += e["survived"]
+            m["diffs"].update(e.get("diffs", {}))
+            m["samples"].append(e.get("sample"))
+    for m in out.values():
+        m["score"] = m["killed"] / m["n_run"] if m["n_run"] else float("nan")
+    return out
 
 
 def _diff(text: str) -> str:
@@ -29,7 +42,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for mod, b in before.items():
         x = after.get(mod, {})
-        run = "all" if not b.get("sample") else f"sample of {b['sample']}"
+        run = "all" if None in b["samples"] else "sample of " + " + ".join(str(n) for n in b["samples"])
         print(f"| `{mod}` | {b['n_mutants']} | {run} | {b['killed']}/{b['n_run']} | {b['score']:.2f} | "
               f"{x.get('killed', '–')}/{x.get('n_run', '–')} | {x.get('score', float('nan')):.2f} | "
               f"{len(x.get('survived', []))} |")
