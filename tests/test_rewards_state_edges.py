@@ -144,3 +144,15 @@ def test_state_tracker_uses_its_response_window() -> None:
     tracker = StateTracker(1, trailing_ms=150.0, response_ms=10.0, n_cells=3)
     s = tracker.update(_FakeRecording(0.0, 100.0, [50.0], [(65.0, c) for c in range(3)]))
     np.testing.assert_allclose(s[0, 0], [2.0])
+
+
+def test_state_tracker_stores_gpi_as_float32() -> None:
+    """A float64 GPi trace gives the state of the same trace rounded to float32 (the Recording's dtype), bit for bit."""
+    rec64 = _FakeRecording(0.0, 300.0, [50.0, 160.0], [(165.0, c) for c in range(3)])
+    rec64.gpi_v_1khz = np.random.default_rng(5).normal(scale=3.0, size=(1, 300, 3))  # float64
+    rec32 = _FakeRecording(0.0, 300.0, [50.0, 160.0], [(165.0, c) for c in range(3)])
+    rec32.gpi_v_1khz = rec64.gpi_v_1khz.astype(np.float32)
+    a = StateTracker(1, trailing_ms=150.0, n_cells=3)
+    b = StateTracker(1, trailing_ms=150.0, n_cells=3)
+    np.testing.assert_array_equal(a.update(rec64), b.update(rec32))
+    assert a._gpi.dtype == np.float32
