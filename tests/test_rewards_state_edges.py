@@ -29,6 +29,8 @@ def test_custom_reward_levels_are_used() -> None:
     np.testing.assert_array_equal(qoc_reward(np.array([0.0, 0.0, 1.0]), np.array([0.0, 9.0, 9.0]), cfg), [3.0, 0.5, -2.0])
     got = frequency_reward(np.array([0.0]), np.array([0.0]), np.array([100], dtype=np.int64), cfg, 0.002)
     assert got.dtype == np.float64 and got[0] == pytest.approx(3.0 - 0.2)
+    f32 = frequency_reward(np.zeros(2), np.zeros(2), np.array([130.0, 45.0], dtype=np.float32), cfg, 0.002)
+    np.testing.assert_array_equal(f32, 3.0 - 0.002 * np.array([130.0, 45.0]))  # the cost in float64, not float32
 
 
 @pytest.mark.parametrize("levels", [(1.0, 1.0, -1.0), (1.0, 0.0, -1.0), (1.0, 0.1, 0.0), (0.1, 1.0, -1.0)])
