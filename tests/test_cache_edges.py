@@ -155,15 +155,16 @@ def test_clean_tmp_removes_stale_staging_only(tmp_path: Path) -> None:
     (store.tmp_dir / "a-file").write_text("x")
     assert store.clean_tmp() == [stale]
     assert not stale.exists() and (store.tmp_dir / "locks").is_dir() and (store.tmp_dir / "a-file").exists()
-    assert [p.name for p in store.tmp_dir.iterdir() if p.is_dir()] == ["locks"]
+    assert sorted(p.name for p in store.tmp_dir.iterdir() if p.is_dir()) == ["locks", "pending"]  # the cache's own
     assert store.verify() == []  # .tmp is never taken for an artifact kind
 
 
 def test_empty_store(tmp_path: Path) -> None:
     store = Cache(tmp_path / "nothing")
     assert store.manifest() == {"format": cache.FORMAT_VERSION, "artifacts": {}}
-    assert store.verify() == [] and store.clean_tmp() == []
-    assert cache.verify(tmp_path / "nothing") == []
+    assert store.clean_tmp() == []
+    for problems in (store.verify(), cache.verify(tmp_path / "nothing")):
+        assert len(problems) == 1 and "does not exist" in problems[0] and "nothing" in problems[0]
 
 
 def test_arrays_round_trip_via_the_shortcuts(tmp_path: Path) -> None:

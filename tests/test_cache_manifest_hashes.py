@@ -35,8 +35,8 @@ def test_verify_reports_a_file_whose_meta_was_rewritten_but_not_its_manifest_ent
     (art.path / "meta.json").write_text(json.dumps(meta))
     problems = store.verify()
     rel = f"manifest_probe/{art.key}"
-    assert f"{rel}/summary.json: sha256 does not match the MANIFEST" in problems, problems
-    assert f"{rel}/meta.json: sha256 does not match the MANIFEST" in problems, problems
+    for name in ("summary.json", "meta.json"):
+        assert any(p.endswith(f"{rel}/{name}: sha256 does not match the MANIFEST") for p in problems), problems
     assert len(problems) == 2, problems
     assert cache.Cache(tmp_path).load_key("manifest_probe", art.key).json("summary.json") == {"n": 6}
 
@@ -48,7 +48,9 @@ def test_verify_reports_a_manifest_entry_whose_file_is_gone(tmp_path: Path) -> N
     entry = manifest["artifacts"][f"manifest_probe/{art.key}"]["files"]
     entry[f"manifest_probe/{art.key}/extra.bin"] = {"sha256": "0" * 64, "size": 1}
     store.manifest_path.write_text(json.dumps(manifest))
-    assert store.verify() == [f"MANIFEST lists manifest_probe/{art.key}/extra.bin, which does not exist"]
+    problems = store.verify()
+    assert len(problems) == 1 and problems[0].startswith(
+        f"MANIFEST lists manifest_probe/{art.key}/extra.bin, which does not exist"), problems
 
 
 def test_shipped_data_verifies() -> None:

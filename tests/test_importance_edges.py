@@ -16,8 +16,8 @@ from dbsope.ope import importance as imp
 # Three episodes, three steps, γ = 0.5 (by hand): ρ_t ep0 = [2, 1, 4], ep1 = [1, 1, 1], ep2 = [0.5, 2, 0.5]
 # ρ_{0:2} = [8, 1, 0.5];  G = r @ [1, 0.5, 0.25] with r = 1 everywhere except r[0, 2] = 4 → G = [2.5, 1.75, 1.75]
 R3 = np.array([[1.0, 1.0, 4.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
-MU3 = np.log(np.full((3, 3), 0.5))
-PI3 = np.log(0.5 * np.array([[2.0, 1.0, 4.0], [1.0, 1.0, 1.0], [0.5, 2.0, 0.5]]))
+MU3 = np.log(np.full((3, 3), 0.2))
+PI3 = np.log(0.2 * np.array([[2.0, 1.0, 4.0], [1.0, 1.0, 1.0], [0.5, 2.0, 0.5]]))  # probabilities: at most 0.8
 
 
 def test_trajectory_estimators_use_the_last_step() -> None:
@@ -56,7 +56,7 @@ def test_error_messages_name_the_parameter() -> None:
         imp.validate_is_inputs(r, r - np.inf, r, 0.5)
     with pytest.raises(ValueError, match="^" + re.escape("target_logp must be a log-probability: finite or -inf, never nan or +inf") + "$"):
         imp.validate_is_inputs(r, r, r + np.inf, 0.5)
-    with pytest.raises(ValueError, match=r"^gamma must be in \[0, 1\], got -0.1$"):
+    with pytest.raises(ValueError, match=r"^gamma must be a number in \[0, 1\], got -0.1$"):
         imp.validate_is_inputs(r, r, r, -0.1)
 
 

@@ -162,9 +162,27 @@ def _check_fig11(sidecars: dict) -> int:
     return len(curves)
 
 
+def _check_fig05_pattern_search(sidecars: dict) -> int:
+    """The held-out PD-without-DBS reference recomputed from scratch (a fresh data dir), and the count of patterns."""
+    import tempfile
+
+    from dbsope.config import resolve
+    from dbsope.experiments.pattern_search_plan import PROFILES, PatternSearchConfig, run_plan, validate
+
+    cfg = resolve(PatternSearchConfig, PROFILES, "smoke")
+    side = sidecars["fig05_pattern_search"]
+    with tempfile.TemporaryDirectory() as fresh:
+        pd = validate(cfg, {"dbs_hz": 0.0}, fresh)
+    _find(side, pd["e_bar"]["mean"], "held-out ē of PD without DBS")
+    _find(side, pd["beta_bar"]["mean"], "held-out β̄ of PD without DBS")
+    _find(side, run_plan(cfg)["n_patterns_evaluated"], "number of patterns evaluated")
+    return 3
+
+
 NUMBER_CHECKS: dict[str, Callable[[dict], int]] = {
     "fig02_neuron_activity": _check_fig02,
     "fig05_error_index": _check_open_loop(0, "fig05_error_index"),
+    "fig05_pattern_search": _check_fig05_pattern_search,
     "fig06_beta_power": _check_open_loop(1, "fig06_beta_power"),
     "fig07_controlled_activity": _check_fig07,
     "fig08_dlmdp_architecture": _check_fig08,

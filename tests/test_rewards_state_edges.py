@@ -42,10 +42,11 @@ def test_reward_ordering_bounds(levels: tuple[float, float, float]) -> None:
 
 
 def test_unset_or_infinite_beta_threshold_is_refused() -> None:
-    for xi in (float("nan"), float("inf")):
-        msg = "RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β (dbsope.envs.calibration)"
-        with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
-            qoc_reward(np.zeros(1), np.zeros(1), RewardConfig(xi_beta_mv2=xi))
+    msg = "RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β (dbsope.envs.calibration)"
+    with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
+        qoc_reward(np.zeros(1), np.zeros(1), RewardConfig(xi_beta_mv2=float("nan")))
+    with pytest.raises(ValueError, match=r"^xi_beta_mv2 must be NaN \(use the calibrated value\) or a finite number > 0"):
+        RewardConfig(xi_beta_mv2=float("inf"))
 
 
 def test_window_means_rows_and_messages() -> None:
