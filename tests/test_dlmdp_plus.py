@@ -179,3 +179,18 @@ def test_deis_weight_diagnosis_reports_where_the_mass_is() -> None:
         assert d["top"][0]["share"] == pytest.approx(d["max_share"])
         assert d["z_T"] == pytest.approx((1 - 0.5**10) / 0.5)
     assert far["ess"] < near["ess"] / 5, (far["ess"], near["ess"])
+
+
+def test_registry_reproduces_a_stored_experiment_estimate(tmp_path: Path) -> None:
+    """The stored paper-profile DL-MDP+ artifact of frequency control, repetition 0, 2 400 tuples (made before the
+    family moved behind the estimator registry), recomputed through ``produce_estimates`` → registry → adapter:
+    the 20 values are equal bit for bit (about 10 s on one core)."""
+    from dbsope.experiments import ope_diagnosis as od
+
+    task = od.estimate_task("frequency", 0, 3, "dlmdp_plus", REPO_DATA)
+    store = cache.Cache(REPO_DATA)
+    stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
+        "dlmdp_plus"))).json(est.ESTIMATES_FILE)["values"]["dlmdp_plus"]  # fmt: skip
+    est.produce_estimates(task, tmp_path, data_dir=str(REPO_DATA))
+    again = json.loads((tmp_path / est.ESTIMATES_FILE).read_text())["values"]["dlmdp_plus"]
+    assert len(stored) == 20 and again == stored
