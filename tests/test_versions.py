@@ -20,10 +20,8 @@ METAS = sorted(REPO_DATA.glob("*/*/meta.json"))
 
 
 def known_versions() -> set[str]:
-    sims = {versions.simulated(s) for s in versions.SIMULATOR}
-    return {versions.BASE, *sims, *(f"{v}+{versions.OPE_SIMULATION_STAGE}" for v in sims),
-            *(f"{v}+alg1.{versions.ALGORITHM1}" for v in sims), *(versions.estimator(f) for f in versions.ESTIMATORS),
-            f"{versions.BASE}+{versions.DLMDP_DIAGNOSIS}"}
+    """Every code version the code can produce, over all artifact kinds (``versions.known_versions``)."""
+    return set().union(*(versions.known_versions(kind) for kind in versions.ARTIFACT_VERSIONS))
 
 
 def test_the_repository_ships_artifacts() -> None:
