@@ -41,51 +41,39 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import json
 import os
 import re
 import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from dbsope import paths
+from dbsope.cache_artifact import FORMAT_VERSION, Artifact, fsync_dir, seal
+from dbsope.cache_artifact import save_arrays as save_arrays
+from dbsope.cache_artifact import save_json as save_json
 from dbsope.cache_checks import (
     MANIFEST_NAME,
     META_NAME,
     REBUILD_HINT,
     CacheError,
-    ManifestError,
+    ManifestError,  # noqa: F401  (re-exported)
     artifact_problems,
-    layout_problems,
     parse_manifest,
     parse_meta,
-    relative_files,
 )
+from dbsope.cache_manifest import data_dir_problems, manifest_entry, stored_artifacts
 from dbsope.config import canonical_json, config_hash, to_dict
 from dbsope.io import (
-    _UMASK,
     ChecksumError,
-    atomic_write_bytes,
     atomic_write_json,
-    dumps_json,
-    load_npz_bytes,
-    npz_bytes,
-    read_verified,
-    sha256_file,
 )
 
 TMP_NAME = ".tmp"
 PENDING_NAME = "pending"
-FORMAT_VERSION = 1
 _KIND = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-_DIR_MODE = 0o777 & ~_UMASK
 
 Compute = Callable[[Path], "Mapping[str, Any] | None"]
 
@@ -116,57 +104,6 @@ def default_code_version() -> str:
     from dbsope import versions
 
     return versions.BASE
-
-
-def save_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:
-    """Write plain arrays as a deterministic ``.npz`` (no pickles), atomically."""
-    atomic_write_bytes(path, npz_bytes(dict(arrays)))
-
-
-def save_json(path: str | os.PathLike[str], obj: Any) -> None:
-    """Write deterministic JSON (sorted keys), atomically."""
-    atomic_write_json(path, obj)
-
-
-@dataclass(frozen=True)
-class Artifact:
-    """A stored, verified artifact: ``path`` is ``data/<kind>/<key>/``, ``meta`` its parsed ``meta.json``."""
-
-    kind: str
-    key: str
-    path: Path
-    meta: dict[str, Any]
-
-    @property
-    def files(self) -> list[str]:
-        """Relative names of the artifact's files (without ``meta.json``), sorted."""
-        return sorted(self.meta["files"])
-
-    @property
-    def config(self) -> dict[str, Any]:
-        return self.meta["config"]
-
-    @property
-    def stats(self) -> dict[str, Any]:
-        return self.meta["stats"]
-
-    def file(self, name: str) -> Path:
-        """Path of one of the artifact's files (``KeyError`` naming the files it has otherwise)."""
-        if name not in self.meta["files"]:
-            raise KeyError(f"artifact {self.kind}/{self.key[:12]} has no file {name!r}; it has {self.files}")
-        return self.path / name
-
-    def read_bytes(self, name: str) -> bytes:
-        """The bytes of a file, checked against its recorded sha256."""
-        return read_verified(self.file(name), self.meta["files"][name]["sha256"])
-
-    def arrays(self, name: str) -> dict[str, np.ndarray]:
-        """The arrays of an ``.npz`` file (verified, ``allow_pickle=False``)."""
-        return load_npz_bytes(self.read_bytes(name))
-
-    def json(self, name: str) -> Any:
-        """The parsed content of a JSON file (verified)."""
-        return json.loads(self.read_bytes(name))
 
 
 class Cache:
@@ -200,8 +137,10 @@ class Cache:
         mismatch, ``CacheError`` if it is malformed or missing from the MANIFEST)."""
         key = self.key(kind, config, code_version)
         if not (self.artifact_dir(kind, key) / META_NAME).is_file():
-            raise CacheMiss(f"no {kind!r} artifact with key {key[:12]}… in {self.root} (compute it with "
-                            "get_or_compute, or run with fresh=True)")
+            raise CacheMiss(
+                f"no {kind!r} artifact with key {key[:12]}… in {self.root} (compute it with "
+                "get_or_compute, or run with fresh=True)"
+            )
         return self._hit(kind, key, locked=False)
 
     def load_key(self, kind: str, key: str) -> Artifact:
@@ -236,12 +175,14 @@ class Cache:
                     self._record(kind, key, art.meta)
             return art
         why = "is not in" if listed is None else "does not match its entry in"
-        raise CacheError(f"{art.path} {why} {self.manifest_path} (the MANIFEST was edited or data/ copied in); "
-                         f"{REBUILD_HINT}")
+        raise CacheError(
+            f"{art.path} {why} {self.manifest_path} (the MANIFEST was edited or data/ copied in); {REBUILD_HINT}"
+        )
 
     # ------------------------------------------------------------------ write
-    def get_or_compute(self, kind: str, config: Any, compute: Compute, fresh: bool = False,
-                       code_version: str | None = None) -> Artifact:
+    def get_or_compute(
+        self, kind: str, config: Any, compute: Compute, fresh: bool = False, code_version: str | None = None
+    ) -> Artifact:
         """The stored artifact, or ``compute(staging_dir)`` stored atomically and returned (``fresh``: always compute).
 
         ``compute`` writes the artifact's files into the empty directory it is given and may return a mapping of
@@ -258,7 +199,8 @@ class Cache:
             if cached_only():
                 raise ArtifactMissing(
                     f"artifact {kind}/{key} is not in {self.root} and {CACHED_ONLY_ENV} forbids computing it; "
-                    f"produce it with `dbsope reproduce` or run without --cached-only (config {canonical_json(canonical_config)})"
+                    "produce it with `dbsope reproduce` or run without --cached-only "
+                    f"(config {canonical_json(canonical_config)})"
                 )
             self.manifest()
             self.clean_tmp()
@@ -269,7 +211,7 @@ class Cache:
                 t0 = time.perf_counter()
                 stats = dict(compute(staging) or {})
                 stats["wall_s"] = round(time.perf_counter() - t0, 6)
-                meta = _seal(staging, kind, key, canonical_config, version, stats)
+                meta = seal(staging, kind, key, canonical_config, version, stats)
                 self.manifest()
                 final.parent.mkdir(parents=True, exist_ok=True)
                 pending.parent.mkdir(parents=True, exist_ok=True)
@@ -279,7 +221,7 @@ class Cache:
                     os.replace(final, trash / "old")
                     shutil.rmtree(trash)
                 os.replace(staging, final)
-                _fsync_dir(final.parent)
+                fsync_dir(final.parent)
             except BaseException:
                 shutil.rmtree(staging, ignore_errors=True)
                 if not final.exists():
@@ -293,10 +235,7 @@ class Cache:
         return self.tmp_dir / PENDING_NAME / f"{kind}-{key}"
 
     def _entry(self, kind: str, key: str, meta: Mapping[str, Any]) -> dict[str, Any]:
-        entry = {"code_version": meta["code_version"],
-                 "files": {f"{kind}/{key}/{name}": info for name, info in meta["files"].items()}}
-        entry["files"][f"{kind}/{key}/{META_NAME}"] = _file_info(self.artifact_dir(kind, key) / META_NAME)
-        return entry
+        return manifest_entry(self.root, kind, key, meta)
 
     def _record(self, kind: str, key: str, meta: Mapping[str, Any]) -> None:
         entry = self._entry(kind, key, meta)
@@ -346,50 +285,11 @@ class Cache:
     def verify(self) -> list[str]:
         """Re-check every artifact (files, sizes, sha256, key), the MANIFEST and the data directory's layout;
         returns the problems found, each naming its path (never raises on malformed content)."""
-        if not self.root.exists():
-            return [f"{self.root}: the data directory does not exist"]
-        if not self.root.is_dir():
-            return [f"{self.root}: the data directory is not a directory"]
-        problems = layout_problems(self.root)
-        stored = self._stored()
-        metas: dict[str, dict[str, Any]] = {}
-        for kind, key in stored:
-            directory = self.artifact_dir(kind, key)
-            try:
-                meta = parse_meta(directory)
-            except CacheError as e:
-                problems.append(str(e))
-                continue
-            problems.extend(artifact_problems(directory, meta, kind, key))
-            metas[f"{kind}/{key}"] = meta
-        try:
-            listed = self.manifest()["artifacts"]
-        except ManifestError as e:
-            return problems + [str(e)]
-        on_disk = {f"{kind}/{key}" for kind, key in stored}
-        problems.extend(f"MANIFEST lists {name}, which is not in {self.root}" for name in sorted(set(listed) - on_disk))
-        problems.extend(f"{self.root / name} is not in the MANIFEST; {REBUILD_HINT}" for name in sorted(on_disk - set(listed)))
-        for name in sorted(set(metas) & set(listed)):
-            meta = metas[name]
-            expected = set(f"{name}/{n}" for n in meta["files"]) | {f"{name}/{META_NAME}"}
-            problems.extend(f"{self.root / rel}: in the artifact but not in its MANIFEST entry"
-                            for rel in sorted(expected - set(listed[name]["files"])))  # fmt: skip
-            for rel, info in sorted(listed[name]["files"].items()):
-                path = self.root / rel
-                if path.is_symlink() or not path.is_file():
-                    problems.append(f"MANIFEST lists {rel}, which does not exist as a regular file")
-                elif sha256_file(path) != info["sha256"]:
-                    problems.append(f"{path}: sha256 does not match the MANIFEST")
-        return problems
+        return data_dir_problems(self.root)
 
     def _stored(self) -> list[tuple[str, str]]:
         """(kind, key) of every artifact directory (one with a meta.json entry, valid or not)."""
-        if not self.root.is_dir():
-            return []
-        return sorted((kind.name, d.name) for kind in self.root.iterdir()
-                      if kind.is_dir() and not kind.is_symlink() and not kind.name.startswith(".")
-                      for d in kind.iterdir()
-                      if d.is_dir() and not d.is_symlink() and ((d / META_NAME).exists() or (d / META_NAME).is_symlink()))
+        return stored_artifacts(self.root)
 
     @contextlib.contextmanager
     def lock(self, name: str) -> Iterator[None]:
@@ -416,14 +316,21 @@ class Cache:
 
 
 # ---------------------------------------------------------------------------------------------------- shortcuts
-def get_or_compute(kind: str, config: Any, compute: Compute, fresh: bool = False,
-                   data_dir: str | os.PathLike[str] | None = None, code_version: str | None = None) -> Artifact:
+def get_or_compute(
+    kind: str,
+    config: Any,
+    compute: Compute,
+    fresh: bool = False,
+    data_dir: str | os.PathLike[str] | None = None,
+    code_version: str | None = None,
+) -> Artifact:
     """``Cache(data_dir).get_or_compute(...)``: the notebooks' entry point (``data_dir`` "" means the default)."""
     return Cache(data_dir).get_or_compute(kind, config, compute, fresh=fresh, code_version=code_version)
 
 
-def load(kind: str, config: Any, data_dir: str | os.PathLike[str] | None = None,
-         code_version: str | None = None) -> Artifact:
+def load(
+    kind: str, config: Any, data_dir: str | os.PathLike[str] | None = None, code_version: str | None = None
+) -> Artifact:
     return Cache(data_dir).load(kind, config, code_version)
 
 
@@ -439,44 +346,3 @@ def _version(code_version: str | None) -> str:
 def _check_kind(kind: str) -> None:
     if not isinstance(kind, str) or not _KIND.match(kind):
         raise ValueError(f"artifact kind must be letters, digits, '_', '.', '-' (no '/'), got {kind!r}")
-
-
-def _file_info(path: Path) -> dict[str, Any]:
-    return {"sha256": sha256_file(path), "size": path.stat().st_size}
-
-
-def _seal(staging: Path, kind: str, key: str, config: dict[str, Any], version: str,
-          stats: dict[str, Any]) -> dict[str, Any]:
-    """fsync the computed files, hash them and write ``meta.json``; returns the meta. Directories get the
-    permissions ``mkdir`` would give (``mkdtemp`` makes them 0700, the files are 0644 under umask 022)."""
-    names = relative_files(staging)
-    bad = [n for n in names if (staging / n).is_symlink() or not (staging / n).is_file()]
-    if bad:
-        raise CacheError(f"compute for {kind!r} wrote non-regular files {bad}; write plain files only")
-    if META_NAME in names:
-        raise CacheError(f"compute for {kind!r} wrote {META_NAME}, a name the cache reserves")
-    if not names:
-        raise CacheError(f"compute for {kind!r} wrote no files into {staging}")
-    files = {}
-    for name in names:
-        with open(staging / name, "rb") as f:
-            os.fsync(f.fileno())
-        files[name] = _file_info(staging / name)
-    meta = {
-        "format": FORMAT_VERSION, "kind": kind, "key": key, "config": config, "code_version": version,
-        "files": files, "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "stats": json.loads(dumps_json(stats)),
-    }
-    atomic_write_json(staging / META_NAME, meta)
-    for directory in [staging, *(p for p in staging.rglob("*") if p.is_dir())]:
-        os.chmod(directory, _DIR_MODE)
-    _fsync_dir(staging)
-    return meta
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -24,17 +24,36 @@ STAGE = ROOT / "build" / "mutation"
 SOURCE = ROOT
 """Where the mutated sources and the tests are copied from (``--source``: e.g. an older commit's export)."""
 
+_CACHE_TESTS = [
+    "tests/test_cache.py",
+    "tests/test_no_pickle.py",
+    "tests/test_cache_manifest_hashes.py",
+    "tests/test_cache_edges.py",
+]
+_ENV_TESTS = ["tests/test_envs.py", "tests/test_rewards_state_edges.py"]
 MODULE_TESTS: dict[str, list[str]] = {
     "dbsope/ope/importance.py": ["tests/test_ope_importance.py", "tests/test_importance_edges.py"],
     "dbsope/ope/metrics.py": ["tests/test_ope_metrics.py", "tests/test_metrics_edges.py"],
-    "dbsope/bgm/biomarkers.py": ["tests/test_biomarkers.py", "tests/test_ei_boundaries.py", "tests/test_biomarkers_edges.py"],
-    "dbsope/bgm/stimulus.py": ["tests/test_stimulus_statistics.py", "tests/test_bgm_kernel.py", "tests/test_bgm_api.py"],
-    "dbsope/envs/rewards.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
-    "dbsope/envs/state.py": ["tests/test_envs.py", "tests/test_rewards_state_edges.py"],
-    "dbsope/cache.py": ["tests/test_cache.py", "tests/test_no_pickle.py", "tests/test_cache_manifest_hashes.py", "tests/test_cache_edges.py"],
+    "dbsope/bgm/biomarkers.py": [
+        "tests/test_biomarkers.py",
+        "tests/test_ei_boundaries.py",
+        "tests/test_biomarkers_edges.py",
+    ],
+    "dbsope/bgm/stimulus.py": [
+        "tests/test_stimulus_statistics.py",
+        "tests/test_bgm_kernel.py",
+        "tests/test_bgm_api.py",
+    ],
+    "dbsope/envs/rewards.py": _ENV_TESTS,
+    "dbsope/envs/state.py": _ENV_TESTS,
+    "dbsope/cache.py": _CACHE_TESTS,
+    "dbsope/cache_artifact.py": _CACHE_TESTS,
+    "dbsope/cache_manifest.py": [t for t in _CACHE_TESTS if t != "tests/test_no_pickle.py"],
     "dbsope/data.py": ["tests/test_data.py", "tests/test_no_pickle.py", "tests/test_data_edges.py"],
 }
-"""The test files that cover each mutated module (missing files are left out, so the 'before' run works too)."""
+"""The test files that cover each mutated module (missing files are left out, so the 'before' run works too).
+``cache_artifact.py`` and ``cache_manifest.py`` were split out of ``cache.py`` (issue 17); a 'before' run of a tree
+that predates the split has no such files and skips them."""
 FORKSERVER_MODULES = {"dbsope/bgm/stimulus.py"}
 """Modules whose tests run the multi-threaded simulator kernel: workers are forked from a fork server that has only
 collected the tests (mutmut's default forks from the process that ran them, and its kernel threads left forked
@@ -133,7 +152,8 @@ def run_module(module: str, sample: int | None, seed: int, previous: dict | None
                                                  if v not in ("killed", "timeout", "survived", "no tests",
                                                               "caught by type check", "segfault")),
             "diffs": {k: _mutmut(d, "show", k).stdout for k in survived},
-            "mutants_run": sorted(ran), "score": killed / (len(ran) + carried) if ran or carried else float("nan"), "sample": sample,
+            "mutants_run": sorted(ran), "sample": sample,
+            "score": killed / (len(ran) + carried) if ran or carried else float("nan"),
             "seed": seed, "rerun_of_survivors": previous is not None}  # fmt: skip
 
 
@@ -159,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
             excluded.setdefault(e["module"], set()).update(e.get("mutants_run", []))
     scores = []
     for module in a.module or list(MODULE_TESTS):
+        if not (SOURCE / module).is_file():
+            print(f"{module}: not in {SOURCE}, skipped", flush=True)
+            continue
         s = run_module(module, a.sample, a.seed, previous.get(module), frozenset(excluded.get(module, ())))
         scores.append(s)
         print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
