@@ -29,6 +29,7 @@ _CACHE_TESTS = [
     "tests/test_no_pickle.py",
     "tests/test_cache_manifest_hashes.py",
     "tests/test_cache_edges.py",
+    "tests/test_cache_store.py",
 ]
 _ENV_TESTS = ["tests/test_envs.py", "tests/test_rewards_state_edges.py"]
 MODULE_TESTS: dict[str, list[str]] = {
