@@ -197,3 +197,54 @@ def test_the_shortcuts_pass_every_argument_on(tmp_path: Path, monkeypatch: pytes
     assert cache.load("cut", {"a": 1}, data_dir=tmp_path, code_version="v9").read_bytes("x.bin") == b"9"
     assert cache.load("cut", {"a": 1}, data_dir=tmp_path).read_bytes("x.bin") == b"3"
     assert not (tmp_path / "elsewhere").exists()
+
+
+def test_an_install_killed_before_its_record_leaves_its_pending_mark(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Between the rename and the MANIFEST record the install is marked ``data/.tmp/pending/<kind>-<key>``; a
+    process dying there (``_record`` raising) leaves the mark, and the next hit heals; a finished install leaves
+    no mark."""
+    store = Cache(tmp_path)
+    done = store.get_or_compute("mark", {"a": 0}, _write(b"0"))
+    pending = tmp_path / ".tmp" / "pending"
+    assert list(pending.iterdir()) == [] and f"mark/{done.key}" in _manifest_on_disk(store)["artifacts"]
+
+    def die(self, kind: str, key: str, meta) -> None:  # type: ignore[no-untyped-def]
+        raise KeyboardInterrupt("killed between rename and record")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(Cache, "_record", die)
+        with pytest.raises(KeyboardInterrupt):
+            store.get_or_compute("mark", {"a": 1}, _write(b"1"))
+    key = store.key("mark", {"a": 1})
+    assert [p.name for p in pending.iterdir()] == [f"mark-{key}"] and (tmp_path / "mark" / key / "meta.json").is_file()
+    assert store.load("mark", {"a": 1}).read_bytes("x.bin") == b"1"
+    assert list(pending.iterdir()) == [] and store.verify() == []
+
+
+def test_wall_s_is_the_measured_compute_time(tmp_path: Path) -> None:
+    """``wall_s`` is the compute's own duration in seconds, rounded to the microsecond."""
+    import time
+
+    def compute(out: Path) -> None:
+        time.sleep(0.05)
+        (out / "x.bin").write_bytes(b"1")
+
+    t0 = time.perf_counter()
+    art = Cache(tmp_path).get_or_compute("wall", {"a": 1}, compute)
+    elapsed_s = time.perf_counter() - t0
+    wall_s = art.stats["wall_s"]
+    assert isinstance(wall_s, float) and 0.05 <= wall_s <= elapsed_s and round(wall_s, 6) == wall_s
+
+
+def test_cached_only_message_names_the_artifact_and_its_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(cache.CACHED_ONLY_ENV, "1")
+    store = Cache(tmp_path)
+    key = store.key("gone", {"b": [1, 2], "a": 1})
+    with pytest.raises(cache.ArtifactMissing) as info:
+        store.get_or_compute("gone", {"b": [1, 2], "a": 1}, _write(b"1"))
+    assert str(info.value) == (
+        f"artifact gone/{key} is not in {tmp_path} and DBSOPE_CACHED_ONLY forbids computing it; produce it with "
+        '`dbsope reproduce` or run without --cached-only (config {"a":1,"b":[1,2]})'
+    )
