@@ -11,6 +11,8 @@ Per-module scores are written to ``build/mutation/scores.json``; survivors are l
 from __future__ import annotations
 
 import argparse
+import ast
+import difflib
 import json
 import os
 import random
@@ -120,6 +122,22 @@ def _results(d: Path) -> dict[str, str]:
     return out
 
 
+def _diffs(d: Path, module: str, names: list[str]) -> dict[str, str]:
+    """The unified diff of each named mutant against the original function, read from mutmut's ``mutants/`` copy
+    (what ``mutmut show`` prints, without a process per mutant)."""
+    src = (d / "mutants" / module).read_text()
+    funcs = {n.name: ast.get_source_segment(src, n) or "" for n in ast.walk(ast.parse(src))
+             if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}  # fmt: skip
+    prefix = module.removesuffix(".py").replace("/", ".") + "."
+    out = {}
+    for name in names:
+        local = name.removeprefix(prefix)
+        orig = funcs.get(local.rsplit("__mutmut_", 1)[0] + "__mutmut_orig", "")
+        diff = difflib.unified_diff(orig.splitlines(), funcs.get(local, "").splitlines(), module, module, lineterm="")
+        out[name] = "\n".join(diff) + "\n"
+    return out
+
+
 def run_module(module: str, sample: int | None, seed: int, previous: dict | None = None,
                exclude: frozenset[str] = frozenset()) -> dict:
     """Mutate ``module``: every mutant, a seeded sample of ``sample``, or (``previous``: that module's entry of an
@@ -152,7 +170,7 @@ def run_module(module: str, sample: int | None, seed: int, previous: dict | None
             "survived": survived, "other": sorted(f"{k}: {v}" for k, v in ran.items()
                                                  if v not in ("killed", "timeout", "survived", "no tests",
                                                               "caught by type check", "segfault")),
-            "diffs": {k: _mutmut(d, "show", k).stdout for k in survived},
+            "diffs": _diffs(d, module, survived),
             "mutants_run": sorted(ran), "sample": sample,
             "score": killed / (len(ran) + carried) if ran or carried else float("nan"),
             "seed": seed, "rerun_of_survivors": previous is not None}  # fmt: skip
