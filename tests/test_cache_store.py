@@ -158,6 +158,8 @@ def test_rebuild_manifest_report(tmp_path: Path) -> None:
 
 
 def test_two_defects_of_one_artifact_are_joined(tmp_path: Path) -> None:
+    import hashlib
+
     store = Cache(tmp_path)
 
     def compute(out: Path) -> None:
@@ -166,11 +168,15 @@ def test_two_defects_of_one_artifact_are_joined(tmp_path: Path) -> None:
 
     art = store.get_or_compute("two", {"a": 1}, compute)
     (art.path / "x").write_bytes(b"2")
-    (art.path / "y").write_bytes(b"22")
+    (art.path / "y").write_bytes(b"3")
+    sha = {c: hashlib.sha256(c.encode()).hexdigest() for c in "123"}
     with pytest.raises(CacheError) as info:
         store.load_key("two", art.key)
-    first, second = str(info.value).split("; ", 1)
-    assert "x" in first and "y" in second and f"(delete {art.path} or recompute it with fresh=True)" in second
+    assert str(info.value) == (
+        f"{art.path / 'x'}: sha256 {sha['2']} does not match the recorded {sha['1']}; "
+        f"{art.path / 'y'}: sha256 {sha['3']} does not match the recorded {sha['1']} "
+        f"(delete {art.path} or recompute it with fresh=True)"
+    )
 
 
 def test_a_miss_names_the_kind_key_and_what_to_do(tmp_path: Path) -> None:
