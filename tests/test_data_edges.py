@@ -121,3 +121,22 @@ def test_save_suffix_and_sidecar(tmp_path: Path) -> None:
     plain = t.save(tmp_path / "plain.npz")
     side = json.loads(sidecar_path(plain).read_text())
     assert side["config"] == {} and side["units"] == {}
+
+
+def test_first_k_per_policy_of_three_policies() -> None:
+    """Episodes of policies 2, 0, 1, 0, 2, 1, 0: the first of each are episodes 1 (policy 0), 2 (policy 1) and 0
+    (policy 2); the first two of each are all but the last; a third of policy 1 or 2 does not exist."""
+    a = _traj()
+    t = Trajectories.concatenate([a, a.select([0])])
+    t = dataclasses.replace(t, policy_ids=np.array([2, 0, 1, 0, 2, 1, 0]), seeds=np.arange(100, 107))
+    np.testing.assert_array_equal(t.first_k_per_policy(1).seeds, [100, 101, 102])
+    np.testing.assert_array_equal(t.first_k_per_policy(2).seeds, [100, 101, 102, 103, 104, 105])
+    with pytest.raises(ValueError, match=r"^k=3 exceeds the 2 episodes logged for behaviour policy 1$"):
+        t.first_k_per_policy(3)
+
+
+def test_sidecar_records_the_package_version(tmp_path: Path) -> None:
+    import dbsope
+
+    path = _traj().save(tmp_path / "v.npz")
+    assert json.loads(sidecar_path(path).read_text())["code_version"] == dbsope.__version__
