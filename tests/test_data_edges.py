@@ -140,3 +140,12 @@ def test_sidecar_records_the_package_version(tmp_path: Path) -> None:
 
     path = _traj().save(tmp_path / "v.npz")
     assert json.loads(sidecar_path(path).read_text())["code_version"] == dbsope.__version__
+
+
+def test_a_sidecar_without_meta_loads_with_empty_meta(tmp_path: Path) -> None:
+    """Sidecars written before ``meta`` was recorded load with ``meta == {}``."""
+    path = _traj().save(tmp_path / "old.npz")
+    side = json.loads(sidecar_path(path).read_text())
+    del side["meta"]
+    sidecar_path(path).write_text(json.dumps(side))
+    assert Trajectories.load(path).meta == {}
