@@ -126,9 +126,12 @@ def _diffs(d: Path, module: str, names: list[str]) -> dict[str, str]:
     """The unified diff of each named mutant against the original function, read from mutmut's ``mutants/`` copy
     (what ``mutmut show`` prints, without a process per mutant)."""
     src = (d / "mutants" / module).read_text()
-    funcs = {n.name: ast.get_source_segment(src, n) or "" for n in ast.walk(ast.parse(src))
-             if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}  # fmt: skip
+    lines = src.splitlines()
     prefix = module.removesuffix(".py").replace("/", ".") + "."
+    wanted = {n.removeprefix(prefix) for n in names}
+    wanted |= {w.rsplit("__mutmut_", 1)[0] + "__mutmut_orig" for w in wanted}
+    funcs = {n.name: "\n".join(lines[n.lineno - 1 : n.end_lineno]) for n in ast.walk(ast.parse(src))
+             if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and n.name in wanted}  # fmt: skip
     out = {}
     for name in names:
         local = name.removeprefix(prefix)
