@@ -254,3 +254,26 @@ def test_cached_only_message_names_the_artifact_and_its_config(tmp_path: Path, m
         f"artifact gone/{key} is not in {tmp_path} and DBSOPE_CACHED_ONLY forbids computing it; produce it with "
         '`dbsope reproduce` or run without --cached-only (config {"a":1,"b":[1,2]})'
     )
+
+
+def test_an_install_whose_rename_fails_leaves_no_pending_mark(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rename of the sealed staging directory into place fails (a full disk, say): the error propagates, and
+    neither an artifact, its staging directory nor a pending mark is left."""
+    import os
+
+    store = Cache(tmp_path)
+    final = tmp_path / "ren" / store.key("ren", {"a": 1})
+    real_replace = os.replace
+
+    def replace(src, dst):  # type: ignore[no-untyped-def]
+        if Path(dst) == final:
+            raise OSError("no space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(OSError, match="no space left on device"):
+        store.get_or_compute("ren", {"a": 1}, _write(b"1"))
+    monkeypatch.undo()
+    assert not final.exists()
+    assert sorted(p.name for p in (tmp_path / ".tmp").iterdir()) == ["locks", "pending"]
+    assert list((tmp_path / ".tmp" / "pending").iterdir()) == []
