@@ -159,3 +159,38 @@ def test_state_tracker_stores_gpi_as_float32() -> None:
     b = StateTracker(1, trailing_ms=150.0, n_cells=3)
     np.testing.assert_array_equal(a.update(rec64), b.update(rec32))
     assert a._gpi.dtype == np.float32
+
+
+def test_state_tracker_refuses_a_window_half_a_millisecond_off() -> None:
+    tracker = StateTracker(1, trailing_ms=150.0, n_cells=3)
+    tracker.update(_FakeRecording(0.0, 100.0, [], []))
+    msg = "recording starts at 100.5 ms, expected 100.0 ms (windows must abut)"
+    with pytest.raises(ValueError, match=re.escape(msg)):
+        tracker.update(_FakeRecording(100.5, 100.0, [], []))
+
+
+def test_state_tracker_carries_a_nonzero_ei_into_a_window_without_pulses() -> None:
+    """Trailing 150 ms, 3 cells. Window 1 (0–300 ms): the pulse at 160 ms is answered by two cells of three, so
+    e(300) = 1/3 (only that pulse is in [150, 275]). Window 2 (300–600 ms) has no pulse: e repeats 1/3."""
+    tracker = StateTracker(1, trailing_ms=150.0, n_cells=3)
+    s1 = tracker.update(_FakeRecording(0.0, 300.0, [160.0], [(165.0, 0), (166.0, 1)]))
+    np.testing.assert_allclose(s1[0, 0], [0.0, 1 / 3, 1 / 3], rtol=1e-6)
+    s2 = tracker.update(_FakeRecording(300.0, 300.0, [], []))
+    np.testing.assert_allclose(s2[0, 0], [1 / 3] * 3, rtol=1e-6)
+
+
+@pytest.mark.parametrize(("trailing_ms", "period_ms", "duration_ms"), [(150.0, 100.0, 300.0), (1000.0, 1000.0, 2000.0)])
+def test_state_tracker_beta_is_the_band_power_of_each_trailing_window(
+    trailing_ms: float, period_ms: float, duration_ms: float
+) -> None:
+    """β(t) of the state is ``beta_power`` of the GPi samples of [max(0, t - trailing), t) (1 kHz), over two abutting
+    windows (the second reaches back into the first); float32 state, rtol 1e-5."""
+    from dbsope.bgm.biomarkers import beta_power
+
+    tracker = StateTracker(1, state_period_ms=period_ms, trailing_ms=trailing_ms, n_cells=3)
+    recs = [_FakeRecording(i * duration_ms, duration_ms, [], []) for i in range(2)]
+    gpi = np.concatenate([r.gpi_v_1khz for r in recs], axis=1)
+    got = np.concatenate([tracker.update(r)[0, 1] for r in recs])
+    ends = np.arange(period_ms, 2 * duration_ms + 1, period_ms).astype(int)
+    expected = [beta_power(gpi[0, max(0, e - int(trailing_ms)) : e]) for e in ends]
+    np.testing.assert_allclose(got, expected, rtol=1e-5)
