@@ -46,6 +46,7 @@ MODULE_TESTS: dict[str, list[str]] = {
         "tests/test_stimulus_statistics.py",
         "tests/test_bgm_kernel.py",
         "tests/test_bgm_api.py",
+        "tests/test_stimulus_edges.py",
     ],
     "dbsope/envs/rewards.py": _ENV_TESTS,
     "dbsope/envs/state.py": _ENV_TESTS,
