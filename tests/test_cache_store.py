@@ -20,7 +20,7 @@ import pytest
 from dbsope import cache
 from dbsope.cache import Cache, CacheError, CacheMiss
 
-WAIT_S = 2.0
+WAIT_S = 1.0
 """How long a call must stay blocked on a held lock to count as waiting for it."""
 
 
