@@ -51,3 +51,12 @@ def test_onsets_outside_the_window_are_refused(onsets: np.ndarray) -> None:
     msg = "pulse_onsets_ms[1]: onsets must be a 1-D array of times in [0, duration_ms=10.0) ms"
     with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
         pattern_onsets(onsets, 10.0, 0, brain=1)
+
+
+def test_periodic_dbs_hands_only_the_onsets_of_its_window() -> None:
+    """100 Hz is a pulse every 1000 steps: the window [0, 999] holds only the pulse at 0 (the next one, at 1000,
+    belongs to the next window), the window [0, 1000] both."""
+    from dbsope.bgm.stimulus import PeriodicDBS
+
+    assert PeriodicDBS().onsets(100.0, 0, 999).tolist() == [0]
+    assert PeriodicDBS().onsets(100.0, 0, 1000).tolist() == [0, 1000]
