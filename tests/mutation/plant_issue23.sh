@@ -22,7 +22,7 @@ plant() {  # name file sed-expr tests...
 }
 plant "EI >= 200 ms -> >" dbsope/bgm/biomarkers.py 's/(onsets >= score_from_ms)/(onsets > score_from_ms)/' tests/test_ei_boundaries.py tests/test_biomarkers.py
 plant "EI <= tmax-25 -> <" dbsope/bgm/biomarkers.py 's/(onsets <= t_end_ms - response_ms)/(onsets < t_end_ms - response_ms)/' tests/test_ei_boundaries.py tests/test_biomarkers.py
-plant "verify() ignores MANIFEST hashes" dbsope/cache.py 's/elif sha256_file(path) != info\["sha256"\]:/elif False:/' tests/test_cache_manifest_hashes.py tests/test_cache.py
+plant "verify() ignores MANIFEST hashes" dbsope/cache_manifest.py 's/elif sha256_file(path) != info\["sha256"\]:/elif False:/' tests/test_cache_manifest_hashes.py tests/test_cache.py
 plant "allow_pickle=True" dbsope/io.py 's/allow_pickle=False) as z/allow_pickle=True) as z/' tests/test_no_pickle.py tests/test_cache.py tests/test_data.py
 plant "torch.load(weights_only=False) policy.pt" dbsope/agents/training.py '298s/weights_only=True/weights_only=False/' tests/test_no_pickle.py
 plant "torch.load(weights_only=False) DL-MDP checkpoint" dbsope/ope/dlmdp.py 's/payload = torch.load(Path(path), map_location="cpu", weights_only=True)/payload = torch.load(Path(path), map_location="cpu", weights_only=False)/' tests/test_no_pickle.py
