@@ -24,6 +24,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 STAGE = ROOT / "build" / "mutation"
 SOURCE = ROOT
+TESTS: list[str] | None = None
+"""``--tests``: test files that replace ``MODULE_TESTS`` for the modules of this run."""
+TEST_TIMEOUT_S: int | None = None
+"""``--test-timeout``: pytest-timeout's per-test limit in the stage (default: pyproject's)."""
 """Where the mutated sources and the tests are copied from (``--source``: e.g. an older commit's export)."""
 
 _CACHE_TESTS = [
@@ -64,7 +68,6 @@ collected the tests (mutmut's default forks from the process that ran them, and 
 workers deadlocked on a futex)."""
 
 
-
 def _slug(module: str) -> str:
     return module.removeprefix("dbsope/").removesuffix(".py").replace("/", ".")
 
@@ -78,19 +81,27 @@ def _stage(module: str, tests: list[str]) -> Path:
     shutil.copytree(SOURCE / "dbsope", d / "dbsope", ignore=ignore)
     shutil.copytree(SOURCE / "tests", d / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "mutation"))
     cfg = (SOURCE / "pyproject.toml").read_text()
-    cfg += "\n[tool.mutmut]\n" + "\n".join(
-        [
-            'source_paths = ["dbsope"]',
-            f"only_mutate = [{json.dumps(module)}]",
-            f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-            # the shipped-data test needs data/, which the stage leaves out (55 MB per module)
-            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts=", "-k", "not shipped_data"]',
-            "use_git_change_detection = false",
-            f'process_isolation = "{"forkserver" if module in FORKSERVER_MODULES else "fork"}"',
-            "timeout_multiplier = 5.0",
-            "timeout_constant = 10.0",
-        ]
-    ) + "\n"
+    cfg += (
+        "\n[tool.mutmut]\n"
+        + "\n".join(
+            [
+                'source_paths = ["dbsope"]',
+                f"only_mutate = [{json.dumps(module)}]",
+                f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+                # the shipped-data test needs data/, which the stage leaves out (55 MB per module)
+                "pytest_add_cli_args = "
+                + json.dumps(
+                    ["-p", "no:cacheprovider", "-q", "-x", "-o", "addopts=", "-k", "not shipped_data"]
+                    + (["-o", f"timeout={TEST_TIMEOUT_S}"] if TEST_TIMEOUT_S else [])
+                ),
+                "use_git_change_detection = false",
+                f'process_isolation = "{"forkserver" if module in FORKSERVER_MODULES else "fork"}"',
+                "timeout_multiplier = 5.0",
+                "timeout_constant = 10.0",
+            ]
+        )
+        + "\n"
+    )
     (d / "pyproject.toml").write_text(cfg)
     return d
 
@@ -131,8 +142,11 @@ def _diffs(d: Path, module: str, names: list[str]) -> dict[str, str]:
     prefix = module.removesuffix(".py").replace("/", ".") + "."
     wanted = {n.removeprefix(prefix) for n in names}
     wanted |= {w.rsplit("__mutmut_", 1)[0] + "__mutmut_orig" for w in wanted}
-    funcs = {n.name: "\n".join(lines[n.lineno - 1 : n.end_lineno]) for n in ast.walk(ast.parse(src))
-             if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and n.name in wanted}  # fmt: skip
+    funcs = {
+        n.name: "\n".join(lines[n.lineno - 1 : n.end_lineno])
+        for n in ast.walk(ast.parse(src))
+        if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and n.name in wanted
+    }
     out = {}
     for name in names:
         local = name.removeprefix(prefix)
@@ -142,11 +156,12 @@ def _diffs(d: Path, module: str, names: list[str]) -> dict[str, str]:
     return out
 
 
-def run_module(module: str, sample: int | None, seed: int, previous: dict | None = None,
-               exclude: frozenset[str] = frozenset()) -> dict:
+def run_module(
+    module: str, sample: int | None, seed: int, previous: dict | None = None, exclude: frozenset[str] = frozenset()
+) -> dict:
     """Mutate ``module``: every mutant, a seeded sample of ``sample``, or (``previous``: that module's entry of an
     earlier scores file) only the earlier survivors, the earlier kills carried over (tests were only added)."""
-    tests = [t for t in MODULE_TESTS[module] if (SOURCE / t).exists()]
+    tests = [t for t in (TESTS or MODULE_TESTS[module]) if (SOURCE / t).exists()]
     d = _stage(module, tests)
     if sample is None and previous is None:
         r = _mutmut(d, "run", "--max-children", "1")
@@ -181,7 +196,7 @@ def run_module(module: str, sample: int | None, seed: int, previous: dict | None
 
 
 def main(argv: list[str] | None = None) -> int:
-    global SOURCE, STAGE
+    global SOURCE, STAGE, TESTS, TEST_TIMEOUT_S
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--module", action="append", choices=sorted(MODULE_TESTS), help="default: all eight")
     ap.add_argument("--sample", type=int, default=None, help="mutants per module, seeded sample (default: all)")
@@ -189,11 +204,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(STAGE / "scores.json"))
     ap.add_argument("--source", default=str(ROOT), help="tree to copy dbsope/, tests/ and pyproject.toml from")
     ap.add_argument("--stage", default=str(STAGE), help="staging directory (one subdirectory per module)")
-    ap.add_argument("--exclude", action="append", default=[],
-                    help="scores file of an earlier sample: draw the new sample from the mutants it did not run")
-    ap.add_argument("--rerun", action="append", default=[],
-                    help="scores file of an earlier run: re-run only its survivors of the modules it holds")
+    ap.add_argument(
+        "--exclude",
+        action="append",
+        default=[],
+        help="scores file of an earlier sample: draw the new sample from the mutants it did not run",
+    )
+    ap.add_argument(
+        "--rerun",
+        action="append",
+        default=[],
+        help="scores file of an earlier run: re-run only its survivors of the modules it holds",
+    )
+    ap.add_argument("--tests", nargs="+", help="test files to use instead of MODULE_TESTS (e.g. the fast ones only)")
+    ap.add_argument("--test-timeout", type=int, help="per-test timeout in s in the stage (a looping mutant fails)")
     a = ap.parse_args(argv)
+    TESTS, TEST_TIMEOUT_S = a.tests, a.test_timeout
     SOURCE, STAGE = Path(a.source).resolve(), Path(a.stage).resolve()
     previous = {e["module"]: e for f in a.rerun for e in json.loads(Path(f).read_text())}
     excluded = {}
