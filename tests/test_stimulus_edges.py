@@ -60,3 +60,10 @@ def test_periodic_dbs_hands_only_the_onsets_of_its_window() -> None:
 
     assert PeriodicDBS().onsets(100.0, 0, 999).tolist() == [0]
     assert PeriodicDBS().onsets(100.0, 0, 1000).tolist() == [0, 1000]
+
+
+def test_as_csr_when_the_first_brain_has_no_pulse() -> None:
+    from dbsope.bgm.stimulus import as_csr
+
+    flat, ptr = as_csr([np.zeros(0, dtype=np.int64), np.array([5, 7], dtype=np.int64)])
+    assert flat.tolist() == [5, 7] and ptr.tolist() == [0, 0, 2]
