@@ -194,3 +194,21 @@ def test_state_tracker_beta_is_the_band_power_of_each_trailing_window(
     ends = np.arange(period_ms, 2 * duration_ms + 1, period_ms).astype(int)
     expected = [beta_power(gpi[0, max(0, e - int(trailing_ms)) : e]) for e in ends]
     np.testing.assert_allclose(got, expected, rtol=1e-5)
+
+
+@pytest.mark.parametrize("value", ["0.1", float("inf"), float("nan"), True, None])
+def test_reward_config_numbers_must_be_finite_numbers(value) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ValueError, match="^" + re.escape(f"xi_e must be a finite number, got {value!r}") + "$"):
+        RewardConfig(xi_e=value)
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, True, "5", float("-inf")])
+def test_beta_threshold_must_be_positive_or_nan(value) -> None:  # type: ignore[no-untyped-def]
+    msg = f"xi_beta_mv2 must be NaN (use the calibrated value) or a finite number > 0 mV², got {value!r}"
+    with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
+        RewardConfig(xi_beta_mv2=value)
+
+
+def test_small_positive_beta_thresholds_are_accepted() -> None:
+    assert RewardConfig(xi_beta_mv2=0.5).xi_beta_mv2 == 0.5
+    assert RewardConfig(xi_beta_mv2=np.float32(1e-3)).xi_beta_mv2 == np.float32(1e-3)
