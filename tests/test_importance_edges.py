@@ -145,3 +145,22 @@ def test_target_logp_of_score_vectors() -> None:
     with pytest.raises(ValueError, match="policy kind 'discrete' does not match the data's kind 'scores'"):
         imp.target_logp(traj, _Discrete())  # type: ignore[arg-type]
     np.testing.assert_array_equal(imp.flat_states(traj.states), traj.states.reshape(6, 2))
+
+
+_R = np.array([[1.0, 1.0]])
+_MU = np.array([[0.5, 0.5]])  # log-densities of continuous (score) actions: > 0 is allowed with log_density
+_PI = np.array([[0.5 + np.log(2.0), 0.5]])  # ρ_0 = 2, ρ_1 = 1: cumulative weights 2, 2
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [("pdis", 2.0 + 0.5 * 2.0), ("pdwis", 1.0 + 0.5), ("tis", 2.0 * 1.5), ("wis", 1.5), ("importance_sampling", 1.5)],
+)
+def test_log_densities_only_with_log_density(name: str, expected: float) -> None:
+    """Positive log-probabilities are refused unless ``log_density=True``; then each estimator gives its value by
+    hand (γ = 0.5, one episode of rewards 1, 1 with cumulative weights 2, 2; the default method is PDWIS)."""
+    fn = getattr(imp, name)
+    with pytest.raises(ValueError, match=r"behavior_logp must be log-probabilities <= 0 .*pass log_density=True"):
+        fn(_R, _MU, _PI, 0.5)
+    got = fn(_R, _MU, _PI, 0.5, log_density=True)
+    assert (got.value if name == "importance_sampling" else got) == pytest.approx(expected, rel=1e-12)
