@@ -164,3 +164,36 @@ def test_log_densities_only_with_log_density(name: str, expected: float) -> None
         fn(_R, _MU, _PI, 0.5)
     got = fn(_R, _MU, _PI, 0.5, log_density=True)
     assert (got.value if name == "importance_sampling" else got) == pytest.approx(expected, rel=1e-12)
+
+
+def test_validate_is_inputs_refuses_positive_log_probabilities_by_default() -> None:
+    msg = (
+        "behavior_logp must be log-probabilities <= 0 (probabilities <= 1), got a maximum of 0.5; pass "
+        "log_density=True for log-densities of continuous actions"
+    )
+    with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
+        imp.validate_is_inputs(_R, _MU, _PI, 0.5)
+    msg = msg.replace("behavior_logp", "target_logp").replace("0.5;", "0.693147;")
+    with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
+        imp.validate_is_inputs(_R, _MU - 0.5, _PI - 0.5, 0.5)
+    r, b, p = imp.validate_is_inputs(_R, _MU, _PI, 0.5, log_density=True)
+    np.testing.assert_array_equal(p, _PI)
+
+
+def test_log_probabilities_up_to_the_tolerance_are_accepted() -> None:
+    """A log-probability exactly ``LOGP_TOLERANCE`` above 0 (rounding of a probability 1) is accepted."""
+    at = np.full((1, 2), imp.LOGP_TOLERANCE)
+    assert imp.pdis(_R, at, at, 0.5) == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("gamma", ["half", None, [0.5]])
+def test_gamma_that_is_not_a_number_is_refused(gamma) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ValueError, match="^" + re.escape(f"gamma must be a number in [0, 1], got {gamma!r}") + "$"):
+        imp.validate_is_inputs(_R, _MU - 2.0, _PI - 2.0, gamma)
+
+
+def test_ess_of_a_step_whose_weights_are_all_zero_is_zero() -> None:
+    """Step 1 has every weight 0 (log-weight -inf) among 64 episodes: ESS 0 there, 64 at the equal-weight step 0."""
+    log_w = np.zeros((64, 3))
+    log_w[:, 1:] = -np.inf
+    np.testing.assert_array_equal(imp.effective_sample_size(log_w), [64.0, 0.0, 0.0])
