@@ -277,3 +277,19 @@ def test_an_install_whose_rename_fails_leaves_no_pending_mark(tmp_path: Path, mo
     assert not final.exists()
     assert sorted(p.name for p in (tmp_path / ".tmp").iterdir()) == ["locks", "pending"]
     assert list((tmp_path / ".tmp" / "pending").iterdir()) == []
+
+
+def test_installed_directories_get_the_permissions_mkdir_gives(tmp_path: Path) -> None:
+    """The artifact directory (a 0700 ``mkdtemp``) and a subdirectory compute made 0700 both get the mode ``mkdir``
+    gives under the process umask, like every other directory of data/."""
+    import os
+
+    def compute(out: Path) -> None:
+        (out / "sub").mkdir(mode=0o700)
+        (out / "sub" / "x.bin").write_bytes(b"1")
+
+    umask = os.umask(0)
+    os.umask(umask)
+    art = Cache(tmp_path).get_or_compute("mode", {"a": 1}, compute)
+    for directory in (art.path, art.path / "sub"):
+        assert directory.stat().st_mode & 0o777 == 0o777 & ~umask, directory
