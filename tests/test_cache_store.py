@@ -293,3 +293,20 @@ def test_installed_directories_get_the_permissions_mkdir_gives(tmp_path: Path) -
     art = Cache(tmp_path).get_or_compute("mode", {"a": 1}, compute)
     for directory in (art.path, art.path / "sub"):
         assert directory.stat().st_mode & 0o777 == 0o777 & ~umask, directory
+
+
+def test_verify_reports_every_artifact_after_a_malformed_meta_and_a_malformed_manifest(tmp_path: Path) -> None:
+    """Artifacts a (meta.json not JSON) and b (a corrupted file), in that order: both are reported, each naming its
+    path; then a MANIFEST that is not JSON is reported too, after them, instead of raising."""
+    store = Cache(tmp_path)
+    a = store.get_or_compute("a", {"i": 1}, _write(b"1"))
+    b = store.get_or_compute("b", {"i": 1}, _write(b"1"))
+    (a.path / "meta.json").write_text("{not json")
+    (b.path / "x.bin").write_bytes(b"2")
+    problems = store.verify()
+    assert any(str(a.path / "meta.json") in p and "JSON" in p for p in problems), problems
+    assert any(str(b.path / "x.bin") in p and "sha256" in p for p in problems), problems
+    (tmp_path / "MANIFEST.json").write_text("{not json")
+    again = cache.verify(tmp_path)
+    assert again[: len(again) - 1] == [p for p in problems if "MANIFEST" not in p and "manifest" not in p.lower()]
+    assert str(tmp_path / "MANIFEST.json") in again[-1]
