@@ -310,3 +310,31 @@ def test_verify_reports_every_artifact_after_a_malformed_meta_and_a_malformed_ma
     again = cache.verify(tmp_path)
     assert again[: len(again) - 1] == [p for p in problems if "MANIFEST" not in p and "manifest" not in p.lower()]
     assert str(tmp_path / "MANIFEST.json") in again[-1]
+
+
+def test_verify_names_symlinked_stray_and_private_directories_but_not_as_artifacts(tmp_path: Path) -> None:
+    """A symlink to an artifact directory and a directory without meta.json are layout problems, each named once
+    (neither is taken for an artifact: no MANIFEST or key problems); a private ``.stash/<key>/meta.json`` is none
+    of the store's business."""
+    import os
+
+    store = Cache(tmp_path)
+    art = store.get_or_compute("k", {"i": 1}, _write(b"1"))
+    os.symlink(art.path, tmp_path / "k" / "link")
+    (tmp_path / "k" / "empty").mkdir()
+    (tmp_path / ".stash" / "abc").mkdir(parents=True)
+    (tmp_path / ".stash" / "abc" / "meta.json").write_text("{}")
+    assert store.verify() == [
+        f"{tmp_path / 'k' / 'empty'}: stray directory (no meta.json, so not an artifact)",
+        f"{tmp_path / 'k' / 'link'}: is a symlink; an artifact directory must be a plain directory",
+    ]
+    assert sorted(store.rebuild_manifest()["artifacts"]) == [f"k/{art.key}"]
+
+
+def test_verify_names_an_artifact_file_missing_from_its_manifest_entry(tmp_path: Path) -> None:
+    store = Cache(tmp_path)
+    art = store.get_or_compute("k", {"i": 1}, _write(b"1"))
+    manifest = _manifest_on_disk(store)
+    del manifest["artifacts"][f"k/{art.key}"]["files"][f"k/{art.key}/x.bin"]
+    (tmp_path / "MANIFEST.json").write_text(json.dumps(manifest))
+    assert store.verify() == [f"{art.path / 'x.bin'}: in the artifact but not in its MANIFEST entry"]
