@@ -11,9 +11,10 @@ import torch
 
 from dbsope import cache
 from dbsope.envs.core import EnvConfig
-from dbsope.envs.openloop_runs import OpenLoopFigConfig, run_open_loop
+from dbsope.envs.open_loop import run_open_loop
 from dbsope.experiments import controlled_activity as ca
 from dbsope.experiments.controller_runs import ARTIFACT_KIND, controller_rows, controller_series
+from dbsope.experiments.open_loop_runs import OpenLoopFigConfig
 
 torch.set_num_threads(1)
 FIG = OpenLoopFigConfig(n_brains=2, n_windows=1)

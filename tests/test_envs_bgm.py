@@ -7,7 +7,7 @@ import numpy as np
 
 from dbsope.agents import FixedPattern, NoStimulation, PeriodicFrequency, evenly_spaced_pattern
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, rollout
-from dbsope.envs.openloop_runs import run_open_loop
+from dbsope.envs.open_loop import run_open_loop
 
 REWARD = RewardConfig(xi_e=0.1, xi_beta_mv2=9.9)
 

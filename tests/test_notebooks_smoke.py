@@ -101,7 +101,12 @@ def _check_fig02(sidecars: dict) -> int:
 def _check_open_loop(row: int, name: str) -> Callable[[dict], int]:
     def check(sidecars: dict) -> int:
         from dbsope.config import resolve
-        from dbsope.envs.openloop_runs import FIG_PROFILES, OpenLoopFigConfig, open_loop_figure_runs, with_warmup_series
+        from dbsope.experiments.open_loop_runs import (
+            FIG_PROFILES,
+            OpenLoopFigConfig,
+            open_loop_figure_runs,
+            with_warmup_series,
+        )
 
         runs = open_loop_figure_runs(resolve(OpenLoopFigConfig, FIG_PROFILES, "smoke"))
         for key in ("healthy", "pd"):

@@ -21,7 +21,7 @@ from dbsope import cache, paths
 from dbsope.config import quiet as config_quiet
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.fingerprint import simulated_code_version, simulator_fingerprint
-from dbsope.envs.openloop_runs import run_open_loop
+from dbsope.envs.open_loop import run_open_loop
 
 
 @dataclass(frozen=True)

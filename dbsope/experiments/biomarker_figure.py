@@ -17,10 +17,18 @@ from matplotlib.axes import Axes
 
 from dbsope.config import to_dict
 from dbsope.envs.calibration import CalibrationConfig, load_or_calibrate
-from dbsope.envs.openloop_runs import (PLOTTED, RUNS, OpenLoopFigConfig, WindowSeries, biomarker_table, format_table,
-                                       open_loop_figure_runs, with_warmup_series)
+from dbsope.envs.open_loop import WindowSeries
 from dbsope.envs.rewards import RewardConfig
 from dbsope.experiments.controller_runs import RL_ROWS, controller_rows, rl_biomarker_table
+from dbsope.experiments.open_loop_runs import (
+    PLOTTED,
+    RUNS,
+    OpenLoopFigConfig,
+    biomarker_table,
+    format_table,
+    open_loop_figure_runs,
+    with_warmup_series,
+)
 from dbsope.verdicts import DOES_NOT_HOLD, HOLDS, Verdict, level_status
 
 BIOMARKERS: dict[str, dict[str, str]] = {

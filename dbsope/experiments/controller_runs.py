@@ -3,8 +3,8 @@
 The paper's Figs. 5-6 draw EI and β over time for the open-loop runs *and* for the RL pattern and RL frequency
 controllers. ``controller_series`` runs a stored controller (``dbsope.agents.training``, target form: the DQN
 greedy, the actor Gaussian-smoothed as in every evaluation, mdp.md §5) on the same PD brains as the open-loop
-runs of ``dbsope.envs.openloop_runs`` (``episode_seeds(cfg.seed, cfg.n_brains)``): the MDP's warm-up window without
-DBS, then ``cfg.n_windows`` windows of closed-loop control. The result is a ``WindowSeries`` like the open-loop
+runs of ``dbsope.experiments.open_loop_runs`` (``episode_seeds(cfg.seed, cfg.n_brains)``): the MDP's warm-up window
+without DBS, then ``cfg.n_windows`` windows of closed-loop control. The result is a ``WindowSeries`` like the open-loop
 ones, stored as a ``dbsope.cache`` artifact of kind ``closed_loop_biomarkers`` keyed by the figure config and the
 controller's checkpoint key.
 
@@ -25,9 +25,10 @@ from dbsope.agents import training as tr
 from dbsope.config import to_dict
 from dbsope.envs.core import make_env, resolved_reward
 from dbsope.envs.fingerprint import simulated_code_version
-from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries, biomarker_table
+from dbsope.envs.open_loop import WindowSeries
 from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.rollout import rollout
+from dbsope.experiments.open_loop_runs import OpenLoopFigConfig, biomarker_table
 
 ARTIFACT_KIND = "closed_loop_biomarkers"
 RL_ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))

@@ -1,5 +1,6 @@
-"""Open-loop runs measured window by window with the MDP's biomarkers (mdp.md §2): the data behind Figs. 5-6, the
-biomarker table and the ξ_β calibration. Periodic DBS at any frequency (e.g. 130 Hz, not one of the 13 actions)."""
+"""The Figs. 5-6 open-loop runs (paper §2.1.2, §3; mdp.md §2): healthy, PD without DBS and PD under periodic DBS at
+45-180 Hz on the same brains, stored as one ``dbsope.cache`` artifact (kind ``open_loop_biomarkers``), and their
+biomarker table. Each run is ``dbsope.envs.open_loop.run_open_loop``; the drawing is ``biomarker_figure``."""
 
 from __future__ import annotations
 
@@ -10,59 +11,10 @@ from typing import Literal
 import numpy as np
 
 from dbsope import cache
-from dbsope.envs.core import EnvConfig, make_simulator
+from dbsope.envs.core import EnvConfig
 from dbsope.envs.fingerprint import simulated_code_version
-from dbsope.envs.rewards import RewardConfig, qoc_reward, window_means
-from dbsope.envs.seeding import episode_seeds
-from dbsope.envs.state import StateTracker
-
-
-@dataclass(frozen=True)
-class WindowSeries:
-    """States of consecutive windows of B brains under one open-loop stimulation."""
-
-    condition: str
-    dbs_hz: float
-    seeds: np.ndarray
-    """(B,) brain seeds."""
-    states: np.ndarray
-    """(B, W, 2, l) float32: e(t) and β(t) of windows 1..W after the warm-up window (window 0)."""
-    warmup_states: np.ndarray
-    """(B, 2, l): the warm-up window (no stimulation), s_0 of an episode."""
-    window_ms: float
-    state_period_ms: float
-
-    @property
-    def e_bar(self) -> np.ndarray:
-        return window_means(self.states)[0]
-
-    @property
-    def beta_bar(self) -> np.ndarray:
-        return window_means(self.states)[1]
-
-    def series(self) -> tuple[np.ndarray, np.ndarray]:
-        """(e, β), each (B, W·l): the biomarkers over time after the warm-up."""
-        B, W, _, l = self.states.shape
-        return self.states[:, :, 0, :].reshape(B, W * l), self.states[:, :, 1, :].reshape(B, W * l)
-
-    def rewards(self, reward: RewardConfig) -> np.ndarray:
-        """(B, W) eq.-(4) reward of every window."""
-        return qoc_reward(self.e_bar, self.beta_bar, reward)
-
-
-def run_open_loop(
-    config: EnvConfig, condition: str, dbs_hz: float, n_brains: int, n_windows: int, seed: int
-) -> WindowSeries:
-    """Warm-up window without DBS, then ``n_windows`` windows of periodic ``dbs_hz`` (0 = none) for brains
-    ``episode_seeds(seed, n_brains)`` of ``condition``. Windows, state period and simulator come from ``config``."""
-    if n_windows < 1 or n_brains < 1:
-        raise ValueError(f"n_windows and n_brains must be >= 1, got {n_windows}, {n_brains}")
-    seeds = episode_seeds(seed, n_brains)
-    sim = make_simulator(config, seeds, condition=condition)
-    tracker = StateTracker(n_brains, state_period_ms=config.state_period_ms)
-    warm = tracker.update(sim.run(config.window_ms, dbs_hz=0.0))
-    states = np.stack([tracker.update(sim.run(config.window_ms, dbs_hz=float(dbs_hz))) for _ in range(n_windows)], 1)
-    return WindowSeries(condition, float(dbs_hz), seeds, states, warm, config.window_ms, config.state_period_ms)
+from dbsope.envs.open_loop import WindowSeries, run_open_loop
+from dbsope.envs.rewards import RewardConfig
 
 
 def biomarker_table(series: list[WindowSeries], reward: RewardConfig) -> list[dict[str, float | str | int]]:
@@ -103,7 +55,6 @@ def format_table(rows: list[dict[str, float | str | int]]) -> str:
     return "\n".join(lines)
 
 
-# ---------------------------------------------------------------------------------------------------- Figs. 5-6
 RUNS: tuple[tuple[str, str, float], ...] = (
     ("healthy", "healthy", 0.0),
     ("pd", "pd", 0.0),
@@ -135,8 +86,9 @@ FIG_PROFILES = {
 """Paper profile: 8 brains × 20 s per run (issue: ≥ 8 brains × 20 s)."""
 
 
-def open_loop_figure_runs(cfg: OpenLoopFigConfig, data_dir: str | Path | None = None,
-                          fresh: bool = False) -> dict[str, WindowSeries]:
+def open_loop_figure_runs(
+    cfg: OpenLoopFigConfig, data_dir: str | Path | None = None, fresh: bool = False
+) -> dict[str, WindowSeries]:
     """The six runs of ``RUNS`` (same brains in each), from the ``dbsope.cache`` artifact or simulated and stored."""
     env_cfg = EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
 
@@ -149,12 +101,20 @@ def open_loop_figure_runs(cfg: OpenLoopFigConfig, data_dir: str | Path | None = 
         cache.save_arrays(out / "runs.npz", arrays)
         return {"simulated_brain_s": len(RUNS) * cfg.n_brains * (cfg.n_windows + 1) * cfg.window_ms / 1000.0}
 
-    art = cache.get_or_compute("open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir,
-                               code_version=simulated_code_version("bgm"))  # fmt: skip
+    art = cache.get_or_compute(
+        "open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir, code_version=simulated_code_version("bgm")
+    )
     a = art.arrays("runs.npz")
     return {
-        key: WindowSeries(cond, f, a[f"{key}.seeds"], a[f"{key}.states"], a[f"{key}.warmup_states"],
-                          cfg.window_ms, cfg.state_period_ms)  # fmt: skip
+        key: WindowSeries(
+            cond,
+            f,
+            a[f"{key}.seeds"],
+            a[f"{key}.states"],
+            a[f"{key}.warmup_states"],
+            cfg.window_ms,
+            cfg.state_period_ms,
+        )
         for key, cond, f in RUNS
     }
 
