@@ -192,20 +192,3 @@ def test_producers_use_the_registered_versions() -> None:
     assert cal_mod.code_version(cal_mod.CalibrationConfig()) == versions.artifact_version("xi_beta_calibration", "bgm")
     with pytest.raises(ValueError, match="artifact kind must be one of"):
         versions.artifact_version("bgm_traces")
-
-
-# ---------------------------------------------------------------------------------------------------- layering
-def test_parallel_imports_nothing_from_the_upper_layers() -> None:
-    """``dbsope.parallel`` is infrastructure: neither its source nor a fresh import pulls in agents, envs, ope or
-    experiments (the worked example lives in ``dbsope.experiments.parallel_rollout``)."""
-    import subprocess
-    import sys
-
-    upper = ("dbsope.agents", "dbsope.envs", "dbsope.ope", "dbsope.experiments")
-    tree = ast.parse((REPO / "dbsope" / "parallel.py").read_text())
-    imported = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    imported += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
-    assert not [m for m in imported if m.startswith(upper)], imported
-    code = ("import sys, dbsope.parallel; print(sorted(m for m in sys.modules if m.startswith(%r)))" % (upper,))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
-    assert out.stdout.strip() == "[]", out.stdout

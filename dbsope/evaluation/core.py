@@ -208,7 +208,7 @@ def simulate_truth(policy: Policy, setup: Setup, n_episodes: int, batch_size: in
     from dbsope.envs.core import make_env
     from dbsope.envs.rollout import rollout
     from dbsope.experiments import ope_targets as tg
-    from dbsope.experiments.ope_benchmark import _GT
+    from dbsope.experiments.ope_benchmark import GT_STREAM as _GT
 
     env_cfg = dataclasses.replace(setup.env, horizon=setup.horizon)
     env = make_env(env_cfg)
