@@ -1,6 +1,7 @@
-"""The package's shape (issue 17; docs/architecture.md §Layout): no import circle among dbsope's modules, no module
-over ``MAX_LINES`` lines, and the infrastructure layer (``dbsope.parallel`` and the modules below it) imports nothing
-from the agents, environments, estimators or experiments.
+"""The package's shape (issue 17; docs/architecture.md §Layout): no import circle among dbsope's modules, every
+module importing only from its layer or below (``LAYERS``), no module over ``MAX_LINES`` lines, and the
+infrastructure (``dbsope.parallel`` and everything it imports) nothing from the agents, environments, estimators or
+experiments.
 
 The import graph is static (``ast``) and holds every import a module can execute: module level and inside functions,
 ``import a.b`` and ``from a import b``, absolute and relative; only imports under ``if TYPE_CHECKING:`` are left out
@@ -39,6 +40,19 @@ MAX_LINES = 450
 UPPER_LAYERS: tuple[str, ...] = ("dbsope.agents", "dbsope.envs", "dbsope.ope", "dbsope.experiments")
 INFRASTRUCTURE: tuple[str, ...] = ("dbsope.parallel",)
 """Packages that must not reach ``UPPER_LAYERS``, not even through the modules they import."""
+
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("paths", "io", "config", "versions", "policy", "data", "cache_checks", "cache", "plotting", "verdicts"),
+    ("bgm", "parallel", "notebooks"),
+    ("envs", "ope"),
+    ("agents",),
+    ("experiments",),
+    ("evaluation", "cli"),
+)
+"""The package's layers, lowest first (docs/architecture.md): a module imports only from its own layer or below.
+Foundation (paths, files, configs, versions, data schema, cache, plotting); the simulator and the infrastructure
+(executors, notebook runner); the MDPs and the estimators; the controllers; the experiment pipelines; the front
+ends (``dbsope evaluate`` and the command line)."""
 
 PENDING_UNTIL_MERGE: dict[str, str] = {
     "circle: dbsope.envs.calibration <-> dbsope.envs.core <-> dbsope.envs.open_loop": (
@@ -224,6 +238,29 @@ def test_no_module_over_the_size_limit() -> None:
     _check_pending("size", found)
 
 
+def layer_of(name: str) -> int:
+    top = name.split(".")[1] if "." in name else ""
+    for i, members in enumerate(LAYERS):
+        if top in members:
+            return i
+    raise KeyError(top)
+
+
+def test_every_module_imports_only_from_its_layer_or_below() -> None:
+    tops = {m.split(".")[1] for m in modules() if "." in m}
+    assigned = {t for members in LAYERS for t in members}
+    assert tops <= assigned, f"give {sorted(tops - assigned)} a place in LAYERS"
+    assert assigned <= tops, f"LAYERS names modules that do not exist: {sorted(assigned - tops)}"
+    upward = [
+        f"{m} (layer {layer_of(m)}) imports {t} (layer {layer_of(t)})"
+        for m, targets in module_graph().items()
+        if "." in m
+        for t in sorted(targets)
+        if layer_of(t) > layer_of(m)
+    ]
+    assert not upward, upward
+
+
 @pytest.mark.parametrize("package", INFRASTRUCTURE)
 def test_infrastructure_reaches_no_upper_layer(package: str) -> None:
     """Statically (every module of the package, through everything it imports, function-level imports included)
@@ -251,3 +288,20 @@ def test_the_checks_find_what_they_look_for() -> None:
     assert "dbsope.experiments.ope_benchmark" not in module_graph()["dbsope.experiments.ope_diagnosis"]
     lazy = "dbsope.evaluation.core"  # imports ope_benchmark inside a function only
     assert "dbsope.experiments.ope_benchmark" in g[lazy]
+
+
+def test_the_checks_fail_on_planted_offenders(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A submodule importing its own package, and an infrastructure module importing a controller, are caught."""
+    real = imports_of
+    planted = {"dbsope.envs.open_loop": "dbsope.envs", "dbsope.parallel.cached": "dbsope.agents.training"}
+    monkeypatch.setattr(sys.modules[__name__], "imports_of", lambda n: real(n) | {planted.get(n, n)} - {n})
+    graph.cache_clear()
+    try:
+        with pytest.raises(AssertionError, match="dbsope.envs.open_loop imports dbsope.envs"):
+            test_no_module_imports_a_package_that_imports_it_back()
+        with pytest.raises(AssertionError, match=r"dbsope.parallel(.cached)? reaches \[.*dbsope.agents.training"):
+            test_infrastructure_reaches_no_upper_layer("dbsope.parallel")
+        with pytest.raises(AssertionError, match="dbsope.parallel.cached .layer 1. imports dbsope.agents.training"):
+            test_every_module_imports_only_from_its_layer_or_below()
+    finally:
+        graph.cache_clear()
