@@ -1,62 +1,110 @@
-"""Simulator speed: wall seconds per simulated brain-second per core, kernel vs numpy reference (issue 2, must-show 3).
+"""Simulator speed: CPU seconds per simulated brain-second, the kernel against a hand-vectorised C baseline (issue 21).
 
-Both implementations run single-threaded on the same PD brains with 130-Hz DBS in the same process; the ratio
-reference/kernel is the machine-independent figure. Times are process CPU seconds (robust to other processes on a
-shared machine; with one thread that is time per core); ``kernel_wall_*`` gives wall-clock seconds beside them. The goal is ≈ 0.05 s per brain-second per core for the kernel
-(a hand-written vectorised C loop of this model on these machines), 0.1 s the floor. Also printed: the 2-thread
-speed-up at B = 8 (parallel over brains). Use ``--quick`` for a shorter run.
+Every implementation runs single-threaded on the same PD brains with 130-Hz DBS in the same process, and the
+runs are interleaved (kernel, baseline, before, kernel, ...; best of ``--repeats``), so a busy shared machine slows
+them alike. The figure of merit is the ratio kernel / baseline on the same machine: the baseline
+(``benchmarks/bgm_c_baseline/bgm_baseline.c``) is the literal model as a straightforward C loop, 10 cells per
+nucleus as the ``omp simd`` loop, built with ``-O3 -march=native -ffast-math``; issue 21 asks for ≤ 0.6. With
+``--before REV`` the kernel.c of git revision REV (built with the current flags) runs beside them. Times are
+process CPU seconds (with one thread, time per core); ``kernel_wall_s_per_brain_s_b8`` gives wall-clock seconds.
+Also printed: the 2-thread speed-up at B = 8, the numpy reference at B = 1, 8, 64, and a check that the baseline
+simulates the same model (firing rates of 8 brains × 2 s, kernel vs baseline). ``--quick``: shorter spans.
 
-    python benchmarks/bgm_speed.py --json
+    python benchmarks/bgm_speed.py --json --before main
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import time
 
+import numpy as np
+from bgm_c_baseline import build
+
 from dbsope.bgm import BrainBatch
 
+BATCH_SIZES = (1, 4, 8, 16, 64)
+KERNEL_MS = {1: 2000.0, 4: 1000.0, 8: 1000.0, 16: 500.0, 64: 250.0}
+REFERENCE_MS = {1: 20.0, 8: 20.0, 64: 10.0}
+GOAL_RATIO = 0.6
 
-def seconds_per_brain_second(impl: str, n_brains: int, duration_ms: float, n_threads: int, repeats: int,
-                             clock: str = "cpu") -> float:  # fmt: skip
-    """Best of ``repeats``: process CPU seconds (``clock="cpu"``, all threads summed, so per core) or wall seconds
-    × threads (``clock="wall"``) per simulated brain-second."""
-    sim = BrainBatch.from_seed("pd", seed=0, n_brains=n_brains, impl=impl, n_threads=n_threads)
-    sim.run(5.0, dbs_hz=130.0)  # load the library, touch every array
-    timer = time.process_time if clock == "cpu" else time.perf_counter
-    best = float("inf")
-    for _ in range(repeats):
+
+def seconds_per_brain_second(impl: str, n_brains: int, duration_ms: float, n_threads: int,
+                             lib: ctypes.CDLL | None = None, clock: str = "cpu") -> float:  # fmt: skip
+    """One timed run: process CPU seconds (``clock="cpu"``, all threads summed, so per core) or wall seconds ×
+    threads (``clock="wall"``) per simulated brain-second, on ``lib`` (None: the kernel) or the numpy reference."""
+    with build.use_library(lib):
+        sim = BrainBatch.from_seed("pd", seed=0, n_brains=n_brains, impl=impl, n_threads=n_threads)
+        sim.run(5.0, dbs_hz=130.0)  # load the library, touch every array
+        timer = time.process_time if clock == "cpu" else time.perf_counter
         t0 = timer()
         sim.run(duration_ms, dbs_hz=130.0)
-        best = min(best, timer() - t0)
+        elapsed = timer() - t0
     scale = 1 if clock == "cpu" else n_threads
-    return best * scale / (n_brains * duration_ms / 1000.0)
+    return elapsed * scale / (n_brains * duration_ms / 1000.0)
+
+
+def interleaved(libs: dict[str, ctypes.CDLL | None], n_brains: int, duration_ms: float, repeats: int,
+                n_threads: int = 1, clock: str = "cpu") -> dict[str, float]:  # fmt: skip
+    """Best of ``repeats`` per library, the libraries taking turns within each repeat."""
+    best = dict.fromkeys(libs, float("inf"))
+    for _ in range(repeats):
+        for name, lib in libs.items():
+            best[name] = min(best[name], seconds_per_brain_second("kernel", n_brains, duration_ms, n_threads, lib, clock))
+    return best
+
+
+def same_model(libs: dict[str, ctypes.CDLL | None], n_brains: int = 8, duration_ms: float = 2000.0) -> dict[str, object]:
+    """Mean firing rate per nucleus (Hz) of ``n_brains`` PD brains over ``duration_ms``, without and with 130-Hz
+    DBS, on each library; the baseline uses -ffast-math, so agreement is statistical, not bitwise."""
+    out: dict[str, object] = {}
+    for dbs in (0.0, 130.0):
+        for name, lib in libs.items():
+            with build.use_library(lib):
+                rec = BrainBatch.from_seed("pd", seed=1, n_brains=n_brains).run(duration_ms, dbs_hz=dbs)
+            rates = rec.rates_hz()
+            out[f"{name}_rates_hz_dbs{dbs:g}"] = [round(float(r), 2) for r in rates.mean(axis=0)]
+            out[f"{name}_rates_se_hz_dbs{dbs:g}"] = [round(float(s), 2) for s in rates.std(axis=0, ddof=1) / np.sqrt(n_brains)]
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--quick", action="store_true", help="shorter simulated spans (noisier)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats per batch size (best is kept)")
+    parser.add_argument("--before", metavar="REV", help="also time the kernel.c of this git revision")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
     scale = 0.25 if args.quick else 1.0
-    kernel_ms = {1: 2000.0, 8: 1000.0, 64: 250.0}
-    reference_ms = {1: 20.0, 8: 20.0, 64: 10.0}
-    out: dict[str, object] = {"batch_sizes": [1, 8, 64], "cpu_count": os.cpu_count()}
-    kern, ref = {}, {}
-    for B in (1, 8, 64):
-        kern[B] = seconds_per_brain_second("kernel", B, kernel_ms[B] * scale, 1, 3)
-        ref[B] = seconds_per_brain_second("reference", B, max(reference_ms[B] * scale, 5.0), 1, 1)
-    out["kernel_s_per_brain_s_per_core"] = {str(b): round(v, 5) for b, v in kern.items()}
-    wall = seconds_per_brain_second("kernel", 8, kernel_ms[8] * scale, 1, 3, clock="wall")
+    baseline = build.baseline_path()
+    libs: dict[str, ctypes.CDLL | None] = {"kernel": None, "baseline": build.load(baseline)}
+    out: dict[str, object] = {"batch_sizes": list(BATCH_SIZES), "cpu_count": os.cpu_count(),
+                              "baseline_exp": build.exp_symbols(baseline)}  # fmt: skip
+    if args.before:
+        before = build.kernel_at(args.before)
+        libs["before"] = build.load(before)
+        out["before_rev"], out["before_exp"] = args.before, build.exp_symbols(before)
+    times = {B: interleaved(libs, B, KERNEL_MS[B] * scale, args.repeats) for B in BATCH_SIZES}
+    for name in libs:
+        out[f"{name}_s_per_brain_s_per_core"] = {str(B): round(t[name], 5) for B, t in times.items()}
+    out["kernel_over_baseline"] = {str(B): round(t["kernel"] / t["baseline"], 3) for B, t in times.items()}
+    if args.before:
+        out["before_over_baseline"] = {str(B): round(t["before"] / t["baseline"], 3) for B, t in times.items()}
+        out["kernel_speedup_over_before"] = {str(B): round(t["before"] / t["kernel"], 3) for B, t in times.items()}
+    out["goal_kernel_over_baseline"] = GOAL_RATIO
+    wall = interleaved({"kernel": None}, 8, KERNEL_MS[8] * scale, args.repeats, clock="wall")["kernel"]
+    two = interleaved({"kernel": None}, 8, KERNEL_MS[8] * scale, args.repeats, n_threads=2, clock="wall")["kernel"]
     out["kernel_wall_s_per_brain_s_b8"] = round(wall, 5)
-    out["reference_s_per_brain_s_per_core"] = {str(b): round(v, 4) for b, v in ref.items()}
-    out["reference_over_kernel"] = {str(b): round(ref[b] / kern[b], 1) for b in kern}
-    two = seconds_per_brain_second("kernel", 8, 1000.0 * scale, 2, 3, clock="wall")
     out["kernel_2_threads_speedup_b8"] = round(2 * wall / two, 2)
-    out["goal_s_per_brain_s_per_core"] = 0.05
-    out["kernel_over_goal"] = {str(b): round(v / 0.05, 2) for b, v in kern.items()}
+    ref = {B: seconds_per_brain_second("reference", B, max(REFERENCE_MS[B] * scale, 5.0), 1) for B in REFERENCE_MS}
+    out["reference_s_per_brain_s_per_core"] = {str(B): round(v, 4) for B, v in ref.items()}
+    out["reference_over_kernel"] = {str(B): round(v / times[B]["kernel"], 1) for B, v in ref.items()}
+    out.update(same_model({"kernel": None, "baseline": libs["baseline"]}, duration_ms=2000.0 * scale))
     if args.json:
         print(json.dumps(out))
     else:

@@ -10,6 +10,7 @@
  */
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 #ifdef _OPENMP
 #include <omp.h>
@@ -47,7 +48,18 @@ static inline double pulse_at(int64_t i, const int64_t *onsets, int64_t n_onsets
  * exp (e.g. GP: σ((V+57)/2), σ((V+35)/2), σ(−(V+70)/2) and the GPe synapse's σ((V+37)/2) all come from
  * E = exp(−(V+57)/2)), and each time constant's reciprocal is one quotient. Pairs of reciprocals share one
  * division (1/a = b/(ab)). Results agree with the literal formulas of reference.py to rounding (tested). */
-#define NP 12 /* lanes per nucleus: 10 cells + 2 idle lanes, so every simd loop is 3 full AVX2 vectors */
+#define NEMAX 40 /* lanes of a group: G brains x 10 cells, brain fastest (lane e = cell * G + brain) */
+
+/* x / c for a constant c without a division: q = x·(1/c), then Markstein's correction q + (x − q·c)·(1/c) with
+ * exact fma residual, which gives the correctly rounded quotient, i.e. exactly x / c (Markstein 1990; checked on
+ * 3.2e9 random and 8e8 near-midpoint x for every c used here, tests/test_bgm_kernel_identity.py). It keeps the
+ * divider free for the quotients that are not constant: the divider is what bounds this loop. */
+#pragma omp declare simd
+static inline double divc(double x, double c, double inv_c) {
+    const double q = x * inv_c;
+    return fma(fma(-q, c, x), inv_c, q);
+}
+#define DIVC(x, c) divc((x), (c), 1.0 / (c))
 
 #pragma omp declare simd
 static inline void recip2(double a, double b, double *ia, double *ib) {
@@ -56,20 +68,37 @@ static inline void recip2(double a, double b, double *ia, double *ib) {
     *ib = a * t;
 }
 
-static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restrict xout, const double *restrict iapp,
-                         int64_t *smc_last, const int64_t *smc_on, int64_t n_smc,
-                         int64_t *dbs_last, const int64_t *dbs_on, int64_t n_dbs,
-                         double smc_amp, int64_t smc_width, double dbs_amp, int64_t dbs_width,
-                         double *restrict gpi_acc, float *restrict gpi_out, int64_t block_steps,
-                         int32_t *restrict spk_step, int16_t *restrict spk_cell, int64_t *spk_count, int64_t spk_cap,
-                         const int32_t *rec_idx, int64_t n_rec, float *restrict rec_out) {
-    /* the brain's state in padded lanes; idle lanes 10, 11 copy cells 0, 1 and evolve without synaptic input */
-    double x[NVAR][NP] __attribute__((aligned(64)));
-    double ia[3][NP] __attribute__((aligned(64)));
+/* One brain's pointers into the caller's per-brain arrays (bgm_run's arguments sliced at brain b). */
+typedef struct {
+    double *x; const double *iapp;
+    int64_t *smc_last; const int64_t *smc_on; int64_t n_smc;
+    int64_t *dbs_last; const int64_t *dbs_on; int64_t n_dbs;
+    double *gpi_acc; float *gpi_out;
+    int32_t *spk_step; int16_t *spk_cell; int64_t *spk_count;
+    float *rec_out;
+    int64_t *err;
+} brain_io;
+
+typedef struct {
+    int64_t n_steps, k0; double dt;
+    double smc_amp, dbs_amp; int64_t smc_width, dbs_width, block_steps, spk_cap;
+    const int32_t *rec_idx; int64_t n_rec;
+} run_args;
+
+/* Advance G brains together, G = 1, 2 or 4: every vector lane is one cell of one brain, so 4 brains fill 10
+ * AVX2 vectors per nucleus with no idle lane (G = 2: 5 vectors; G = 1: 10 cells padded to 12 lanes, the idle
+ * lanes 10, 11 copying cells 0, 1 and evolving without synaptic input). Every lane's arithmetic is the same
+ * sequence of operations whatever G, so a brain's numbers never depend on its group. */
+static inline __attribute__((always_inline)) void run_group(const int G, const run_args *a, brain_io *io) {
+    const int NE = (G == 1) ? 12 : NC * G;
+    const int64_t n_steps = a->n_steps, k0 = a->k0;
+    const double dt = a->dt;
+    double x[NVAR][NEMAX] __attribute__((aligned(64)));
+    double ia[3][NEMAX] __attribute__((aligned(64)));
     for (int v = 0; v < NVAR; ++v)
-        for (int j = 0; j < NP; ++j) x[v][j] = xout[v * NC + (j % NC)];
+        for (int e = 0; e < NE; ++e) x[v][e] = io[e % G].x[v * NC + (e / G) % NC];
     for (int v = 0; v < 3; ++v)
-        for (int j = 0; j < NP; ++j) ia[v][j] = iapp[v * NC + (j % NC)];
+        for (int e = 0; e < NE; ++e) ia[v][e] = io[e % G].iapp[v * NC + (e / G) % NC];
     double *thV = x[TH_V], *thH = x[TH_H], *thR = x[TH_R];
     double *snV = x[STN_V], *snN = x[STN_N], *snH = x[STN_H], *snR = x[STN_R];
     double *snC = x[STN_C], *snCa = x[STN_CA], *snS = x[STN_S], *snZ = x[STN_Z];
@@ -83,30 +112,60 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
     const double c_gp_s = exp(11.0), c_gp_syn = exp(10.0), c_gp_r = exp(6.5), c_gp_tau = exp(-18.0 / 12.0);
     const double u_stn = 0.43 * E_NUMBER / ALPHA_TAU_MS / dt, u_gpi = 0.3 * E_NUMBER / ALPHA_TAU_MS / dt;
     const double a1 = 2.0 / ALPHA_TAU_MS, a2 = 1.0 / (ALPHA_TAU_MS * ALPHA_TAU_MS);
-    static const int nxt[NC] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 0}, prv[NC] = {9, 0, 1, 2, 3, 4, 5, 6, 7, 8};
-    static const int prv2[NC] = {8, 9, 0, 1, 2, 3, 4, 5, 6, 7};
-    int64_t smc_ptr = 0, dbs_ptr = 0, n_spk = *spk_count, block = 0;
-    double old[4][NC], gpe2stn[NP] __attribute__((aligned(64))) = {0}, stn2gp[NP] __attribute__((aligned(64))) = {0};
-    double gpe2gp[NP] __attribute__((aligned(64))) = {0}, gpiS_old[NP] __attribute__((aligned(64)));
+    int64_t smc_ptr[4] = {0}, dbs_ptr[4] = {0}, n_spk[4], block = 0;
+    int alive[4];
+    for (int g = 0; g < G; ++g) { n_spk[g] = *io[g].spk_count; alive[g] = 1; }
+    double old[4][NEMAX] __attribute__((aligned(64)));
+    double gpe2stn[NEMAX] __attribute__((aligned(64))) = {0}, stn2gp[NEMAX] __attribute__((aligned(64))) = {0};
+    double gpe2gp[NEMAX] __attribute__((aligned(64))) = {0}, gpiS_old[NEMAX] __attribute__((aligned(64))) = {0};
+    double ismc[NEMAX] __attribute__((aligned(64))), idbs[NEMAX] __attribute__((aligned(64)));
+    double acc[NEMAX] __attribute__((aligned(64))), ex[23][NEMAX] __attribute__((aligned(64)));
+    for (int e = 0; e < NC * G; ++e) acc[e] = io[e % G].gpi_acc[e / G];
 
     for (int64_t k = 0; k < n_steps; ++k) {
         const int64_t inew = k0 + k + 1;
         for (int j = 0; j < NC; ++j) {
-            gpe2stn[j] = 0.5 * (geS[j] + geS[nxt[j]]);
-            stn2gp[j] = 0.15 * (snS[j] + snS[prv[j]]);
-            gpe2gp[j] = 0.5 * (geS[nxt[j]] + geS[prv2[j]]);
-            old[0][j] = thV[j]; old[1][j] = snV[j]; old[2][j] = geV[j]; old[3][j] = giV[j];
+            const int jn = (j + 1) % NC, jp = (j + NC - 1) % NC, jp2 = (j + NC - 2) % NC;
+            for (int g = 0; g < G; ++g) {
+                const int e = j * G + g;
+                gpe2stn[e] = 0.5 * (geS[e] + geS[jn * G + g]);
+                stn2gp[e] = 0.15 * (snS[e] + snS[jp * G + g]);
+                gpe2gp[e] = 0.5 * (geS[jn * G + g] + geS[jp2 * G + g]);
+                gpiS_old[e] = giS[e];
+            }
         }
-        for (int j = 0; j < NP; ++j) gpiS_old[j] = (j < NC) ? giS[j] : 0.0;
-        const double ismc = pulse_at(inew, smc_on, n_smc, &smc_ptr, smc_last, smc_width, smc_amp);
-        const double idbs = pulse_at(inew, dbs_on, n_dbs, &dbs_ptr, dbs_last, dbs_width, dbs_amp);
+        for (int e = 0; e < NE; ++e) { old[0][e] = thV[e]; old[1][e] = snV[e]; old[2][e] = geV[e]; old[3][e] = giV[e]; }
+        double ps[4], pd[4];
+        for (int g = 0; g < G; ++g) {
+            if (!alive[g]) { ps[g] = pd[g] = 0.0; continue; }
+            ps[g] = pulse_at(inew, io[g].smc_on, io[g].n_smc, &smc_ptr[g], io[g].smc_last, a->smc_width, a->smc_amp);
+            pd[g] = pulse_at(inew, io[g].dbs_on, io[g].n_dbs, &dbs_ptr[g], io[g].dbs_last, a->dbs_width, a->dbs_amp);
+        }
+        for (int e = 0; e < NE; ++e) { ismc[e] = ps[e % G]; idbs[e] = pd[e % G]; }
 
-#pragma omp simd aligned(thV, thH, thR, gpiS_old : 32)
-        for (int j = 0; j < NP; ++j) { /* TH, bgm.md §1.1 */
+        /* Every exp of the step depends only on the old state: one call-only loop, so the arithmetic loops below
+         * have no calls (no spills around them) and their divisions overlap across vectors. */
+#pragma omp simd aligned(thV, snV, snR, geV, giV : 32)
+        for (int j = 0; j < NE; ++j) {
+            const double Vt = thV[j], Vs = snV[j], rs = snR[j], Ve = geV[j], Vi = giV[j];
+            ex[0][j] = exp(DIVC(-(Vt + 37.0), 7.0)); ex[1][j] = exp(DIVC(-(Vt + 60.0), 6.2));
+            ex[2][j] = exp((Vt + 41.0) / 4.0); ex[3][j] = exp(DIVC(-(Vt + 23.0), 5.0));
+            ex[4][j] = exp(DIVC(-(Vt + 46.0), 18.0)); ex[5][j] = exp(DIVC(-(Vt + 25.0), 10.5));
+            ex[6][j] = exp(DIVC(-(Vs + 30.0), 15.0)); ex[7][j] = exp(-(Vs + 63.0) / 7.8);
+            ex[8][j] = exp(DIVC(-(rs - 0.4), 0.1)); ex[9][j] = exp(-(Vs + 32.0) / 8.0);
+            ex[10][j] = exp(DIVC(Vs + 39.0, 3.1)); ex[11][j] = exp((Vs + 67.0) / 2.0);
+            ex[12][j] = exp(DIVC(Vs + 57.0, 3.0)); ex[13][j] = exp(DIVC(Vs - 68.0, 2.2));
+            ex[14][j] = exp(DIVC(Vs + 80.0, 26.0));
+            ex[15][j] = exp(DIVC(-(Ve + 37.0), 10.0)); ex[16][j] = exp(-(Ve + 57.0) / 2.0);
+            ex[17][j] = exp(DIVC(-(Ve + 50.0), 14.0)); ex[18][j] = exp(DIVC(Ve + 58.0, 12.0));
+            ex[19][j] = exp(DIVC(-(Vi + 37.0), 10.0)); ex[20][j] = exp(-(Vi + 57.0) / 2.0);
+            ex[21][j] = exp(DIVC(-(Vi + 50.0), 14.0)); ex[22][j] = exp(DIVC(Vi + 58.0, 12.0));
+        }
+#pragma omp simd aligned(thV, thH, thR, gpiS_old, ismc : 32)
+        for (int j = 0; j < NE; ++j) { /* TH, bgm.md §1.1 */
             const double V = thV[j], h = thH[j], r = thR[j];
-            const double Em = exp(-(V + 37.0) / 7.0), Ep = exp(-(V + 60.0) / 6.2);
-            const double Eh = exp((V + 41.0) / 4.0), Eb = exp(-(V + 23.0) / 5.0);
-            const double ah = 0.128 * exp(-(V + 46.0) / 18.0), taur = 0.15 * (28.0 + exp(-(V + 25.0) / 10.5));
+            const double Em = ex[0][j], Ep = ex[1][j], Eh = ex[2][j], Eb = ex[3][j];
+            const double ah = 0.128 * ex[4][j], taur = 0.15 * (28.0 + ex[5][j]);
             double minf, pinf, hinf, rinf, sb, itaur;
             recip2(1.0 + Em, 1.0 + Ep, &minf, &pinf);
             recip2(1.0 + Eh, 1.0 + Eh * c_th_r, &hinf, &rinf);
@@ -116,16 +175,15 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
             const double IL = 0.05 * (V + 70.0), INa = 3.0 * minf * minf * minf * h * (V - 50.0);
             const double IK = 5.0 * k2 * k2 * (V + 75.0), IT = 5.0 * pinf * pinf * r * V;
             const double Isyn = 0.112 * (V + 85.0) * gpiS_old[j];
-            thV[j] = V + dt * (-IL - INa - IK - IT - Isyn + ismc);
+            thV[j] = V + dt * (-IL - INa - IK - IT - Isyn + ismc[j]);
             thH[j] = h + dt * (hinf - h) * (ah + bh);
             thR[j] = r + dt * (rinf - r) * itaur;
         }
-#pragma omp simd aligned(snV, snN, snH, snR, snC, snCa, gpe2stn, iSTN : 32)
-        for (int j = 0; j < NP; ++j) { /* STN, bgm.md §1.2 */
+#pragma omp simd aligned(snV, snN, snH, snR, snC, snCa, gpe2stn, iSTN, idbs : 32)
+        for (int j = 0; j < NE; ++j) { /* STN, bgm.md §1.2 */
             const double V = snV[j], n = snN[j], h = snH[j], r = snR[j], c = snC[j], ca = snCa[j];
-            const double Em = exp(-(V + 30.0) / 15.0), Ea = exp(-(V + 63.0) / 7.8), Eb = exp(-(r - 0.4) / 0.1);
-            const double En = exp(-(V + 32.0) / 8.0), Eh = exp((V + 39.0) / 3.1), Er = exp((V + 67.0) / 2.0);
-            const double Eth = exp((V + 57.0) / 3.0), Etr = exp((V - 68.0) / 2.2), E80 = exp((V + 80.0) / 26.0);
+            const double Em = ex[6][j], Ea = ex[7][j], Eb = ex[8][j], En = ex[9][j], Eh = ex[10][j], Er = ex[11][j];
+            const double Eth = ex[12][j], Etr = ex[13][j], E80 = ex[14][j];
             double minf, ainf, sb, ninf, cinf, hinf, rinf, itaun, itauc, itauh, itaur, ica;
             recip2(1.0 + Em, 1.0 + Ea, &minf, &ainf);
             recip2(1.0 + Eb, 1.0 + En, &sb, &ninf);
@@ -140,18 +198,18 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
             const double IT = 0.5 * ainf * ainf * ainf * binf * binf * (V - 140.0);
             const double ICa = 2.0 * c * c * (V - 140.0), IAHP = 20.0 * (V + 80.0) * ca * ica;
             const double Isyn = (V + 85.0) * gpe2stn[j];
-            snV[j] = V + dt * (-IL - IK - INa - IT - ICa - IAHP - Isyn + iSTN[j] + idbs);
+            snV[j] = V + dt * (-IL - IK - INa - IT - ICa - IAHP - Isyn + iSTN[j] + idbs[j]);
             snN[j] = n + dt * 0.75 * (ninf - n) * itaun;
             snH[j] = h + dt * 0.75 * (hinf - h) * itauh;
             snR[j] = r + dt * 0.2 * (rinf - r) * itaur;
             snC[j] = c + dt * 0.08 * (cinf - c) * itauc;
             snCa[j] = ca + dt * 3.75e-5 * (-ICa - IT - 22.5 * ca);
         }
-#define GP_STEP(Vp, Np, Hp, Rp, CAp, Ip, SYNp)                                                                   \
+#define GP_STEP(Vp, Np, Hp, Rp, CAp, Ip, E0, SYNp)                                                                 \
     {                                                                                                            \
         const double V = Vp[j], n = Np[j], h = Hp[j], r = Rp[j], ca = CAp[j];                                    \
-        const double Em = exp(-(V + 37.0) / 10.0), Ea = exp(-(V + 57.0) / 2.0);                                  \
-        const double En = exp(-(V + 50.0) / 14.0), Eh = exp((V + 58.0) / 12.0), Et = Eh * c_gp_tau;             \
+        const double Em = ex[E0][j], Ea = ex[E0 + 1][j], En = ex[E0 + 2][j], Eh = ex[E0 + 3][j];                 \
+        const double Et = Eh * c_gp_tau;                                                                         \
         double minf, ainf, sinf, rinf, ninf, hinf, itau, ica;                                                    \
         recip2(1.0 + Em, 1.0 + Ea, &minf, &ainf);                                                                \
         recip2(1.0 + Ea * c_gp_s, Ea + c_gp_r, &sinf, &rinf);                                                    \
@@ -167,19 +225,19 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
         Vp[j] = V + dt * (-IL - IK - INa - IT - ICa - IAHP - Isyn + Ip[j]);                                      \
         Np[j] = n + dt * 0.1 * (ninf - n) * itau;                                                                \
         Hp[j] = h + dt * 0.05 * (hinf - h) * itau;                                                               \
-        Rp[j] = r + dt * (rinf - r) / 30.0;                                                                      \
+        Rp[j] = r + DIVC(dt * (rinf - r), 30.0);                                                                 \
         CAp[j] = ca + dt * 1e-4 * (-ICa - IT - 15.0 * ca);                                                       \
         SYNp                                                                                                     \
     }
 #pragma omp simd aligned(geV, geN, geH, geR, geCa, geS, stn2gp, gpe2gp, iGPE : 32)
-        for (int j = 0; j < NP; ++j) /* GPe, bgm.md §1.3; s from the old V: σ((V−20+57)/2) = 1/(1 + e^10·Ea) */
-            GP_STEP(geV, geN, geH, geR, geCa, iGPE,
+        for (int j = 0; j < NE; ++j) /* GPe, bgm.md §1.3; s from the old V: σ((V−20+57)/2) = 1/(1 + e^10·Ea) */
+            GP_STEP(geV, geN, geH, geR, geCa, iGPE, 15,
                     geS[j] += dt * (2.0 * (1.0 - geS[j]) / (1.0 + c_gp_syn * Ea) - 0.04 * geS[j]);)
 #pragma omp simd aligned(giV, giN, giH, giR, giCa, stn2gp, gpe2gp, iGPI : 32)
-        for (int j = 0; j < NP; ++j) /* GPi, bgm.md §1.4: GPe intrinsics, the same synaptic drive formula */
-            GP_STEP(giV, giN, giH, giR, giCa, iGPI, ;)
+        for (int j = 0; j < NE; ++j) /* GPi, bgm.md §1.4: GPe intrinsics, the same synaptic drive formula */
+            GP_STEP(giV, giN, giH, giR, giCa, iGPI, 19, ;)
 #undef GP_STEP
-        for (int j = 0; j < NC; ++j) { /* alpha synapses, bgm.md §2 */
+        for (int j = 0; j < NC * G; ++j) { /* alpha synapses, bgm.md §2 */
             const double us = (old[1][j] < -10.0 && snV[j] > -10.0) ? u_stn : 0.0;
             const double ss = snS[j] + dt * snZ[j];
             snZ[j] += dt * (us - a1 * snZ[j] - a2 * ss);
@@ -192,44 +250,73 @@ static int64_t run_brain(int64_t n_steps, int64_t k0, double dt, double *restric
 
         /* recording: spikes of all 40 cells, GPi 1-kHz block means, optional full-rate voltages */
         const double *vnew[4] = {thV, snV, geV, giV};
-        for (int u = 0; u < 4; ++u) {
+        int any = 0;
+#pragma omp simd reduction(| : any)
+        for (int e = 0; e < NC * G; ++e)
+            any |= ((old[0][e] < -40.0) & (thV[e] > -40.0)) | ((old[1][e] < -10.0) & (snV[e] > -10.0))
+                 | ((old[2][e] < -10.0) & (geV[e] > -10.0)) | ((old[3][e] < -10.0) & (giV[e] > -10.0));
+        for (int u = 0; any && u < 4; ++u) {
             const double thr = (u == 0) ? -40.0 : -10.0;
-            for (int j = 0; j < NC; ++j) {
-                if (old[u][j] < thr && vnew[u][j] > thr) {
-                    if (n_spk >= spk_cap) return ERR_SPIKE_OVERFLOW;
-                    spk_step[n_spk] = (int32_t)(k + 1);
-                    spk_cell[n_spk] = (int16_t)(u * NC + j);
-                    ++n_spk;
+            for (int e = 0; e < NC * G; ++e) {
+                if (old[u][e] < thr && vnew[u][e] > thr) {
+                    const int g = e % G;
+                    if (!alive[g]) continue;
+                    if (n_spk[g] >= a->spk_cap) { *io[g].err = ERR_SPIKE_OVERFLOW; alive[g] = 0; continue; }
+                    io[g].spk_step[n_spk[g]] = (int32_t)(k + 1);
+                    io[g].spk_cell[n_spk[g]] = (int16_t)(u * NC + e / G);
+                    ++n_spk[g];
                 }
             }
         }
-        for (int j = 0; j < NC; ++j) gpi_acc[j] += giV[j];
-        for (int64_t q = 0; q < n_rec; ++q) {
-            const int32_t c = rec_idx[q];
-            rec_out[k * n_rec + q] = (float)vnew[c / NC][c % NC];
+        for (int e = 0; e < NC * G; ++e) acc[e] += giV[e];
+        for (int64_t q = 0; q < a->n_rec; ++q) {
+            const int32_t c = a->rec_idx[q];
+            for (int g = 0; g < G; ++g)
+                if (alive[g]) io[g].rec_out[k * a->n_rec + q] = (float)vnew[c / NC][(c % NC) * G + g];
         }
-        if (inew % block_steps == 0) {
-            for (int j = 0; j < NC; ++j) {
-                gpi_out[block * NC + j] = (float)(gpi_acc[j] / (double)block_steps);
-                gpi_acc[j] = 0.0;
+        if (inew % a->block_steps == 0) {
+            for (int e = 0; e < NC * G; ++e) {
+                const int g = e % G;
+                if (alive[g]) io[g].gpi_out[block * NC + e / G] = (float)(acc[e] / (double)a->block_steps);
+                acc[e] = 0.0;
             }
             ++block;
-            int finite = 1;
+            int finite[4] = {1, 1, 1, 1};
             for (int v = 0; v < NVAR; ++v)
-                for (int j = 0; j < NC; ++j) finite &= isfinite(x[v][j]);
-            if (!finite) { *spk_count = n_spk; return inew; }
+                for (int e = 0; e < NC * G; ++e) finite[e % G] &= isfinite(x[v][e]);
+            int n_alive = 0;
+            for (int g = 0; g < G; ++g) {
+                if (alive[g] && !finite[g]) {
+                    for (int j = 0; j < NC; ++j) io[g].gpi_acc[j] = 0.0;
+                    *io[g].spk_count = n_spk[g];
+                    *io[g].err = inew;
+                    alive[g] = 0;
+                }
+                n_alive += alive[g];
+            }
+            if (!n_alive) return;
         }
     }
-    for (int v = 0; v < NVAR; ++v)
-        for (int j = 0; j < NC; ++j) xout[v * NC + j] = x[v][j];
-    *spk_count = n_spk;
-    int finite = 1;
-    for (int v = 0; v < NVAR * NC; ++v) finite &= isfinite(xout[v]);
-    return finite ? ERR_OK : k0 + n_steps;
+    for (int g = 0; g < G; ++g) {
+        if (!alive[g]) continue;
+        for (int v = 0; v < NVAR; ++v)
+            for (int j = 0; j < NC; ++j) io[g].x[v * NC + j] = x[v][j * G + g];
+        for (int j = 0; j < NC; ++j) io[g].gpi_acc[j] = acc[j * G + g];
+        *io[g].spk_count = n_spk[g];
+        int finite = 1;
+        for (int v = 0; v < NVAR * NC; ++v) finite &= isfinite(io[g].x[v]);
+        *io[g].err = finite ? ERR_OK : k0 + n_steps;
+    }
 }
 
+static void run_group1(const run_args *a, brain_io *io) { run_group(1, a, io); }
+static void run_group2(const run_args *a, brain_io *io) { run_group(2, a, io); }
+static void run_group4(const run_args *a, brain_io *io) { run_group(4, a, io); }
+
 /* Advance B brains; returns the number of brains that failed. err[b] = -1 (ok), -2 (spike buffer overflow) or the
- * absolute step index at which brain b's state was first seen non-finite. All per-brain arrays are C-contiguous. */
+ * absolute step index at which brain b's state was first seen non-finite. All per-brain arrays are C-contiguous.
+ * Brains go in groups of 4 (2, 1 for the rest, or smaller groups when there are fewer brains than 4 per thread),
+ * one group per OpenMP task; a brain's arithmetic never depends on its group, the thread or the batch. */
 int64_t bgm_run(int64_t n_brains, int64_t n_steps, int64_t k0, double dt,
                 double *state, const double *iapp,
                 int64_t *smc_last, const int64_t *smc_on, const int64_t *smc_ptr,
@@ -239,17 +326,37 @@ int64_t bgm_run(int64_t n_brains, int64_t n_steps, int64_t k0, double dt,
                 int32_t *spk_step, int16_t *spk_cell, int64_t *spk_count, int64_t spk_cap,
                 const int32_t *rec_idx, int64_t n_rec, float *rec_out,
                 int64_t *err, int n_threads) {
-    int64_t failed = 0;
-#pragma omp parallel for schedule(static) num_threads(n_threads) reduction(+ : failed)
+    const run_args a = {n_steps, k0, dt, smc_amp, dbs_amp, smc_width, dbs_width, block_steps, spk_cap, rec_idx, n_rec};
+    brain_io *io = malloc((size_t)(n_brains > 0 ? n_brains : 1) * sizeof *io);
+    int64_t *start = malloc((size_t)(n_brains + 1) * sizeof *start);
+    if (!io || !start) { free(io); free(start); return -1; }
     for (int64_t b = 0; b < n_brains; ++b) {
-        err[b] = run_brain(n_steps, k0, dt, state + b * NVAR * NC, iapp + b * 3 * NC,
+        io[b] = (brain_io){state + b * NVAR * NC, iapp + b * 3 * NC,
                            smc_last + b, smc_on + smc_ptr[b], smc_ptr[b + 1] - smc_ptr[b],
                            dbs_last + b, dbs_on + dbs_ptr[b], dbs_ptr[b + 1] - dbs_ptr[b],
-                           smc_amp, smc_width, dbs_amp, dbs_width,
-                           gpi_acc + b * NC, gpi_out + b * n_blocks * NC, block_steps,
-                           spk_step + b * spk_cap, spk_cell + b * spk_cap, spk_count + b, spk_cap,
-                           rec_idx, n_rec, n_rec ? rec_out + b * n_steps * n_rec : rec_out);
-        failed += (err[b] != ERR_OK);
+                           gpi_acc + b * NC, gpi_out + b * n_blocks * NC,
+                           spk_step + b * spk_cap, spk_cell + b * spk_cap, spk_count + b,
+                           n_rec ? rec_out + b * n_steps * n_rec : rec_out, err + b};
+        err[b] = ERR_OK;
     }
+    const int64_t g_max = (n_brains >= 4 * (int64_t)n_threads) ? 4 : (n_brains >= 2 * (int64_t)n_threads) ? 2 : 1;
+    int64_t n_groups = 0;
+    for (int64_t b = 0; b < n_brains; ++n_groups) {
+        start[n_groups] = b;
+        const int64_t left = n_brains - b;
+        b += (left >= 4 && g_max >= 4) ? 4 : (left >= 2 && g_max >= 2) ? 2 : 1;
+    }
+    start[n_groups] = n_brains;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads)
+    for (int64_t q = 0; q < n_groups; ++q) {
+        const int64_t size = start[q + 1] - start[q];
+        if (size == 4) run_group4(&a, io + start[q]);
+        else if (size == 2) run_group2(&a, io + start[q]);
+        else run_group1(&a, io + start[q]);
+    }
+    int64_t failed = 0;
+    for (int64_t b = 0; b < n_brains; ++b) failed += (err[b] != ERR_OK);
+    free(io);
+    free(start);
     return failed;
 }
