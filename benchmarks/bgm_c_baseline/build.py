@@ -76,5 +76,5 @@ def use_library(lib: ctypes.CDLL | None) -> Iterator[None]:
     if lib is None:
         yield
         return
-    with mock.patch.object(kernel, "library", lambda: lib):
+    with mock.patch.object(kernel, "library", lambda *_: lib):
         yield

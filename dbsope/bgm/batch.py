@@ -202,7 +202,11 @@ class BrainBatch:
         impl: str = "kernel",
         n_threads: int | None = None,
         stimulus: StimulusParams = StimulusParams(),
+        precision: str = "float64",
     ) -> None:
+        kernel.check_precision(precision)
+        if precision != "float64" and impl != "kernel":
+            raise ValueError(f"precision={precision!r} needs impl='kernel' (the reference is float64 only), got {impl!r}")
         if condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
         if impl not in IMPLS:
@@ -219,6 +223,7 @@ class BrainBatch:
         self.impl = impl
         self.n_threads = n_threads
         self.stimulus = stimulus
+        self.precision = precision
         seqs = [s if isinstance(s, np.random.SeedSequence) else np.random.SeedSequence(int(s)) for s in brain_seeds]
         self.n_brains = B = len(seqs)
         pd = 1.0 if condition == "pd" else 0.0
@@ -308,6 +313,7 @@ class BrainBatch:
         smc_on, smc_ptr = as_csr(smc)
         dbs_on, dbs_ptr = as_csr(dbs)
         impl = kernel if self.impl == "kernel" else reference
+        extra = {"precision": self.precision} if self.precision != "float64" else {}
         impl.run(
             n_steps=n_steps, k0=k0, dt=DT_MS, state=self.state, iapp=self.iapp,
             smc_last=self._smc_last, smc_on=smc_on, smc_ptr=smc_ptr,
@@ -316,7 +322,7 @@ class BrainBatch:
             dbs_amp=self.stimulus.dbs_amp_uA_cm2, dbs_width=self.stimulus.dbs_width_steps,
             gpi_acc=self._gpi_acc, gpi_out=gpi_out, block_steps=GPI_BLOCK_STEPS,
             spk_step=spk_step, spk_cell=spk_cell, spk_count=spk_count,
-            rec_idx=rec_idx, rec_out=rec_out, err=err, n_threads=self.n_threads,
+            rec_idx=rec_idx, rec_out=rec_out, err=err, n_threads=self.n_threads, **extra,
         )  # fmt: skip
         for b in np.flatnonzero(err != kernel.ERR_OK):
             if err[b] == kernel.ERR_SPIKE_OVERFLOW:

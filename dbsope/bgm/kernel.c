@@ -18,6 +18,25 @@
 
 #pragma omp declare simd notinbranch
 extern double exp(double);
+#pragma omp declare simd notinbranch
+extern float expf(float);
+
+/* DBSOPE_FLOAT32 (opt-in, kernel.py's precision="float32", built with -fsingle-precision-constant): float state
+ * and arithmetic, libmvec's expf, groups of up to 8 brains. Default: the float64 kernel every stored artifact
+ * was made with. VL: lanes per vector the groups are padded to. */
+#ifdef DBSOPE_FLOAT32
+typedef float real;
+#define EXP expf
+#define GMAX 8
+#ifndef DBSOPE_VL
+#define DBSOPE_VL 8
+#endif
+#else
+typedef double real;
+#define EXP exp
+#define GMAX 4
+#define DBSOPE_VL 4
+#endif
 
 #define NC 10
 enum {
@@ -48,22 +67,26 @@ static inline double pulse_at(int64_t i, const int64_t *onsets, int64_t n_onsets
  * exp (e.g. GP: σ((V+57)/2), σ((V+35)/2), σ(−(V+70)/2) and the GPe synapse's σ((V+37)/2) all come from
  * E = exp(−(V+57)/2)), and each time constant's reciprocal is one quotient. Pairs of reciprocals share one
  * division (1/a = b/(ab)). Results agree with the literal formulas of reference.py to rounding (tested). */
-#define NEMAX 40 /* lanes of a group: G brains x 10 cells, brain fastest (lane e = cell * G + brain) */
+#define NEMAX ((NC * GMAX + DBSOPE_VL - 1) / DBSOPE_VL * DBSOPE_VL) /* lanes of a group: G brains x 10 cells, padded; brain fastest (lane e = cell * G + brain) */
 
 /* x / c for a constant c without a division: q = x·(1/c), then Markstein's correction q + (x − q·c)·(1/c) with
  * exact fma residual, which gives the correctly rounded quotient, i.e. exactly x / c (Markstein 1990; checked on
  * 3.2e9 random and 8e8 near-midpoint x for every c used here, tests/test_bgm_kernel_identity.py). It keeps the
  * divider free for the quotients that are not constant: the divider is what bounds this loop. */
 #pragma omp declare simd
-static inline double divc(double x, double c, double inv_c) {
-    const double q = x * inv_c;
+static inline real divc(real x, real c, real inv_c) {
+    const real q = x * inv_c;
     return fma(fma(-q, c, x), inv_c, q);
 }
+#ifdef DBSOPE_FLOAT32
+#define DIVC(x, c) ((x) * (1.0 / (c)))
+#else
 #define DIVC(x, c) divc((x), (c), 1.0 / (c))
+#endif
 
 #pragma omp declare simd
-static inline void recip2(double a, double b, double *ia, double *ib) {
-    const double t = 1.0 / (a * b);
+static inline void recip2(real a, real b, real *ia, real *ib) {
+    const real t = 1.0 / (a * b);
     *ia = b * t;
     *ib = a * t;
 }
@@ -90,36 +113,37 @@ typedef struct {
  * lanes 10, 11 copying cells 0, 1 and evolving without synaptic input). Every lane's arithmetic is the same
  * sequence of operations whatever G, so a brain's numbers never depend on its group. */
 static inline __attribute__((always_inline)) void run_group(const int G, const run_args *a, brain_io *io) {
-    const int NE = (G == 1) ? 12 : NC * G;
+    const int NE = (NC * G + DBSOPE_VL - 1) / DBSOPE_VL * DBSOPE_VL;
     const int64_t n_steps = a->n_steps, k0 = a->k0;
-    const double dt = a->dt;
-    double x[NVAR][NEMAX] __attribute__((aligned(64)));
-    double ia[3][NEMAX] __attribute__((aligned(64)));
+    const real dt = (real)a->dt;
+    real x[NVAR][NEMAX] __attribute__((aligned(64)));
+    real ia[3][NEMAX] __attribute__((aligned(64)));
     for (int v = 0; v < NVAR; ++v)
         for (int e = 0; e < NE; ++e) x[v][e] = io[e % G].x[v * NC + (e / G) % NC];
     for (int v = 0; v < 3; ++v)
         for (int e = 0; e < NE; ++e) ia[v][e] = io[e % G].iapp[v * NC + (e / G) % NC];
-    double *thV = x[TH_V], *thH = x[TH_H], *thR = x[TH_R];
-    double *snV = x[STN_V], *snN = x[STN_N], *snH = x[STN_H], *snR = x[STN_R];
-    double *snC = x[STN_C], *snCa = x[STN_CA], *snS = x[STN_S], *snZ = x[STN_Z];
-    double *geV = x[GPE_V], *geN = x[GPE_N], *geH = x[GPE_H], *geR = x[GPE_R], *geCa = x[GPE_CA], *geS = x[GPE_S];
-    double *giV = x[GPI_V], *giN = x[GPI_N], *giH = x[GPI_H], *giR = x[GPI_R], *giCa = x[GPI_CA];
-    double *giS = x[GPI_S], *giZ = x[GPI_Z];
-    const double *iSTN = ia[0], *iGPE = ia[1], *iGPI = ia[2];
+    real *thV = x[TH_V], *thH = x[TH_H], *thR = x[TH_R];
+    real *snV = x[STN_V], *snN = x[STN_N], *snH = x[STN_H], *snR = x[STN_R];
+    real *snC = x[STN_C], *snCa = x[STN_CA], *snS = x[STN_S], *snZ = x[STN_Z];
+    real *geV = x[GPE_V], *geN = x[GPE_N], *geH = x[GPE_H], *geR = x[GPE_R], *geCa = x[GPE_CA], *geS = x[GPE_S];
+    real *giV = x[GPI_V], *giN = x[GPI_N], *giH = x[GPI_H], *giR = x[GPI_R], *giCa = x[GPI_CA];
+    real *giS = x[GPI_S], *giZ = x[GPI_Z];
+    const real *iSTN = ia[0], *iGPE = ia[1], *iGPI = ia[2];
 
-    const double sig_m4 = 1.0 / (1.0 + exp(4.0));
-    const double c_th_r = exp(43.0 / 4.0), c_stn_c = exp(12.0 / 8.0);
-    const double c_gp_s = exp(11.0), c_gp_syn = exp(10.0), c_gp_r = exp(6.5), c_gp_tau = exp(-18.0 / 12.0);
-    const double u_stn = 0.43 * E_NUMBER / ALPHA_TAU_MS / dt, u_gpi = 0.3 * E_NUMBER / ALPHA_TAU_MS / dt;
-    const double a1 = 2.0 / ALPHA_TAU_MS, a2 = 1.0 / (ALPHA_TAU_MS * ALPHA_TAU_MS);
-    int64_t smc_ptr[4] = {0}, dbs_ptr[4] = {0}, n_spk[4], block = 0;
-    int alive[4];
+    const real sig_m4 = 1.0 / (1.0 + EXP(4.0));
+    const real c_th_r = EXP(43.0 / 4.0), c_stn_c = EXP(12.0 / 8.0);
+    const real c_gp_s = EXP(11.0), c_gp_syn = EXP(10.0), c_gp_r = EXP(6.5), c_gp_tau = EXP(-18.0 / 12.0);
+    const real u_stn = 0.43 * E_NUMBER / ALPHA_TAU_MS / dt, u_gpi = 0.3 * E_NUMBER / ALPHA_TAU_MS / dt;
+    const real a1 = 2.0 / ALPHA_TAU_MS, a2 = 1.0 / (ALPHA_TAU_MS * ALPHA_TAU_MS);
+    int64_t smc_ptr[GMAX] = {0}, dbs_ptr[GMAX] = {0}, n_spk[GMAX], block = 0;
+    int alive[GMAX];
     for (int g = 0; g < G; ++g) { n_spk[g] = *io[g].spk_count; alive[g] = 1; }
-    double old[4][NEMAX] __attribute__((aligned(64)));
-    double gpe2stn[NEMAX] __attribute__((aligned(64))) = {0}, stn2gp[NEMAX] __attribute__((aligned(64))) = {0};
-    double gpe2gp[NEMAX] __attribute__((aligned(64))) = {0}, gpiS_old[NEMAX] __attribute__((aligned(64))) = {0};
-    double ismc[NEMAX] __attribute__((aligned(64))), idbs[NEMAX] __attribute__((aligned(64)));
-    double acc[NEMAX] __attribute__((aligned(64))), ex[23][NEMAX] __attribute__((aligned(64)));
+    real old[4][NEMAX] __attribute__((aligned(64)));
+    real gpe2stn[NEMAX] __attribute__((aligned(64))) = {0}, stn2gp[NEMAX] __attribute__((aligned(64))) = {0};
+    real gpe2gp[NEMAX] __attribute__((aligned(64))) = {0}, gpiS_old[NEMAX] __attribute__((aligned(64))) = {0};
+    real ismc[NEMAX] __attribute__((aligned(64))), idbs[NEMAX] __attribute__((aligned(64)));
+    double acc[NEMAX] __attribute__((aligned(64)));
+    real ex[23][NEMAX] __attribute__((aligned(64)));
     for (int e = 0; e < NC * G; ++e) acc[e] = io[e % G].gpi_acc[e / G];
 
     for (int64_t k = 0; k < n_steps; ++k) {
@@ -135,7 +159,7 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
             }
         }
         for (int e = 0; e < NE; ++e) { old[0][e] = thV[e]; old[1][e] = snV[e]; old[2][e] = geV[e]; old[3][e] = giV[e]; }
-        double ps[4], pd[4];
+        real ps[GMAX], pd[GMAX];
         for (int g = 0; g < G; ++g) {
             if (!alive[g]) { ps[g] = pd[g] = 0.0; continue; }
             ps[g] = pulse_at(inew, io[g].smc_on, io[g].n_smc, &smc_ptr[g], io[g].smc_last, a->smc_width, a->smc_amp);
@@ -147,44 +171,44 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
          * have no calls (no spills around them) and their divisions overlap across vectors. */
 #pragma omp simd aligned(thV, snV, snR, geV, giV : 32)
         for (int j = 0; j < NE; ++j) {
-            const double Vt = thV[j], Vs = snV[j], rs = snR[j], Ve = geV[j], Vi = giV[j];
-            ex[0][j] = exp(DIVC(-(Vt + 37.0), 7.0)); ex[1][j] = exp(DIVC(-(Vt + 60.0), 6.2));
-            ex[2][j] = exp((Vt + 41.0) / 4.0); ex[3][j] = exp(DIVC(-(Vt + 23.0), 5.0));
-            ex[4][j] = exp(DIVC(-(Vt + 46.0), 18.0)); ex[5][j] = exp(DIVC(-(Vt + 25.0), 10.5));
-            ex[6][j] = exp(DIVC(-(Vs + 30.0), 15.0)); ex[7][j] = exp(-(Vs + 63.0) / 7.8);
-            ex[8][j] = exp(DIVC(-(rs - 0.4), 0.1)); ex[9][j] = exp(-(Vs + 32.0) / 8.0);
-            ex[10][j] = exp(DIVC(Vs + 39.0, 3.1)); ex[11][j] = exp((Vs + 67.0) / 2.0);
-            ex[12][j] = exp(DIVC(Vs + 57.0, 3.0)); ex[13][j] = exp(DIVC(Vs - 68.0, 2.2));
-            ex[14][j] = exp(DIVC(Vs + 80.0, 26.0));
-            ex[15][j] = exp(DIVC(-(Ve + 37.0), 10.0)); ex[16][j] = exp(-(Ve + 57.0) / 2.0);
-            ex[17][j] = exp(DIVC(-(Ve + 50.0), 14.0)); ex[18][j] = exp(DIVC(Ve + 58.0, 12.0));
-            ex[19][j] = exp(DIVC(-(Vi + 37.0), 10.0)); ex[20][j] = exp(-(Vi + 57.0) / 2.0);
-            ex[21][j] = exp(DIVC(-(Vi + 50.0), 14.0)); ex[22][j] = exp(DIVC(Vi + 58.0, 12.0));
+            const real Vt = thV[j], Vs = snV[j], rs = snR[j], Ve = geV[j], Vi = giV[j];
+            ex[0][j] = EXP(DIVC(-(Vt + 37.0), 7.0)); ex[1][j] = EXP(DIVC(-(Vt + 60.0), 6.2));
+            ex[2][j] = EXP((Vt + 41.0) / 4.0); ex[3][j] = EXP(DIVC(-(Vt + 23.0), 5.0));
+            ex[4][j] = EXP(DIVC(-(Vt + 46.0), 18.0)); ex[5][j] = EXP(DIVC(-(Vt + 25.0), 10.5));
+            ex[6][j] = EXP(DIVC(-(Vs + 30.0), 15.0)); ex[7][j] = EXP(-(Vs + 63.0) / 7.8);
+            ex[8][j] = EXP(DIVC(-(rs - 0.4), 0.1)); ex[9][j] = EXP(-(Vs + 32.0) / 8.0);
+            ex[10][j] = EXP(DIVC(Vs + 39.0, 3.1)); ex[11][j] = EXP((Vs + 67.0) / 2.0);
+            ex[12][j] = EXP(DIVC(Vs + 57.0, 3.0)); ex[13][j] = EXP(DIVC(Vs - 68.0, 2.2));
+            ex[14][j] = EXP(DIVC(Vs + 80.0, 26.0));
+            ex[15][j] = EXP(DIVC(-(Ve + 37.0), 10.0)); ex[16][j] = EXP(-(Ve + 57.0) / 2.0);
+            ex[17][j] = EXP(DIVC(-(Ve + 50.0), 14.0)); ex[18][j] = EXP(DIVC(Ve + 58.0, 12.0));
+            ex[19][j] = EXP(DIVC(-(Vi + 37.0), 10.0)); ex[20][j] = EXP(-(Vi + 57.0) / 2.0);
+            ex[21][j] = EXP(DIVC(-(Vi + 50.0), 14.0)); ex[22][j] = EXP(DIVC(Vi + 58.0, 12.0));
         }
 #pragma omp simd aligned(thV, thH, thR, gpiS_old, ismc : 32)
         for (int j = 0; j < NE; ++j) { /* TH, bgm.md §1.1 */
-            const double V = thV[j], h = thH[j], r = thR[j];
-            const double Em = ex[0][j], Ep = ex[1][j], Eh = ex[2][j], Eb = ex[3][j];
-            const double ah = 0.128 * ex[4][j], taur = 0.15 * (28.0 + ex[5][j]);
-            double minf, pinf, hinf, rinf, sb, itaur;
+            const real V = thV[j], h = thH[j], r = thR[j];
+            const real Em = ex[0][j], Ep = ex[1][j], Eh = ex[2][j], Eb = ex[3][j];
+            const real ah = 0.128 * ex[4][j], taur = 0.15 * (28.0 + ex[5][j]);
+            real minf, pinf, hinf, rinf, sb, itaur;
             recip2(1.0 + Em, 1.0 + Ep, &minf, &pinf);
             recip2(1.0 + Eh, 1.0 + Eh * c_th_r, &hinf, &rinf);
             recip2(1.0 + Eb, taur, &sb, &itaur);
-            const double bh = 4.0 * sb;
-            const double kk = 0.75 * (1.0 - h), k2 = kk * kk;
-            const double IL = 0.05 * (V + 70.0), INa = 3.0 * minf * minf * minf * h * (V - 50.0);
-            const double IK = 5.0 * k2 * k2 * (V + 75.0), IT = 5.0 * pinf * pinf * r * V;
-            const double Isyn = 0.112 * (V + 85.0) * gpiS_old[j];
+            const real bh = 4.0 * sb;
+            const real kk = 0.75 * (1.0 - h), k2 = kk * kk;
+            const real IL = 0.05 * (V + 70.0), INa = 3.0 * minf * minf * minf * h * (V - 50.0);
+            const real IK = 5.0 * k2 * k2 * (V + 75.0), IT = 5.0 * pinf * pinf * r * V;
+            const real Isyn = 0.112 * (V + 85.0) * gpiS_old[j];
             thV[j] = V + dt * (-IL - INa - IK - IT - Isyn + ismc[j]);
             thH[j] = h + dt * (hinf - h) * (ah + bh);
             thR[j] = r + dt * (rinf - r) * itaur;
         }
 #pragma omp simd aligned(snV, snN, snH, snR, snC, snCa, gpe2stn, iSTN, idbs : 32)
         for (int j = 0; j < NE; ++j) { /* STN, bgm.md §1.2 */
-            const double V = snV[j], n = snN[j], h = snH[j], r = snR[j], c = snC[j], ca = snCa[j];
-            const double Em = ex[6][j], Ea = ex[7][j], Eb = ex[8][j], En = ex[9][j], Eh = ex[10][j], Er = ex[11][j];
-            const double Eth = ex[12][j], Etr = ex[13][j], E80 = ex[14][j];
-            double minf, ainf, sb, ninf, cinf, hinf, rinf, itaun, itauc, itauh, itaur, ica;
+            const real V = snV[j], n = snN[j], h = snH[j], r = snR[j], c = snC[j], ca = snCa[j];
+            const real Em = ex[6][j], Ea = ex[7][j], Eb = ex[8][j], En = ex[9][j], Eh = ex[10][j], Er = ex[11][j];
+            const real Eth = ex[12][j], Etr = ex[13][j], E80 = ex[14][j];
+            real minf, ainf, sb, ninf, cinf, hinf, rinf, itaun, itauc, itauh, itaur, ica;
             recip2(1.0 + Em, 1.0 + Ea, &minf, &ainf);
             recip2(1.0 + Eb, 1.0 + En, &sb, &ninf);
             recip2(1.0 + En * c_stn_c, 1.0 + Eh, &cinf, &hinf);
@@ -192,12 +216,12 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
             recip2(11.0 + E80, 501.0 + Eth, &itauc, &itauh);
             recip2(24.6 + 7.1 * Etr, ca + 15.0, &itaur, &ica);
             itaun *= 1.0 + E80; itauc *= 1.0 + E80; itauh *= 1.0 + Eth; itaur *= 1.0 + Etr;
-            const double binf = sb - sig_m4, n2 = n * n;
-            const double IL = 2.25 * (V + 60.0), IK = 45.0 * n2 * n2 * (V + 80.0);
-            const double INa = 37.0 * minf * minf * minf * h * (V - 55.0);
-            const double IT = 0.5 * ainf * ainf * ainf * binf * binf * (V - 140.0);
-            const double ICa = 2.0 * c * c * (V - 140.0), IAHP = 20.0 * (V + 80.0) * ca * ica;
-            const double Isyn = (V + 85.0) * gpe2stn[j];
+            const real binf = sb - sig_m4, n2 = n * n;
+            const real IL = 2.25 * (V + 60.0), IK = 45.0 * n2 * n2 * (V + 80.0);
+            const real INa = 37.0 * minf * minf * minf * h * (V - 55.0);
+            const real IT = 0.5 * ainf * ainf * ainf * binf * binf * (V - 140.0);
+            const real ICa = 2.0 * c * c * (V - 140.0), IAHP = 20.0 * (V + 80.0) * ca * ica;
+            const real Isyn = (V + 85.0) * gpe2stn[j];
             snV[j] = V + dt * (-IL - IK - INa - IT - ICa - IAHP - Isyn + iSTN[j] + idbs[j]);
             snN[j] = n + dt * 0.75 * (ninf - n) * itaun;
             snH[j] = h + dt * 0.75 * (hinf - h) * itauh;
@@ -207,21 +231,21 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
         }
 #define GP_STEP(Vp, Np, Hp, Rp, CAp, Ip, E0, SYNp)                                                                 \
     {                                                                                                            \
-        const double V = Vp[j], n = Np[j], h = Hp[j], r = Rp[j], ca = CAp[j];                                    \
-        const double Em = ex[E0][j], Ea = ex[E0 + 1][j], En = ex[E0 + 2][j], Eh = ex[E0 + 3][j];                 \
-        const double Et = Eh * c_gp_tau;                                                                         \
-        double minf, ainf, sinf, rinf, ninf, hinf, itau, ica;                                                    \
+        const real V = Vp[j], n = Np[j], h = Hp[j], r = Rp[j], ca = CAp[j];                                    \
+        const real Em = ex[E0][j], Ea = ex[E0 + 1][j], En = ex[E0 + 2][j], Eh = ex[E0 + 3][j];                 \
+        const real Et = Eh * c_gp_tau;                                                                         \
+        real minf, ainf, sinf, rinf, ninf, hinf, itau, ica;                                                    \
         recip2(1.0 + Em, 1.0 + Ea, &minf, &ainf);                                                                \
         recip2(1.0 + Ea * c_gp_s, Ea + c_gp_r, &sinf, &rinf);                                                    \
         recip2(1.0 + En, 1.0 + Eh, &ninf, &hinf);                                                                \
         recip2(0.32 + 0.05 * Et, ca + 10.0, &itau, &ica);                                                        \
         rinf *= Ea; itau *= 1.0 + Et;                                                                            \
-        const double n2 = n * n;                                                                                 \
-        const double IL = 0.1 * (V + 65.0), IK = 30.0 * n2 * n2 * (V + 80.0);                                    \
-        const double INa = 120.0 * minf * minf * minf * h * (V - 55.0);                                         \
-        const double IT = 0.5 * ainf * ainf * ainf * r * (V - 120.0), ICa = 0.15 * sinf * sinf * (V - 120.0);  \
-        const double IAHP = 10.0 * (V + 80.0) * ca * ica;                                                        \
-        const double Isyn = V * stn2gp[j] + (V + 85.0) * gpe2gp[j];                                              \
+        const real n2 = n * n;                                                                                 \
+        const real IL = 0.1 * (V + 65.0), IK = 30.0 * n2 * n2 * (V + 80.0);                                    \
+        const real INa = 120.0 * minf * minf * minf * h * (V - 55.0);                                         \
+        const real IT = 0.5 * ainf * ainf * ainf * r * (V - 120.0), ICa = 0.15 * sinf * sinf * (V - 120.0);  \
+        const real IAHP = 10.0 * (V + 80.0) * ca * ica;                                                        \
+        const real Isyn = V * stn2gp[j] + (V + 85.0) * gpe2gp[j];                                              \
         Vp[j] = V + dt * (-IL - IK - INa - IT - ICa - IAHP - Isyn + Ip[j]);                                      \
         Np[j] = n + dt * 0.1 * (ninf - n) * itau;                                                                \
         Hp[j] = h + dt * 0.05 * (hinf - h) * itau;                                                               \
@@ -238,25 +262,25 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
             GP_STEP(giV, giN, giH, giR, giCa, iGPI, 19, ;)
 #undef GP_STEP
         for (int j = 0; j < NC * G; ++j) { /* alpha synapses, bgm.md §2 */
-            const double us = (old[1][j] < -10.0 && snV[j] > -10.0) ? u_stn : 0.0;
-            const double ss = snS[j] + dt * snZ[j];
+            const real us = (old[1][j] < -10.0 && snV[j] > -10.0) ? u_stn : 0.0;
+            const real ss = snS[j] + dt * snZ[j];
             snZ[j] += dt * (us - a1 * snZ[j] - a2 * ss);
             snS[j] = ss;
-            const double ug = (old[3][j] < -10.0 && giV[j] > -10.0) ? u_gpi : 0.0;
-            const double sg = giS[j] + dt * giZ[j];
+            const real ug = (old[3][j] < -10.0 && giV[j] > -10.0) ? u_gpi : 0.0;
+            const real sg = giS[j] + dt * giZ[j];
             giZ[j] += dt * (ug - a1 * giZ[j] - a2 * sg);
             giS[j] = sg;
         }
 
         /* recording: spikes of all 40 cells, GPi 1-kHz block means, optional full-rate voltages */
-        const double *vnew[4] = {thV, snV, geV, giV};
+        const real *vnew[4] = {thV, snV, geV, giV};
         int any = 0;
 #pragma omp simd reduction(| : any)
         for (int e = 0; e < NC * G; ++e)
             any |= ((old[0][e] < -40.0) & (thV[e] > -40.0)) | ((old[1][e] < -10.0) & (snV[e] > -10.0))
                  | ((old[2][e] < -10.0) & (geV[e] > -10.0)) | ((old[3][e] < -10.0) & (giV[e] > -10.0));
         for (int u = 0; any && u < 4; ++u) {
-            const double thr = (u == 0) ? -40.0 : -10.0;
+            const real thr = (u == 0) ? -40.0 : -10.0;
             for (int e = 0; e < NC * G; ++e) {
                 if (old[u][e] < thr && vnew[u][e] > thr) {
                     const int g = e % G;
@@ -281,7 +305,8 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
                 acc[e] = 0.0;
             }
             ++block;
-            int finite[4] = {1, 1, 1, 1};
+            int finite[GMAX];
+            for (int g = 0; g < G; ++g) finite[g] = 1;
             for (int v = 0; v < NVAR; ++v)
                 for (int e = 0; e < NC * G; ++e) finite[e % G] &= isfinite(x[v][e]);
             int n_alive = 0;
@@ -312,6 +337,9 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
 static void run_group1(const run_args *a, brain_io *io) { run_group(1, a, io); }
 static void run_group2(const run_args *a, brain_io *io) { run_group(2, a, io); }
 static void run_group4(const run_args *a, brain_io *io) { run_group(4, a, io); }
+#if GMAX >= 8
+static void run_group8(const run_args *a, brain_io *io) { run_group(8, a, io); }
+#endif
 
 /* Advance B brains; returns the number of brains that failed. err[b] = -1 (ok), -2 (spike buffer overflow) or the
  * absolute step index at which brain b's state was first seen non-finite. All per-brain arrays are C-contiguous.
@@ -339,17 +367,23 @@ int64_t bgm_run(int64_t n_brains, int64_t n_steps, int64_t k0, double dt,
                            n_rec ? rec_out + b * n_steps * n_rec : rec_out, err + b};
         err[b] = ERR_OK;
     }
-    const int64_t g_max = (n_brains >= 4 * (int64_t)n_threads) ? 4 : (n_brains >= 2 * (int64_t)n_threads) ? 2 : 1;
+    int64_t g_max = GMAX;
+    while (g_max > 1 && n_brains < g_max * (int64_t)n_threads) g_max /= 2;
     int64_t n_groups = 0;
     for (int64_t b = 0; b < n_brains; ++n_groups) {
         start[n_groups] = b;
-        const int64_t left = n_brains - b;
-        b += (left >= 4 && g_max >= 4) ? 4 : (left >= 2 && g_max >= 2) ? 2 : 1;
+        int64_t size = g_max;
+        while (size > n_brains - b) size /= 2;
+        b += size;
     }
     start[n_groups] = n_brains;
 #pragma omp parallel for schedule(dynamic, 1) num_threads(n_threads)
     for (int64_t q = 0; q < n_groups; ++q) {
         const int64_t size = start[q + 1] - start[q];
+#if GMAX >= 8
+        if (size == 8) run_group8(&a, io + start[q]);
+        else
+#endif
         if (size == 4) run_group4(&a, io + start[q]);
         else if (size == 2) run_group2(&a, io + start[q]);
         else run_group1(&a, io + start[q]);

@@ -53,13 +53,36 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
-def compile_flags() -> list[str]:
-    return ["-O3", "-fPIC", "-shared", "-fopenmp", "-fno-math-errno", "-ffp-contract=off", f"-march={_march()}"]
+PRECISIONS: tuple[str, ...] = ("float64", "float32")
+FLOAT32_VERSION = "f32.1"
+"""Simulator-version suffix for artifacts simulated with ``precision="float32"`` (``versions.SIMULATOR["bgm"]`` is
+the float64 kernel's): a float32 run never shares a cache key with a float64 one."""
 
 
-def _source_id() -> str:
+def check_precision(precision: object) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    return str(precision)
+
+
+def compile_flags(precision: str = "float64") -> list[str]:
+    """gcc flags of the kernel. float64 (the default) keeps every stored artifact's numbers: x86-64-v3 (AVX2)
+    wherever the CPU has it, ``-ffp-contract=off``. float32 is opt-in and built for this CPU: ``-march=native``, on
+    AVX-512 with 512-bit vectors (16 lanes: groups of 8 brains fill 5 vectors; measured faster than 8 lanes)."""
+    base = ["-O3", "-fPIC", "-shared", "-fopenmp", "-fno-math-errno"]
+    if check_precision(precision) == "float64":
+        return [*base, "-ffp-contract=off", f"-march={_march()}"]
+    wide = platform.machine() in ("x86_64", "AMD64") and "avx512f" in _cpu_flags() and not os.environ.get(
+        "DBSOPE_KERNEL_MARCH"
+    )
+    march = os.environ.get("DBSOPE_KERNEL_MARCH", "native")
+    vec = ["-mprefer-vector-width=512", "-DDBSOPE_VL=16"] if wide else ["-DDBSOPE_VL=8"]
+    return [*base, f"-march={march}", "-fsingle-precision-constant", "-DDBSOPE_FLOAT32", *vec]
+
+
+def _source_id(precision: str = "float64") -> str:
     h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(" ".join(compile_flags()).encode())
+    h.update(" ".join(compile_flags(precision)).encode())
     return h.hexdigest()[:16]
 
 
@@ -68,10 +91,11 @@ def _build_dirs() -> list[Path]:
     return [Path(__file__).with_name("_build"), cache]
 
 
-def build(force: bool = False) -> Path:
+def build(force: bool = False, precision: str = "float64") -> Path:
     """Compile kernel.c (if no up-to-date build exists) and return the shared library's path."""
-    source_id = _source_id()
-    name = f"bgm_kernel_{source_id}.so"
+    source_id = _source_id(precision)
+    stem = "bgm_kernel" if precision == "float64" else f"bgm_kernel_{precision}"
+    name = f"{stem}_{source_id}.so"
     for d in _build_dirs():
         if (d / name).exists() and not force:
             return d / name
@@ -87,14 +111,14 @@ def build(force: bool = False) -> Path:
         except OSError as e:
             errors.append(f"{d}: {e}")
             continue
-        cmd = [cc, *compile_flags(), f'-DDBSOPE_SOURCE_ID="{source_id}"', str(SOURCE), "-o", tmp, "-lm"]
+        cmd = [cc, *compile_flags(precision), f'-DDBSOPE_SOURCE_ID="{source_id}"', str(SOURCE), "-o", tmp, "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             os.unlink(tmp)
             raise RuntimeError(f"building the simulator kernel failed:\n{' '.join(cmd)}\n{proc.stderr}")
         os.replace(tmp, d / name)
-        for stale in d.glob("bgm_kernel_*.so"):  # builds of older sources (a loaded library survives unlinking)
-            if stale.name != name:
+        for stale in d.glob(f"{stem}_*.so"):  # builds of older sources (a loaded library survives unlinking)
+            if stale.name != name and stale.name[len(stem) + 1 :].count("_") == 0:
                 stale.unlink(missing_ok=True)
         return d / name
     raise RuntimeError("no writable directory to build the simulator kernel in: " + "; ".join(errors))
@@ -104,9 +128,9 @@ _i64 = ctypes.c_int64
 _ptr = ctypes.c_void_p
 
 
-@lru_cache(maxsize=1)
-def library() -> ctypes.CDLL:
-    lib = ctypes.CDLL(str(build()))
+@lru_cache(maxsize=2)
+def library(precision: str = "float64") -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(build(precision=precision)))
     lib.bgm_run.restype = _i64
     lib.bgm_run.argtypes = [
         _i64, _i64, _i64, ctypes.c_double,  # n_brains, n_steps, k0, dt
@@ -120,7 +144,7 @@ def library() -> ctypes.CDLL:
         _ptr, ctypes.c_int,  # err, n_threads
     ]
     lib.dbsope_kernel_source_id.restype = ctypes.c_char_p
-    if lib.dbsope_kernel_source_id().decode() != _source_id():
+    if lib.dbsope_kernel_source_id().decode() != _source_id(precision):
         raise RuntimeError("the loaded simulator kernel does not match kernel.c; rebuild with dbsope.bgm.kernel.build(force=True)")
     return lib
 
@@ -147,10 +171,12 @@ def run(
     gpi_acc: np.ndarray, gpi_out: np.ndarray, block_steps: int,
     spk_step: np.ndarray, spk_cell: np.ndarray, spk_count: np.ndarray,
     rec_idx: np.ndarray, rec_out: np.ndarray, err: np.ndarray, n_threads: int | None = None,
+    precision: str = "float64",
 ) -> None:  # fmt: skip
-    """Advance every brain in place; the argument layout is bgm_run's in kernel.c (dbsope.bgm.batch builds it)."""
+    """Advance every brain in place; the argument layout is bgm_run's in kernel.c (dbsope.bgm.batch builds it).
+    ``precision="float32"`` runs the opt-in float32 kernel (state stays float64 between calls, float32 inside)."""
     n_brains = state.shape[0]
-    lib = library()
+    lib = library(check_precision(precision)) if precision != "float64" else library()
     lib.bgm_run(
         n_brains, n_steps, k0, dt,
         _p(state, np.float64, "state"), _p(iapp, np.float64, "iapp"),
