@@ -53,11 +53,15 @@ def interleaved(libs: dict[str, ctypes.CDLL | None], n_brains: int, duration_ms:
     best = dict.fromkeys(libs, float("inf"))
     for _ in range(repeats):
         for name, lib in libs.items():
-            best[name] = min(best[name], seconds_per_brain_second("kernel", n_brains, duration_ms, n_threads, lib, clock))
+            best[name] = min(
+                best[name], seconds_per_brain_second("kernel", n_brains, duration_ms, n_threads, lib, clock)
+            )
     return best
 
 
-def same_model(libs: dict[str, ctypes.CDLL | None], n_brains: int = 8, duration_ms: float = 2000.0) -> dict[str, object]:
+def same_model(
+    libs: dict[str, ctypes.CDLL | None], n_brains: int = 8, duration_ms: float = 2000.0
+) -> dict[str, object]:
     """Mean firing rate per nucleus (Hz) of ``n_brains`` PD brains over ``duration_ms``, without and with 130-Hz
     DBS, on each library; the baseline uses -ffast-math, so agreement is statistical, not bitwise."""
     out: dict[str, object] = {}
@@ -67,7 +71,9 @@ def same_model(libs: dict[str, ctypes.CDLL | None], n_brains: int = 8, duration_
                 rec = BrainBatch.from_seed("pd", seed=1, n_brains=n_brains).run(duration_ms, dbs_hz=dbs)
             rates = rec.rates_hz()
             out[f"{name}_rates_hz_dbs{dbs:g}"] = [round(float(r), 2) for r in rates.mean(axis=0)]
-            out[f"{name}_rates_se_hz_dbs{dbs:g}"] = [round(float(s), 2) for s in rates.std(axis=0, ddof=1) / np.sqrt(n_brains)]
+            out[f"{name}_rates_se_hz_dbs{dbs:g}"] = [
+                round(float(s), 2) for s in rates.std(axis=0, ddof=1) / np.sqrt(n_brains)
+            ]
     return out
 
 

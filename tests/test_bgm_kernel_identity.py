@@ -14,7 +14,6 @@ calls another exp); there the test is skipped.
 from __future__ import annotations
 
 import hashlib
-import re
 
 import numpy as np
 import pytest
@@ -84,18 +83,3 @@ def test_default_kernel_is_bit_identical_to_mains(condition: str, n_brains: int,
     assert not bad, (
         f"{condition}: brains {bad} of a batch of {n_brains} ({n_threads} threads) differ from main's kernel"
     )
-
-
-def test_constant_divisions_are_exact() -> None:
-    """kernel.c's ``DIVC(x, c)`` replaces x / c by q = x·y, y = RN(1/c), then q + (x − q·c)·y with fma. For that to be
-    exactly x / c for every x (Markstein's theorem: y within half an ulp of 1/c, q within one ulp of x / c), q must
-    be within one ulp, which holds when |y·c − 1| <= 2^-54; that is checked here exactly, for every constant the
-    kernel divides by this way (7.8 fails it, so the kernel keeps its true division)."""
-    from fractions import Fraction
-
-    source = kernel.SOURCE.read_text()
-    constants = {float(c) for c in re.findall(r"DIVC\((?:[^()]|\([^()]*\))*?,\s*([0-9.]+)\)", source)}
-    assert len(constants) >= 15, f"found only {sorted(constants)} in kernel.c"
-    bad = {c: float(abs(Fraction(1.0 / c) * Fraction(c) - 1)) for c in constants}
-    bad = {c: e for c, e in bad.items() if e > 2.0**-54}
-    assert not bad, f"DIVC constants whose reciprocal is too far from 1/c for an exact quotient: {bad}"

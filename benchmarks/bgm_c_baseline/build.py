@@ -59,7 +59,9 @@ def baseline_path() -> Path:
 def kernel_at(rev: str) -> Path:
     """The simulator kernel of git revision ``rev``, built with the current kernel's flags."""
     root = Path(kernel.__file__).resolve().parents[2]
-    source = subprocess.run(["git", "show", f"{rev}:dbsope/bgm/kernel.c"], cwd=root, capture_output=True, check=True).stdout
+    source = subprocess.run(
+        ["git", "show", f"{rev}:dbsope/bgm/kernel.c"], cwd=root, capture_output=True, check=True
+    ).stdout
     flags = [*kernel.compile_flags(), f'-DDBSOPE_SOURCE_ID="{rev}"']
     return compile_library(source, flags, "bgm_kernel_before")
 

@@ -206,7 +206,9 @@ class BrainBatch:
     ) -> None:
         kernel.check_precision(precision)
         if precision != "float64" and impl != "kernel":
-            raise ValueError(f"precision={precision!r} needs impl='kernel' (the reference is float64 only), got {impl!r}")
+            raise ValueError(
+                f"precision={precision!r} needs impl='kernel' (the reference is float64 only), got impl={impl!r}"
+            )
         if condition not in CONDITIONS:
             raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
         if impl not in IMPLS:

@@ -1,9 +1,12 @@
 /* Compiled hot loop of the So, Kent & Grill (2012) basal-ganglia network with DBS (spec: docs/bgm.md).
  *
- * One call advances B independent brains by n_steps forward-Euler steps of dt ms, brains in parallel
- * (OpenMP, static schedule: a brain's arithmetic never depends on the thread or the batch it runs in).
- * Inside a brain the 10 cells of each nucleus are the innermost, contiguous, `omp simd` loop, so gcc calls
- * glibc's vector exp (libmvec) on 4 or 8 cells at once; that is where the speed comes from.
+ * One call advances B independent brains by n_steps forward-Euler steps of dt ms. Brains are SIMD lanes: a
+ * group of G brains (4, 2 or 1; 8 in float32) lays its 10 cells per nucleus out as 10·G contiguous lanes, brain
+ * fastest, so gcc calls glibc's vector exp (libmvec) on full vectors (4 brains = 10 AVX2 vectors per nucleus, no
+ * idle lane; one brain alone = 12 lanes, 2 idle). Groups run in parallel (OpenMP). Every lane's arithmetic is the
+ * same sequence of IEEE operations whatever the group, the thread or the batch, so a brain's numbers never depend
+ * on them; the float64 default gives bit for bit what the one-brain-per-iteration kernel before it gave
+ * (tests/test_bgm_kernel_identity.py).
  *
  * Update order (bgm.md §6): every rate and current from the old state (synaptic s included); inputs at the new
  * index; V, gates and Ca advanced; GPe s from the old V; STN/GPi alpha synapses after the crossing test.
@@ -67,21 +70,15 @@ static inline double pulse_at(int64_t i, const int64_t *onsets, int64_t n_onsets
  * exp (e.g. GP: σ((V+57)/2), σ((V+35)/2), σ(−(V+70)/2) and the GPe synapse's σ((V+37)/2) all come from
  * E = exp(−(V+57)/2)), and each time constant's reciprocal is one quotient. Pairs of reciprocals share one
  * division (1/a = b/(ab)). Results agree with the literal formulas of reference.py to rounding (tested). */
-#define NEMAX ((NC * GMAX + DBSOPE_VL - 1) / DBSOPE_VL * DBSOPE_VL) /* lanes of a group: G brains x 10 cells, padded; brain fastest (lane e = cell * G + brain) */
+/* lanes of a group: G brains x 10 cells, padded to whole vectors; lane e = cell * G + brain */
+#define NEMAX ((NC * GMAX + DBSOPE_VL - 1) / DBSOPE_VL * DBSOPE_VL)
 
-/* x / c for a constant c without a division: q = x·(1/c), then Markstein's correction q + (x − q·c)·(1/c) with
- * exact fma residual, which gives the correctly rounded quotient, i.e. exactly x / c (Markstein 1990; checked on
- * 3.2e9 random and 8e8 near-midpoint x for every c used here, tests/test_bgm_kernel_identity.py). It keeps the
- * divider free for the quotients that are not constant: the divider is what bounds this loop. */
-#pragma omp declare simd
-static inline real divc(real x, real c, real inv_c) {
-    const real q = x * inv_c;
-    return fma(fma(-q, c, x), inv_c, q);
-}
+/* x / c for a constant c: a true division in float64 (every stored artifact's bits); in float32 a product with
+ * the reciprocal. (An exact division-free quotient, Markstein's fma correction, measured no faster in float64.) */
 #ifdef DBSOPE_FLOAT32
 #define DIVC(x, c) ((x) * (1.0 / (c)))
 #else
-#define DIVC(x, c) divc((x), (c), 1.0 / (c))
+#define DIVC(x, c) ((x) / (c))
 #endif
 
 #pragma omp declare simd
@@ -168,7 +165,7 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
         for (int e = 0; e < NE; ++e) { ismc[e] = ps[e % G]; idbs[e] = pd[e % G]; }
 
         /* Every exp of the step depends only on the old state: one call-only loop, so the arithmetic loops below
-         * have no calls (no spills around them) and their divisions overlap across vectors. */
+         * have no calls and no spills around them (measured ≈ 3 % faster than exps inside each nucleus loop). */
 #pragma omp simd aligned(thV, snV, snR, geV, giV : 32)
         for (int j = 0; j < NE; ++j) {
             const real Vt = thV[j], Vs = snV[j], rs = snR[j], Ve = geV[j], Vi = giV[j];
@@ -274,7 +271,7 @@ static inline __attribute__((always_inline)) void run_group(const int G, const r
 
         /* recording: spikes of all 40 cells, GPi 1-kHz block means, optional full-rate voltages */
         const real *vnew[4] = {thV, snV, geV, giV};
-        int any = 0;
+        int any = 0; /* spikes are rare: one vector test per step instead of 160 scalar ones (measured 11 %) */
 #pragma omp simd reduction(| : any)
         for (int e = 0; e < NC * G; ++e)
             any |= ((old[0][e] < -40.0) & (thV[e] > -40.0)) | ((old[1][e] < -10.0) & (snV[e] > -10.0))

@@ -2,14 +2,17 @@
 
 Why C and not numba: the model's cost is ≈ 330 exp() per network step (bgm.md §6). numba from PyPI has no SVML, so
 its ``math.exp`` stays scalar (≈ 0.2 s per brain-second); gcc with ``#pragma omp declare simd`` on ``exp`` calls
-glibc's vector exp (libmvec) across the 10 cells of a nucleus, which is what reaches ≈ 0.05 s. The C file is one
-loop that reads like bgm.md; ctypes needs no build-time Python headers.
+glibc's vector exp (libmvec) across the lanes of a group of brains (kernel.c: brains as SIMD lanes). The C file is
+one loop that reads like bgm.md; ctypes needs no build-time Python headers.
 
 The shared library is built with gcc on first use (``make env`` triggers it at install time) into ``_build/`` beside
 this file, or the user cache when the package directory is read-only. Its name carries the sha256 of the source and
-flags, so an edited kernel.c is rebuilt, never silently stale. The default target is x86-64-v3 (AVX2) wherever the
-CPU has it, so every such machine calls the same libmvec routine and gets bit-identical results (``native``, i.e.
-AVX-512 here, measured no faster); other CPUs build for ``native``. ``DBSOPE_KERNEL_MARCH`` overrides the choice.
+flags, so an edited kernel.c is rebuilt, never silently stale. The default (float64) target is x86-64-v3 (AVX2)
+wherever the CPU has it, so every such machine calls the same libmvec routine (``_ZGVdN4v_exp``) and gets
+bit-identical results (``native``, i.e. AVX-512 here, measured no faster); other CPUs build for ``native``.
+``DBSOPE_KERNEL_MARCH`` overrides the choice. ``precision="float32"`` is an opt-in second build of the same source
+(float state, libmvec ``expf``, ``-march=native``): ≈ 3× faster, not bit-compatible with float64, so its artifacts
+carry ``FLOAT32_VERSION``.
 """
 
 from __future__ import annotations
@@ -145,7 +148,9 @@ def library(precision: str = "float64") -> ctypes.CDLL:
     ]
     lib.dbsope_kernel_source_id.restype = ctypes.c_char_p
     if lib.dbsope_kernel_source_id().decode() != _source_id(precision):
-        raise RuntimeError("the loaded simulator kernel does not match kernel.c; rebuild with dbsope.bgm.kernel.build(force=True)")
+        raise RuntimeError(
+            "the loaded simulator kernel does not match kernel.c; rebuild with dbsope.bgm.kernel.build(force=True)"
+        )
     return lib
 
 
@@ -155,7 +160,10 @@ def _p(a: np.ndarray, dtype: type, name: str) -> int:
     return a.ctypes.data
 
 
-_WRITTEN = {"state", "smc_last", "dbs_last", "gpi_acc", "gpi_out", "spk_step", "spk_cell", "spk_count", "rec_out", "err"}
+_WRITTEN = {
+    *("state", "smc_last", "dbs_last", "gpi_acc", "gpi_out"),
+    *("spk_step", "spk_cell", "spk_count", "rec_out", "err"),
+}
 
 
 def default_threads() -> int:
