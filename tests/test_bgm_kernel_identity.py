@@ -8,7 +8,8 @@ protocol mixes what the stages do: 9 PD brains of seed 5 with a different period
 for 120 ms, then arbitrary pulse onsets for 60 ms, then 20 ms with voltages recorded; 5 healthy brains of seed 6 for
 100 ms. Brain ``i`` must give its pin whatever the batch size (1, 3, 8, 9: full and partial SIMD groups) and thread
 count. The pins hold for the default ``x86-64-v3`` target only (another ``DBSOPE_KERNEL_MARCH`` or a non-AVX2 CPU
-calls another exp); there the test is skipped.
+calls another exp); there the tests are skipped. A second test recomputes part of a stored paper-profile artifact
+(``open_loop_biomarkers``, made by main's kernel) and compares it bit for bit.
 """
 
 from __future__ import annotations
@@ -83,3 +84,25 @@ def test_default_kernel_is_bit_identical_to_mains(condition: str, n_brains: int,
     assert not bad, (
         f"{condition}: brains {bad} of a batch of {n_brains} ({n_threads} threads) differ from main's kernel"
     )
+
+
+@pytest.mark.parametrize("key,condition,dbs_hz", [("pd_130hz", "pd", 130.0), ("healthy", "healthy", 0.0)])
+def test_stored_open_loop_artifact_is_recomputed_bit_for_bit(key: str, condition: str, dbs_hz: float) -> None:
+    """The stored paper-profile ``open_loop_biomarkers`` artifact (Figs. 5-6; main's kernel, 8 brains × 11 windows of
+    2 s) against a recomputation on this kernel: brains 0-1, the warm-up window and the first two DBS windows, every
+    float32 biomarker state bit for bit (12 simulated brain-seconds)."""
+    from dbsope import cache, paths, versions
+    from dbsope.envs.core import EnvConfig
+    from dbsope.envs.openloop_runs import FIG_PROFILES, OpenLoopFigConfig, run_open_loop
+
+    cfg = OpenLoopFigConfig(**FIG_PROFILES["paper"])
+    try:
+        art = cache.load("open_loop_biomarkers", cfg, paths.repo_root() / "data", versions.simulated("bgm"))
+    except cache.CacheMiss:
+        pytest.skip("the paper-profile open_loop_biomarkers artifact is not in data/")
+    stored = art.arrays("runs.npz")
+    env_cfg = EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
+    got = run_open_loop(env_cfg, condition, dbs_hz, n_brains=2, n_windows=2, seed=cfg.seed)
+    np.testing.assert_array_equal(got.seeds, stored[f"{key}.seeds"][:2])
+    np.testing.assert_array_equal(got.warmup_states, stored[f"{key}.warmup_states"][:2])
+    np.testing.assert_array_equal(got.states, stored[f"{key}.states"][:2, :2])
