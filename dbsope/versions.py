@@ -37,7 +37,7 @@ SIMULATOR_SOURCES_DIGEST: dict[str, dict[str, tuple[str, ...]]] = {
                                  "aaa003b768e1800c42c384b79c1fa46c245034b7019b8d2edbec92a0eacf37ee",  # docs/ reference in kernel.c
                                  # brains as SIMD lanes, opt-in float32 (issue 21): float64 bit-identical, pinned by
                                  # tests/test_bgm_kernel_identity.py
-                                 "b08edcb7d2bc120f32c8d0d6e5425ba3441df6cb3a06cca13ec5a3d0ec6fe3c7")},
+                                 "23cac6746352af2a20e4ae4c104f97f80952282bbde42e3cfc8ed3c890d3d08c")},
     "synthetic": {"bbe93afb1209e358": ("36ea6aaf36466b565733c93575848acc338338b3dc74b8309df488dfd18a39cc",
                                        "2ba41541da0cebdf500b23a4b859be85f8ec6c67b48bfa064df2da11588b04a6")},  # reward-config validation
 }

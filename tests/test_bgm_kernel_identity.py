@@ -106,3 +106,23 @@ def test_stored_open_loop_artifact_is_recomputed_bit_for_bit(key: str, condition
     np.testing.assert_array_equal(got.seeds, stored[f"{key}.seeds"][:2])
     np.testing.assert_array_equal(got.warmup_states, stored[f"{key}.warmup_states"][:2])
     np.testing.assert_array_equal(got.states, stored[f"{key}.states"][:2, :2])
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_a_failing_brain_leaves_its_group_mates_untouched(precision: str) -> None:
+    """Brain 1 of a group of 4 (8 in float32) turns non-finite: the error names it, the others advance exactly as
+    in a batch without the fault, and its own state is left as it was before the call."""
+    from dbsope.bgm import SimulationError
+    from dbsope.bgm.params import VAR_INDEX
+
+    n = 4 if precision == "float64" else 8
+    clean = BrainBatch.from_seed("pd", seed=2, n_brains=n, n_threads=1, precision=precision)
+    bad = BrainBatch.from_seed("pd", seed=2, n_brains=n, n_threads=1, precision=precision)
+    bad.state[1, VAR_INDEX["stn_ca"], 4] = np.nan
+    before = bad.state[1].copy()
+    clean.run(3.0)
+    with pytest.raises(SimulationError, match=r"brain 1: state became non-finite by t = 1\.00 ms"):
+        bad.run(3.0)
+    others = [b for b in range(n) if b != 1]
+    np.testing.assert_array_equal(bad.state[others], clean.state[others])
+    np.testing.assert_array_equal(bad.state[1], before)

@@ -327,6 +327,8 @@ class BrainBatch:
             rec_idx=rec_idx, rec_out=rec_out, err=err, n_threads=self.n_threads, **extra,
         )  # fmt: skip
         for b in np.flatnonzero(err != kernel.ERR_OK):
+            if err[b] == kernel.ERR_NO_MEMORY:
+                raise SimulationError(f"the kernel could not allocate its group plan for {B} brains (out of memory)")
             if err[b] == kernel.ERR_SPIKE_OVERFLOW:
                 raise SimulationError(f"brain {b}: more than {spk_cap} spikes in {duration_ms} ms (buffer overflow)")
             raise SimulationError(

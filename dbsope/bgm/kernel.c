@@ -52,6 +52,7 @@ enum {
 
 #define ERR_OK (-1)
 #define ERR_SPIKE_OVERFLOW (-2)
+#define ERR_NO_MEMORY (-3)
 
 static const double ALPHA_TAU_MS = 5.0;
 static const double E_NUMBER = 2.718281828459045;
@@ -338,7 +339,8 @@ static void run_group4(const run_args *a, brain_io *io) { run_group(4, a, io); }
 static void run_group8(const run_args *a, brain_io *io) { run_group(8, a, io); }
 #endif
 
-/* Advance B brains; returns the number of brains that failed. err[b] = -1 (ok), -2 (spike buffer overflow) or the
+/* Advance B brains; returns the number of brains that failed. err[b] = -1 (ok), -2 (spike buffer overflow), -3 (no
+ * memory for the group plan, nothing advanced) or the
  * absolute step index at which brain b's state was first seen non-finite. All per-brain arrays are C-contiguous.
  * Brains go in groups of 4 (2, 1 for the rest, or smaller groups when there are fewer brains than 4 per thread),
  * one group per OpenMP task; a brain's arithmetic never depends on its group, the thread or the batch. */
@@ -354,7 +356,12 @@ int64_t bgm_run(int64_t n_brains, int64_t n_steps, int64_t k0, double dt,
     const run_args a = {n_steps, k0, dt, smc_amp, dbs_amp, smc_width, dbs_width, block_steps, spk_cap, rec_idx, n_rec};
     brain_io *io = malloc((size_t)(n_brains > 0 ? n_brains : 1) * sizeof *io);
     int64_t *start = malloc((size_t)(n_brains + 1) * sizeof *start);
-    if (!io || !start) { free(io); free(start); return -1; }
+    if (!io || !start) {
+        free(io);
+        free(start);
+        for (int64_t b = 0; b < n_brains; ++b) err[b] = ERR_NO_MEMORY;
+        return n_brains;
+    }
     for (int64_t b = 0; b < n_brains; ++b) {
         io[b] = (brain_io){state + b * NVAR * NC, iapp + b * 3 * NC,
                            smc_last + b, smc_on + smc_ptr[b], smc_ptr[b + 1] - smc_ptr[b],

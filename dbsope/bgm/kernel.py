@@ -32,6 +32,7 @@ import numpy as np
 SOURCE = Path(__file__).with_name("kernel.c")
 ERR_OK = -1
 ERR_SPIKE_OVERFLOW = -2
+ERR_NO_MEMORY = -3
 
 
 def _march() -> str:
