@@ -19,7 +19,8 @@ import pytest
 from dbsope import paths, versions
 from dbsope.agents import training as tr
 from dbsope.envs import calibration as cal_mod
-from dbsope.envs.core import FrequencyEnvConfig, make_env, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import FrequencyEnvConfig, make_env
 from dbsope.envs.rewards import RewardConfig
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_rl

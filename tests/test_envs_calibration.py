@@ -8,8 +8,7 @@ import pytest
 from dbsope import cache
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig
 from dbsope.envs import calibration as cal_mod
-from dbsope.envs.calibration import CalibrationConfig, calibrated_xi_beta, load_or_calibrate
-from dbsope.envs.core import resolved_reward
+from dbsope.envs.calibration import CalibrationConfig, calibrated_xi_beta, load_or_calibrate, resolved_reward
 from dbsope.io import ChecksumError
 
 CFG = CalibrationConfig(n_brains=5, n_windows=4, simulator="synthetic", seed=3)

@@ -101,7 +101,7 @@ def test_policy_weights_refuse_custom_class() -> None:
     art = _artifact("policy.pt", _torch_bytes({"w": torch.zeros(2), "evil": Payload("policy.pt")}))
     assert art.read_bytes("policy.pt")
     with pytest.raises(pickle.UnpicklingError):
-        tr._load_weights(art)
+        tr.load_weights(art)
 
 
 def test_torch_loads_of_checkpoints_refuse_custom_class(tmp_path: Path) -> None:
@@ -114,7 +114,7 @@ def test_torch_loads_of_checkpoints_refuse_custom_class(tmp_path: Path) -> None:
     with pytest.raises(pickle.UnpicklingError):
         dlmdp.load_checkpoint(path)
     with pytest.raises(pickle.UnpicklingError):
-        ope_rl._load_resume(path, None)  # type: ignore[arg-type]
+        ope_rl.load_resume(path, None)  # type: ignore[arg-type]
 
 
 def test_plain_tensors_still_load() -> None:
@@ -122,4 +122,4 @@ def test_plain_tensors_still_load() -> None:
     from dbsope.agents import training as tr
 
     art = _artifact("policy.pt", _torch_bytes({"w": torch.arange(3.0)}))
-    assert torch.equal(tr._load_weights(art)["w"], torch.arange(3.0))
+    assert torch.equal(tr.load_weights(art)["w"], torch.arange(3.0))

@@ -16,7 +16,7 @@ import torch
 
 from dbsope import cache
 from dbsope.envs import FREQUENCIES_HZ
-from dbsope.experiments import ope_rl
+from dbsope.experiments import ope_rl, ope_rl_algorithm
 
 torch.set_num_threads(1)
 
@@ -113,7 +113,7 @@ def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path:
     cfg = tiny(methods=("ope",))
     reference = ope_rl.run_experiment(cfg, data_dir=tmp_path / "ref")[("ope", 0)]
 
-    real_visit = ope_rl._visit
+    real_visit = ope_rl_algorithm._visit
 
     def interrupted(cfg_, env, state, d, seed, k):  # type: ignore[no-untyped-def]
         if k == 1:
@@ -121,7 +121,7 @@ def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path:
         return real_visit(cfg_, env, state, d, seed, k)
 
     data = tmp_path / "data"
-    monkeypatch.setattr(ope_rl, "_visit", interrupted)
+    monkeypatch.setattr(ope_rl_algorithm, "_visit", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ope_rl.run_experiment(cfg, data_dir=data)
     resume = list((data / ope_rl.RESUME_DIR / ope_rl.ARTIFACT_KIND).glob("*/state.pt"))
@@ -135,7 +135,7 @@ def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path:
         calls.append(k)
         return real_visit(cfg_, env, state, d, seed, k)
 
-    monkeypatch.setattr(ope_rl, "_visit", counting)
+    monkeypatch.setattr(ope_rl_algorithm, "_visit", counting)
     resumed = ope_rl.run_experiment(cfg, data_dir=data)[("ope", 0)]
     assert calls == [1], "only the missing visit is simulated"
     assert_same_arrays(resumed, reference)

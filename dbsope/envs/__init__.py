@@ -19,8 +19,8 @@ from dbsope.envs.core import (
     StepResult,
     frequency_action,
     make_env,
-    resolved_reward,
 )
+from dbsope.envs.calibration import resolved_reward
 from dbsope.envs.gym_envs import FrequencyGymEnv, PatternGymEnv, register
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.rollout import rollout

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -20,6 +20,7 @@ import numpy as np
 from dbsope import cache, paths
 from dbsope.config import quiet as config_quiet
 from dbsope.envs.core import EnvConfig
+from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.fingerprint import simulated_code_version, simulator_fingerprint
 from dbsope.envs.openloop_runs import run_open_loop
 
@@ -142,3 +143,11 @@ def calibrated_xi_beta(config: EnvConfig, data_dir: str | Path | None) -> float:
     """ξ_β (mV²) for an environment config: the default calibration for its window, simulator and implementation,
     loaded from (or computed into) ``data_dir`` (None: ``dbsope.paths.data_dir()``)."""
     return load_or_calibrate(CalibrationConfig.for_env(config), data_dir).xi_beta_mv2
+
+
+def resolved_reward(config: EnvConfig, data_dir: str | Path | None) -> RewardConfig:
+    """The config's reward settings with ξ_β filled in from the calibration artifact in ``data_dir`` (None: the
+    default, ``dbsope.paths.data_dir``) when it is NaN; computed and stored there when missing (mdp.md §4)."""
+    if np.isfinite(config.reward.xi_beta_mv2):
+        return config.reward
+    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config, data_dir))

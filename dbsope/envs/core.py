@@ -8,7 +8,6 @@ s_0 is the state of the last warm-up window. ``step(actions)`` stimulates every 
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol, Sequence
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.state import RecordingLike, StateTracker, stack_onsets
-from dbsope.policy import ActionKind
+from dbsope.policy import ActionKind, project_scores
 
 
 @dataclass(frozen=True)
@@ -34,7 +33,7 @@ class EnvConfig:
     gamma: float = 0.5
     reward: RewardConfig = field(default_factory=RewardConfig)
     """ξ_β NaN means "the calibrated value": the pipeline edge resolves it once, with its data directory
-    (``resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
+    (``dbsope.envs.calibration.resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
     environment never calibrates by itself."""
     simulator: Literal["bgm", "synthetic"] = "bgm"
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
@@ -166,16 +165,6 @@ def make_simulator(config: EnvConfig, seeds: Sequence[int], condition: str | Non
     return BrainBatch(cond, [int(s) for s in seeds], impl=config.impl, n_threads=config.n_threads)
 
 
-def resolved_reward(config: EnvConfig, data_dir: str | os.PathLike[str] | None) -> RewardConfig:
-    """The config's reward settings with ξ_β filled in from the calibration artifact in ``data_dir`` (None: the
-    default, ``dbsope.paths.data_dir``) when it is NaN; computed and stored there when missing (mdp.md §4)."""
-    if np.isfinite(config.reward.xi_beta_mv2):
-        return config.reward
-    from dbsope.envs.calibration import calibrated_xi_beta
-
-    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config, data_dir))
-
-
 def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConfig:
     """The reward an environment runs with: ``reward`` (a config whose ξ_β is NaN takes its calibrated value from
     the caller), else the config's own, which must then be finite."""
@@ -183,7 +172,7 @@ def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConf
     if reward is None:
         if not np.isfinite(own.xi_beta_mv2):
             raise ValueError("config.reward.xi_beta_mv2 is NaN (\"calibrate\"): resolve it where the data directory "
-                             "is known and pass reward=resolved_reward(config, data_dir)")
+                             "is known and pass reward=dbsope.envs.calibration.resolved_reward(config, data_dir)")
         return own
     if not np.isfinite(reward.xi_beta_mv2):
         raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
@@ -207,6 +196,10 @@ class DBSEnv:
     """Base of the two batched environments; subclasses define the action space and the reward."""
 
     kind: ActionKind
+    problem: str
+    """The control problem's name (``dbsope.problems.control_problem``)."""
+    action_dtype: type[np.generic]
+    """dtype of the policy actions a rollout logs (eq. 2 score vectors or eq. 12 frequency indices)."""
 
     def __init__(self, config: EnvConfig, reward: RewardConfig | None = None) -> None:
         self.config = config
@@ -258,6 +251,14 @@ class DBSEnv:
         info.update(e_bar=e_bar, beta_bar=beta_bar, n_pulses=np.array([len(o) for o in rec.dbs_onsets_ms]))
         return StepResult(states, rewards, self.t >= self.config.horizon, info)
 
+    def execute(self, actions: np.ndarray) -> np.ndarray:
+        """The actions ``step`` executes for a batch of policy actions (``executed_actions``)."""
+        return self.executed_actions(self.config, actions)
+
+    @staticmethod
+    def executed_actions(config: Any, actions: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
     def reward(self, next_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """R(s_j, u_j, s_{j+1}) for a batch (eqs. 4 / 13): next_states (B, 2, l), actions as ``step`` takes them."""
         s = np.asarray(next_states)
@@ -277,6 +278,8 @@ class PatternEnv(DBSEnv):
     """Pattern control (paper §3.1): actions are binary slot vectors (B, n_slots) with exactly n_pulses ones."""
 
     kind: ActionKind = "scores"
+    problem = "pattern"
+    action_dtype = np.float32
     config: PatternEnvConfig
 
     def __init__(self, config: PatternEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -287,6 +290,12 @@ class PatternEnv(DBSEnv):
     @property
     def action_dim(self) -> int:
         return self.config.n_slots
+
+    @staticmethod
+    def executed_actions(config: PatternEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """The pulses a batch of score vectors (B, n_slots) delivers: their top-``n_pulses`` projection (eq. 2,
+        ``dbsope.policy.project_scores``), int8."""
+        return project_scores(actions, config.n_pulses)
 
     def check_pattern(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         """``actions`` as an int8 (B, n_slots) array, or a ValueError naming what is wrong."""
@@ -318,6 +327,8 @@ class FrequencyEnv(DBSEnv):
     """Frequency control (paper §3.2): actions are indices into ``config.freqs_hz`` (B,) int."""
 
     kind: ActionKind = "discrete"
+    problem = "frequency"
+    action_dtype = np.int64
     config: FrequencyEnvConfig
 
     def __init__(self, config: FrequencyEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -333,6 +344,11 @@ class FrequencyEnv(DBSEnv):
     def action_of(self, freq_hz: float) -> int:
         """The action index of ``freq_hz``; a ValueError for a frequency not in ``freqs_hz``."""
         return frequency_action(freq_hz, self.config.freqs_hz)
+
+    @staticmethod
+    def executed_actions(config: FrequencyEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """Frequency indices execute as they are (eq. 12), as int64."""
+        return np.asarray(actions).astype(np.int64)
 
     def check_actions(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         a = np.asarray(actions)

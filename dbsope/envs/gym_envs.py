@@ -23,9 +23,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig
 from dbsope.envs.rewards import RewardConfig
-from dbsope.policy import project_scores
 
 
 def _config(cls: type, config: Any, fields: dict[str, Any]) -> Any:
@@ -84,7 +84,7 @@ class PatternGymEnv(_DBSGymEnv):
         bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0.0) & (a <= 1.0)))
         if bad.size:
             raise ValueError(f"action must hold scores in [0, 1] (no NaN); slot {int(bad[0])} is {float(a[bad[0]])!r}")
-        return self._finish(project_scores(a[None, :], self._env.config.n_pulses))
+        return self._finish(self._env.execute(a[None, :]))
 
 
 class FrequencyGymEnv(_DBSGymEnv):
@@ -101,7 +101,7 @@ class FrequencyGymEnv(_DBSGymEnv):
         if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions:
             raise ValueError(f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
                              f"{self._env.config.freqs_hz}, got {action!r}")  # fmt: skip
-        return self._finish(a.astype(np.int64).reshape(1))
+        return self._finish(self._env.execute(a.reshape(1)))
 
 
 ENV_IDS: dict[str, str] = {"dbsope/Pattern-v0": "PatternGymEnv", "dbsope/Frequency-v0": "FrequencyGymEnv"}

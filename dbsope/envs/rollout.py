@@ -3,8 +3,8 @@
 
 Episode i of a rollout seeded S uses brain ``episode_seeds(S, ·)[i]`` and policy stream ``episode_policy_rng(S, i)``;
 the policy acts on each episode's state row with its own stream, so the same seed gives identical episodes
-whatever ``batch_size``. For pattern control the policy's score vectors are logged as ``actions`` and their top-k
-projection (the executed pulses) as ``env_actions``.
+whatever ``batch_size``. The steps run in the shared loop (``dbsope.envs.step_loop``). For pattern control the
+policy's score vectors are logged as ``actions`` and their top-k projection (the executed pulses) as ``env_actions``.
 """
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 
 from dbsope.data import Trajectories
-from dbsope.envs.core import DBSEnv, PatternEnv
+from dbsope.envs.core import DBSEnv
 from dbsope.envs.seeding import episode_policy_rng, episode_seeds
-from dbsope.policy import Policy, project_scores
+from dbsope.envs.step_loop import run_episodes
+from dbsope.policy import Policy
 
 
 def rollout(
@@ -66,7 +67,7 @@ def rollout(
         seeds=seeds,
         gamma=env.config.gamma,
         kind=env.kind,
-        env_actions=env_actions if isinstance(env, PatternEnv) else None,
+        env_actions=env_actions if env.kind == "scores" else None,
         meta=rollout_meta(env),
     )
 
@@ -80,35 +81,13 @@ def rollout_meta(env: DBSEnv) -> dict[str, Any]:
 def _rollout_batch(
     env: DBSEnv, policy: Policy, seeds: np.ndarray, rngs: list[np.random.Generator], T: int
 ) -> tuple[np.ndarray, ...]:
-    B = len(seeds)
-    s = env.reset(seeds)
-    states = np.empty((B, T, *s.shape[1:]), dtype=np.float32)
-    next_states = np.empty_like(states)
-    rewards = np.empty((B, T))
-    logp = np.empty((B, T))
-    actions: np.ndarray | None = None
-    env_actions: np.ndarray | None = None
-    for t in range(T):
-        acts = []
-        for b in range(B):
+    def act(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        acts, logp = [], np.empty(len(s))
+        for b in range(len(s)):
             a, lp = policy.act(s[b : b + 1], rngs[b])
             acts.append(np.asarray(a)[0])
-            logp[b, t] = float(np.asarray(lp).reshape(-1)[0])
-        a = np.stack(acts)
-        if actions is None:
-            dtype = np.int64 if env.kind == "discrete" else np.float32
-            actions = np.empty((B, T, *a.shape[1:]), dtype=dtype)
-        actions[:, t] = a
-        if isinstance(env, PatternEnv):
-            executed = project_scores(a, env.config.n_pulses)
-            if env_actions is None:
-                env_actions = np.empty((B, T, executed.shape[1]), dtype=np.int8)
-            env_actions[:, t] = executed
-        else:
-            executed = a.astype(np.int64)
-        res = env.step(executed)
-        states[:, t], next_states[:, t], rewards[:, t] = s, res.states, res.rewards
-        s = res.states
-    if env_actions is None:
-        env_actions = np.zeros((B, T, 0), dtype=np.int8)
-    return states, actions, env_actions, rewards, next_states, logp
+            logp[b] = float(np.asarray(lp).reshape(-1)[0])
+        return np.stack(acts), logp
+
+    rec = run_episodes(env, seeds, act, T)
+    return rec.states, rec.actions, rec.env_actions, rec.rewards, rec.next_states, rec.behavior_logp

@@ -116,7 +116,7 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
     reward = RewardConfig(**cfg["env"]["reward"])
     agent = tr.new_agent(problem, cfg["config_name"], int(cfg["seed"]), tr.state_scale_of(reward),
                          env_gamma=float(cfg["env"]["gamma"]))  # fmt: skip
-    agent.load_weights(tr._load_weights(art))
+    agent.load_weights(tr.load_weights(art))
     try:
         pol = agent.policy(form)
     except ValueError as e:

@@ -18,7 +18,8 @@ import numpy as np
 
 from dbsope import cache
 from dbsope.agents import training as tr
-from dbsope.envs.core import PatternEnvConfig, make_simulator, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import PatternEnvConfig, make_simulator
 from dbsope.envs.rewards import window_means
 from dbsope.envs.state import StateTracker, stack_onsets
 from dbsope.policy import Policy, project_scores

@@ -23,7 +23,8 @@ import numpy as np
 from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.config import to_dict
-from dbsope.envs.core import make_env, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import make_env
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries, biomarker_table
 from dbsope.envs.rewards import RewardConfig

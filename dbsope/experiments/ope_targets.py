@@ -42,7 +42,8 @@ from dbsope.agents import training as tr
 from dbsope.agents.mixture import MixturePolicy
 from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
 from dbsope.config import KEY_NEUTRAL
-from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env
 from dbsope.envs.rollout import rollout
 from dbsope.policy import Policy
 
