@@ -15,7 +15,6 @@ import time
 import numpy as np
 
 from dbsope.agents import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
-from dbsope.policy import project_scores
 from dbsope.envs import core
 from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, rollout
 from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
@@ -38,10 +37,9 @@ def measure(env, policy, n_brains: int, n_windows: int) -> dict[str, float]:
         t_step = 0.0
         for _ in range(n_windows):
             a, _ = policy.act(states, rng)
-            if env.kind == "scores":
-                a = project_scores(a, env.config.n_pulses)
+            executed = env.execute(a)
             t0 = time.perf_counter()
-            states = env.step(a).states
+            states = env.step(executed).states
             t_step += time.perf_counter() - t0
         sim_step = sims[-1].seconds - warm
         t0 = time.perf_counter()

@@ -42,6 +42,8 @@ class ControlProblem:
     """The RL controller in figures and tables, e.g. "RL pattern controller"."""
     title: str
     """A figure title naming the paper section, e.g. "DBS pattern control (§5.1.1)"."""
+    mixes_periodic_pattern: bool
+    """Whether a behaviour policy may be mixed with the periodic pattern (Exp. 5.1's pattern behaviours)."""
 
     @property
     def kind(self) -> ActionKind:
@@ -57,6 +59,31 @@ class ControlProblem:
         """What the environment executes of a batch of policy actions: the top-k projection of score vectors
         (pattern, eq. 2), the frequency indices themselves (frequency, eq. 12)."""
         return self.env_class.executed_actions(config, actions)
+
+    def stimulus(self, config: EnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus (``BrainBatch.run`` keywords) for a batch of executed actions."""
+        return self.env_class.stimulus_of(config, executed)
+
+    def check_exploration(self, exploration: float | None) -> None:
+        """A behaviour policy's exploration parameter: None, an ε in [0, 1] (DQN) or a σ > 0 (actor)."""
+        if exploration is None:
+            return
+        if self.exploration_symbol == "eps" and not 0.0 <= exploration <= 1.0:
+            raise ValueError(
+                f"behaviour_exploration (the DQN behaviour's epsilon) must be in [0, 1], got {exploration}"
+            )
+        if self.exploration_symbol == "sigma" and not exploration > 0.0:
+            raise ValueError(f"behaviour_exploration (the actor's score noise sigma) must be > 0, got {exploration}")
+
+    def reward_bound(self, config: EnvConfig) -> float:
+        """max |r| of the MDP (eqs. 4, 13): max(r_a, |r_b|, |r_c|) plus, for frequency control, C times the top
+        frequency."""
+        self.check_config(config)
+        rew = config.reward
+        bound = max(abs(rew.r_a), abs(rew.r_b), abs(rew.r_c))
+        if isinstance(config, FrequencyEnvConfig):
+            bound += config.cost_per_hz * max(config.freqs_hz)
+        return float(bound)
 
     def logs_executed_actions(self) -> bool:
         """Whether a dataset keeps the executed actions next to the policy actions (the pattern problem's pulses)."""
@@ -123,6 +150,7 @@ PATTERN = ControlProblem(
     label="pattern control",
     controller_label="RL pattern controller",
     title="DBS pattern control (§5.1.1)",
+    mixes_periodic_pattern=True,
 )
 FREQUENCY = ControlProblem(
     name="frequency",
@@ -133,6 +161,7 @@ FREQUENCY = ControlProblem(
     label="frequency control",
     controller_label="RL frequency controller",
     title="DBS frequency control (§5.1.2)",
+    mixes_periodic_pattern=False,
 )
 
 PROBLEMS: dict[str, ControlProblem] = {p.name: p for p in (PATTERN, FREQUENCY)}

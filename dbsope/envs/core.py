@@ -259,6 +259,10 @@ class DBSEnv:
     def executed_actions(config: Any, actions: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    @staticmethod
+    def stimulus_of(config: Any, executed: np.ndarray) -> dict[str, Any]:
+        raise NotImplementedError
+
     def reward(self, next_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """R(s_j, u_j, s_{j+1}) for a batch (eqs. 4 / 13): next_states (B, 2, l), actions as ``step`` takes them."""
         s = np.asarray(next_states)
@@ -315,9 +319,13 @@ class PatternEnv(DBSEnv):
             )
         return a.astype(np.int8)
 
+    @staticmethod
+    def stimulus_of(config: PatternEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed slot patterns (B, n_slots): a pulse at each 1-slot's start."""
+        return {"pulse_onsets_ms": stack_onsets(executed, config.slot_ms)}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        slots = self.check_pattern(actions, n_brains)
-        return {"pulse_onsets_ms": stack_onsets(slots, self.config.slot_ms)}, {}
+        return self.stimulus_of(self.config, self.check_pattern(actions, n_brains)), {}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return qoc_reward(e_bar, beta_bar, self.reward_config)
@@ -362,9 +370,14 @@ class FrequencyEnv(DBSEnv):
             )
         return a.astype(np.int64)
 
+    @staticmethod
+    def stimulus_of(config: FrequencyEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed frequency indices (B,): periodic DBS at ``freqs_hz[index]``."""
+        return {"dbs_hz": np.asarray(config.freqs_hz, dtype=np.float64)[np.asarray(executed)]}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        freq = self.freqs_hz[self.check_actions(actions, n_brains)]
-        return {"dbs_hz": freq}, {"freq_hz": freq}
+        stimulus = self.stimulus_of(self.config, self.check_actions(actions, n_brains))
+        return stimulus, {"freq_hz": stimulus["dbs_hz"]}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return frequency_reward(e_bar, beta_bar, info["freq_hz"], self.reward_config, self.config.cost_per_hz)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dbsope.evaluation.policies import SPEC_FORMS, EvaluateInputError
+from dbsope.problems import PROBLEM_NAMES
 
 JSON_KEYS: tuple[str, ...] = ("problem", "profile", "policy", "data", "seed", "ci", "n_bootstrap", "refit_bootstrap",
                               "horizon_T_gt", "support", "weight_diagnostics", "ground_truth", "units", "estimates")
@@ -27,7 +28,7 @@ JSON_KEYS: tuple[str, ...] = ("problem", "profile", "policy", "data", "seed", "c
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = subparsers.add_parser("evaluate", help="every offline estimate of your controller (and, on request, the truth)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    p.add_argument("--problem", choices=["pattern", "frequency"], required=True)
+    p.add_argument("--problem", choices=list(PROBLEM_NAMES), required=True)
     p.add_argument("--policy", required=True, help=SPEC_FORMS)
     p.add_argument("--data", default=None, help="paper:N (stored Exp. 5.1 data, N tuples) or PATH.npz "
                                                 "(default: paper:12000, the largest stored size)")

@@ -26,6 +26,7 @@ import numpy as np
 
 from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig
 from dbsope.policy import Policy
+from dbsope.problems import problem_of
 
 EnvConfigT = PatternEnvConfig | FrequencyEnvConfig
 PATTERN_SIGMA = 0.1
@@ -106,7 +107,7 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
         raise EvaluateInputError(f"--policy checkpoint:{path} is a {meta.get('kind')!r} artifact, not "
                                  f"{tr.ARTIFACT_KIND}")
     cfg = meta["config"]
-    problem = "pattern" if isinstance(env, PatternEnvConfig) else "frequency"
+    problem = problem_of(env).name
     if cfg["problem"] != problem:
         raise EvaluateInputError(f"--policy checkpoint:{path} is a {cfg['problem']} controller; --problem is {problem}")
     try:
@@ -158,10 +159,11 @@ def _open_loop(head: str, opts: dict[str, str], env: EnvConfigT) -> Policy:
 def check_policy(policy: Policy, env: EnvConfigT, states: np.ndarray, actions: np.ndarray) -> None:
     """``policy`` acts on ``states`` (B, 2, l) with actions of the problem's shape and finite log-probabilities,
     and ``log_prob`` of logged ``actions`` has shape (B,) with no nan / +inf; else an ``EvaluateInputError``."""
-    kind = "scores" if isinstance(env, PatternEnvConfig) else "discrete"
+    problem = problem_of(env)
+    kind = problem.kind
     if getattr(policy, "kind", None) != kind:
         raise EvaluateInputError(f"--policy: policy.kind must be {kind!r} for the "
-                                 f"{'pattern' if kind == 'scores' else 'frequency'} problem, got "
+                                 f"{problem.name} problem, got "
                                  f"{getattr(policy, 'kind', None)!r}")  # fmt: skip
     B = len(states)
     try:

@@ -22,8 +22,9 @@ from dbsope.data import Trajectories
 from dbsope.envs.core import PatternEnvConfig
 from dbsope.evaluation.policies import EnvConfigT, EvaluateInputError
 from dbsope.policy import Policy
+from dbsope.problems import PROBLEM_NAMES, problem_of
 
-PROBLEMS: tuple[str, ...] = ("pattern", "frequency")
+PROBLEMS: tuple[str, ...] = PROBLEM_NAMES
 
 
 @dataclass(frozen=True)
@@ -119,10 +120,11 @@ def check_data(traj: Trajectories, setup: Setup) -> None:
     """The data is of ``setup``'s problem (action kind, action and state shapes, γ) and logs finite behaviour
     log-probabilities; else an ``EvaluateInputError`` naming ``--data``."""
     env = setup.env
+    problem = problem_of(env)
     pattern = isinstance(env, PatternEnvConfig)
-    kind = "scores" if pattern else "discrete"
+    kind = problem.kind
     if traj.kind != kind:
-        other = "frequency" if pattern else "pattern"
+        other = next(p for p in PROBLEM_NAMES if p != problem.name)
         raise EvaluateInputError(f"--data holds {traj.kind!r} actions, data of the {other} problem; --problem "
                                  f"{setup.problem} needs {kind!r} actions")  # fmt: skip
     if traj.state_shape[:1] != (2,) or len(traj.state_shape) != 2:

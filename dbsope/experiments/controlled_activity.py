@@ -19,12 +19,13 @@ import numpy as np
 from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.envs.calibration import resolved_reward
-from dbsope.envs.core import PatternEnvConfig, make_simulator
+from dbsope.envs.core import make_simulator
 from dbsope.envs.rewards import window_means
-from dbsope.envs.state import StateTracker, stack_onsets
-from dbsope.policy import Policy, project_scores
+from dbsope.envs.state import StateTracker
+from dbsope.policy import Policy
+from dbsope.problems import PROBLEMS, control_problem
 
-ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+ROWS: tuple[tuple[str, str], ...] = tuple((p.name, p.controller_label) for p in PROBLEMS.values())
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,7 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
     reward in force is recorded with ξ_β from the calibration in ``data_dir``."""
     training = tr.training_config(cfg.training_profile)
     env_cfg = tr.env_config(problem, training)
+    control = control_problem(problem)
     window_ms = env_cfg.window_ms
     n_windows = int(np.ceil(cfg.duration_ms / window_ms))
     sim = make_simulator(env_cfg, [cfg.brain_seed])
@@ -107,12 +109,8 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
     e_bars, beta_bars, freqs = [], [], []
     for _ in range(n_windows):
         a, _ = policy.act(s, rng)
-        if isinstance(env_cfg, PatternEnvConfig):
-            slots = project_scores(a, env_cfg.n_pulses)
-            rec = sim.run(window_ms, pulse_onsets_ms=stack_onsets(slots, env_cfg.slot_ms), record_voltages=cells)
-        else:
-            f = float(np.asarray(env_cfg.freqs_hz)[int(a[0])])  # type: ignore[attr-defined]
-            rec = sim.run(window_ms, dbs_hz=f, record_voltages=cells)
+        stimulus = control.stimulus(env_cfg, control.executed_actions(env_cfg, a))
+        rec = sim.run(window_ms, **stimulus, record_voltages=cells)
         s = tracker.update(rec)
         e, b = window_means(s)
         e_bars.append(float(e[0]))

@@ -29,9 +29,10 @@ from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.openloop_runs import OpenLoopFigConfig, WindowSeries, biomarker_table
 from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.rollout import rollout
+from dbsope.problems import PROBLEMS
 
 ARTIFACT_KIND = "closed_loop_biomarkers"
-RL_ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+RL_ROWS: tuple[tuple[str, str], ...] = tuple((p.name, p.controller_label) for p in PROBLEMS.values())
 """(problem, label) of the RL rows of Figs. 5-6."""
 
 

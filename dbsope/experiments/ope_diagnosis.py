@@ -29,6 +29,7 @@ from dbsope import cache, paths, versions
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
+from dbsope.problems import control_problem
 
 DIAGNOSIS_KIND = "dlmdp_diagnosis"
 DIAGNOSIS_FILE = "diagnosis.json"
@@ -47,8 +48,7 @@ class DiagnosisTask:
     eval_every: int = 100
 
     def __post_init__(self) -> None:
-        if self.problem not in ("pattern", "frequency"):
-            raise ValueError(f"problem must be 'pattern' or 'frequency', got {self.problem!r}")
+        control_problem(self.problem)
         if min(self.n_steps, self.eval_every, self.episodes_per_behaviour) < 1 or self.repetition < 0:
             raise ValueError("n_steps, eval_every, episodes_per_behaviour must be >= 1 and repetition >= 0")
 

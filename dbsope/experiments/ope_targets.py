@@ -46,6 +46,7 @@ from dbsope.envs.calibration import resolved_reward
 from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig, make_env
 from dbsope.envs.rollout import rollout
 from dbsope.policy import Policy
+from dbsope.problems import control_problem, problem_of
 
 EnvConfigT = Union[PatternEnvConfig, FrequencyEnvConfig]
 BEHAVIOUR_DATA_KIND = "ope_behaviour_data"
@@ -97,7 +98,7 @@ class PolicySpec:
         if self.role == "target":
             return f"{self.config_name}@{self.target_episode}"
         if self.role == "behaviour":
-            symbol = "eps" if self.problem == "frequency" else "sigma"
+            symbol = control_problem(self.problem).exploration_symbol
             extras = [] if self.behaviour_exploration is None else [f"{symbol}={self.behaviour_exploration:g}"]
             if self.behaviour_periodic_weight > 0:
                 extras.append(f"periodic={self.behaviour_periodic_weight:g}")
@@ -107,19 +108,14 @@ class PolicySpec:
 
 def check_exploration(problem: str, exploration: float | None) -> None:
     """``behaviour_exploration``: None, an ε in [0, 1] (frequency) or a σ > 0 (pattern)."""
-    if exploration is None:
-        return
-    if problem == "frequency" and not 0.0 <= exploration <= 1.0:
-        raise ValueError(f"behaviour_exploration (the DQN behaviour's epsilon) must be in [0, 1], got {exploration}")
-    if problem == "pattern" and not exploration > 0.0:
-        raise ValueError(f"behaviour_exploration (the actor's score noise sigma) must be > 0, got {exploration}")
+    control_problem(problem).check_exploration(exploration)
 
 
 def check_periodic_weight(problem: str, weight: float) -> None:
     """``behaviour_periodic_weight``: 0 (any problem) or a w in (0, 1] (pattern only)."""
     if not 0.0 <= weight <= 1.0:
         raise ValueError(f"behaviour_periodic_weight must be in [0, 1], got {weight}")
-    if weight > 0 and problem != "pattern":
+    if weight > 0 and not control_problem(problem).mixes_periodic_pattern:
         raise ValueError(f"behaviour_periodic_weight applies to the pattern problem only, got {weight} for {problem!r}")
 
 
@@ -197,11 +193,7 @@ def _checkpoint_policy(problem: str, training: tr.TrainingConfig, train_seed: in
 
 def reward_bound(env: EnvConfigT) -> float:
     """max |r| of the MDP (eqs. 4, 13): max(r_a, |r_c|) plus, for frequency control, C times the top frequency."""
-    rew = env.reward
-    bound = max(abs(rew.r_a), abs(rew.r_b), abs(rew.r_c))
-    if isinstance(env, FrequencyEnvConfig):
-        bound += env.cost_per_hz * max(env.freqs_hz)
-    return float(bound)
+    return problem_of(env).reward_bound(env)
 
 
 def truncation_steps(env: EnvConfigT, tolerance: float) -> int:
