@@ -33,8 +33,8 @@ class EnvConfig:
     gamma: float = 0.5
     reward: RewardConfig = field(default_factory=RewardConfig)
     """ξ_β NaN means "the calibrated value": the pipeline edge resolves it once, with its data directory
-    (``dbsope.envs.calibration.resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
-    environment never calibrates by itself."""
+    (``dbsope.envs.calibration.resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the
+    environment; an environment never calibrates by itself."""
     simulator: Literal["bgm", "synthetic"] = "bgm"
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
     impl: Literal["kernel", "reference"] = "kernel"
@@ -257,10 +257,12 @@ class DBSEnv:
 
     @staticmethod
     def executed_actions(config: Any, actions: np.ndarray) -> np.ndarray:
+        """What the environment of ``config`` executes of a batch of policy actions (no validation)."""
         raise NotImplementedError
 
     @staticmethod
     def stimulus_of(config: Any, executed: np.ndarray) -> dict[str, Any]:
+        """The ``Simulator.run`` keywords that deliver a batch of executed actions."""
         raise NotImplementedError
 
     def reward(self, next_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
