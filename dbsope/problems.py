@@ -14,7 +14,6 @@ The agent modules (torch) and the DL-MDP are imported only when a problem builds
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -105,7 +104,10 @@ class ControlProblem:
         return self.config_class(**fields)
 
     def agent_module(self) -> Any:
-        return importlib.import_module(self.agent_module_name)
+        """The agent module (imported here, so that the environments never pull in torch)."""
+        from dbsope.agents import actor_critic, dqn
+
+        return {m.__name__: m for m in (actor_critic, dqn)}[self.agent_module_name]
 
     def config_names(self) -> list[str]:
         """The problem's four named agent configs in the paper's order (π_1 … π_4)."""
