@@ -45,7 +45,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("paths", "io", "config", "versions", "policy", "data", "cache_checks", "cache", "plotting", "verdicts"),
     ("bgm", "parallel", "notebooks"),
     ("envs", "ope"),
-    ("agents",),
+    ("agents", "problems"),
     ("experiments",),
     ("evaluation", "cli"),
 )
@@ -55,12 +55,7 @@ Foundation (paths, files, configs, versions, data schema, cache, plotting); the 
 ends (``dbsope evaluate`` and the command line)."""
 
 PENDING_UNTIL_MERGE: dict[str, str] = {
-    "circle: dbsope.envs.calibration <-> dbsope.envs.core <-> dbsope.envs.open_loop": (
-        "wip-1 moves resolved_reward from envs/core.py into envs/calibration.py"
-    ),
     "circle: dbsope.ope.dlmdp <-> dbsope.ope.feedforward": "wip-3 extracts ope/learned_model.py",
-    "size: dbsope/agents/training.py": "wip-1 splits agents/training.py",
-    "size: dbsope/experiments/ope_rl.py": "split on another branch (issue 17 item 4)",
     "size: dbsope/ope/dlmdp.py": "wip-3 extracts ope/learned_model.py",
     "size: dbsope/cache.py": "split on another branch (issue 17)",
 }

@@ -93,7 +93,8 @@ def test_stored_open_loop_artifact_is_recomputed_bit_for_bit(key: str, condition
     float32 biomarker state bit for bit (12 simulated brain-seconds)."""
     from dbsope import cache, paths, versions
     from dbsope.envs.core import EnvConfig
-    from dbsope.envs.openloop_runs import FIG_PROFILES, OpenLoopFigConfig, run_open_loop
+    from dbsope.envs.open_loop import run_open_loop
+    from dbsope.experiments.open_loop_runs import FIG_PROFILES, OpenLoopFigConfig
 
     cfg = OpenLoopFigConfig(**FIG_PROFILES["paper"])
     try:

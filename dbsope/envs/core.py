@@ -8,7 +8,6 @@ s_0 is the state of the last warm-up window. ``step(actions)`` stimulates every 
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol, Sequence
 
@@ -16,7 +15,7 @@ import numpy as np
 
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.state import RecordingLike, StateTracker, stack_onsets
-from dbsope.policy import ActionKind
+from dbsope.policy import ActionKind, project_scores
 
 
 @dataclass(frozen=True)
@@ -34,8 +33,8 @@ class EnvConfig:
     gamma: float = 0.5
     reward: RewardConfig = field(default_factory=RewardConfig)
     """ξ_β NaN means "the calibrated value": the pipeline edge resolves it once, with its data directory
-    (``resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
-    environment never calibrates by itself."""
+    (``dbsope.envs.calibration.resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the
+    environment; an environment never calibrates by itself."""
     simulator: Literal["bgm", "synthetic"] = "bgm"
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
     impl: Literal["kernel", "reference"] = "kernel"
@@ -166,16 +165,6 @@ def make_simulator(config: EnvConfig, seeds: Sequence[int], condition: str | Non
     return BrainBatch(cond, [int(s) for s in seeds], impl=config.impl, n_threads=config.n_threads)
 
 
-def resolved_reward(config: EnvConfig, data_dir: str | os.PathLike[str] | None) -> RewardConfig:
-    """The config's reward settings with ξ_β filled in from the calibration artifact in ``data_dir`` (None: the
-    default, ``dbsope.paths.data_dir``) when it is NaN; computed and stored there when missing (mdp.md §4)."""
-    if np.isfinite(config.reward.xi_beta_mv2):
-        return config.reward
-    from dbsope.envs.calibration import calibrated_xi_beta
-
-    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config, data_dir))
-
-
 def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConfig:
     """The reward an environment runs with: ``reward`` (a config whose ξ_β is NaN takes its calibrated value from
     the caller), else the config's own, which must then be finite."""
@@ -183,7 +172,7 @@ def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConf
     if reward is None:
         if not np.isfinite(own.xi_beta_mv2):
             raise ValueError("config.reward.xi_beta_mv2 is NaN (\"calibrate\"): resolve it where the data directory "
-                             "is known and pass reward=resolved_reward(config, data_dir)")
+                             "is known and pass reward=dbsope.envs.calibration.resolved_reward(config, data_dir)")
         return own
     if not np.isfinite(reward.xi_beta_mv2):
         raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
@@ -207,6 +196,10 @@ class DBSEnv:
     """Base of the two batched environments; subclasses define the action space and the reward."""
 
     kind: ActionKind
+    problem: str
+    """The control problem's name (``dbsope.problems.control_problem``)."""
+    action_dtype: type[np.generic]
+    """dtype of the policy actions a rollout logs (eq. 2 score vectors or eq. 12 frequency indices)."""
 
     def __init__(self, config: EnvConfig, reward: RewardConfig | None = None) -> None:
         self.config = config
@@ -258,6 +251,20 @@ class DBSEnv:
         info.update(e_bar=e_bar, beta_bar=beta_bar, n_pulses=np.array([len(o) for o in rec.dbs_onsets_ms]))
         return StepResult(states, rewards, self.t >= self.config.horizon, info)
 
+    def execute(self, actions: np.ndarray) -> np.ndarray:
+        """The actions ``step`` executes for a batch of policy actions (``executed_actions``)."""
+        return self.executed_actions(self.config, actions)
+
+    @staticmethod
+    def executed_actions(config: Any, actions: np.ndarray) -> np.ndarray:
+        """What the environment of ``config`` executes of a batch of policy actions (no validation)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def stimulus_of(config: Any, executed: np.ndarray) -> dict[str, Any]:
+        """The ``Simulator.run`` keywords that deliver a batch of executed actions."""
+        raise NotImplementedError
+
     def reward(self, next_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """R(s_j, u_j, s_{j+1}) for a batch (eqs. 4 / 13): next_states (B, 2, l), actions as ``step`` takes them."""
         s = np.asarray(next_states)
@@ -277,6 +284,8 @@ class PatternEnv(DBSEnv):
     """Pattern control (paper §3.1): actions are binary slot vectors (B, n_slots) with exactly n_pulses ones."""
 
     kind: ActionKind = "scores"
+    problem = "pattern"
+    action_dtype = np.float32
     config: PatternEnvConfig
 
     def __init__(self, config: PatternEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -287,6 +296,12 @@ class PatternEnv(DBSEnv):
     @property
     def action_dim(self) -> int:
         return self.config.n_slots
+
+    @staticmethod
+    def executed_actions(config: PatternEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """The pulses a batch of score vectors (B, n_slots) delivers: their top-``n_pulses`` projection (eq. 2,
+        ``dbsope.policy.project_scores``), int8."""
+        return project_scores(actions, config.n_pulses)
 
     def check_pattern(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         """``actions`` as an int8 (B, n_slots) array, or a ValueError naming what is wrong."""
@@ -306,9 +321,13 @@ class PatternEnv(DBSEnv):
             )
         return a.astype(np.int8)
 
+    @staticmethod
+    def stimulus_of(config: PatternEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed slot patterns (B, n_slots): a pulse at each 1-slot's start."""
+        return {"pulse_onsets_ms": stack_onsets(executed, config.slot_ms)}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        slots = self.check_pattern(actions, n_brains)
-        return {"pulse_onsets_ms": stack_onsets(slots, self.config.slot_ms)}, {}
+        return self.stimulus_of(self.config, self.check_pattern(actions, n_brains)), {}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return qoc_reward(e_bar, beta_bar, self.reward_config)
@@ -318,6 +337,8 @@ class FrequencyEnv(DBSEnv):
     """Frequency control (paper §3.2): actions are indices into ``config.freqs_hz`` (B,) int."""
 
     kind: ActionKind = "discrete"
+    problem = "frequency"
+    action_dtype = np.int64
     config: FrequencyEnvConfig
 
     def __init__(self, config: FrequencyEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -334,6 +355,11 @@ class FrequencyEnv(DBSEnv):
         """The action index of ``freq_hz``; a ValueError for a frequency not in ``freqs_hz``."""
         return frequency_action(freq_hz, self.config.freqs_hz)
 
+    @staticmethod
+    def executed_actions(config: FrequencyEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """Frequency indices execute as they are (eq. 12), as int64."""
+        return np.asarray(actions).astype(np.int64)
+
     def check_actions(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         a = np.asarray(actions)
         B = self.n_brains if n_brains is None else n_brains
@@ -346,9 +372,14 @@ class FrequencyEnv(DBSEnv):
             )
         return a.astype(np.int64)
 
+    @staticmethod
+    def stimulus_of(config: FrequencyEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed frequency indices (B,): periodic DBS at ``freqs_hz[index]``."""
+        return {"dbs_hz": np.asarray(config.freqs_hz, dtype=np.float64)[np.asarray(executed)]}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        freq = self.freqs_hz[self.check_actions(actions, n_brains)]
-        return {"dbs_hz": freq}, {"freq_hz": freq}
+        stimulus = self.stimulus_of(self.config, self.check_actions(actions, n_brains))
+        return stimulus, {"freq_hz": stimulus["dbs_hz"]}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return frequency_reward(e_bar, beta_bar, info["freq_hz"], self.reward_config, self.config.cost_per_hz)

@@ -23,15 +23,17 @@ import numpy as np
 from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.config import to_dict
-from dbsope.envs.core import make_env, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import make_env
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.open_loop import WindowSeries
 from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.rollout import rollout
 from dbsope.experiments.open_loop_runs import OpenLoopFigConfig, biomarker_table
+from dbsope.problems import PROBLEMS
 
 ARTIFACT_KIND = "closed_loop_biomarkers"
-RL_ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+RL_ROWS: tuple[tuple[str, str], ...] = tuple((p.name, p.controller_label) for p in PROBLEMS.values())
 """(problem, label) of the RL rows of Figs. 5-6."""
 
 
