@@ -27,6 +27,7 @@ from dbsope import cache
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
+from dbsope.problems import PROBLEM_NAMES
 
 
 def micro_config(problem: str, steps: int) -> ob.OPEBenchmarkConfig:
@@ -61,12 +62,12 @@ def paper_brain_seconds(problem: str) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problem", choices=["pattern", "frequency", "both"], default="both")
+    ap.add_argument("--problem", choices=[*PROBLEM_NAMES, "both"], default="both")
     ap.add_argument("--steps", type=int, default=200, help="DL-MDP gradient steps timed (DEIS: /4, FQE: /8 per it.)")
     args = ap.parse_args()
     os.environ.setdefault("DBSOPE_QUIET", "1")
     torch.set_num_threads(1)
-    problems = ("pattern", "frequency") if args.problem == "both" else (args.problem,)
+    problems = PROBLEM_NAMES if args.problem == "both" else (args.problem,)
     for problem in problems:
         with tempfile.TemporaryDirectory() as tmp:
             data = Path(tmp)

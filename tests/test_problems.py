@@ -124,21 +124,17 @@ def _seam_files() -> list[Path]:
     return files
 
 
-PRIVATE_IMPORTS_LEFT = {"core.py": ("_GT",)}
-"""evaluation/core.py takes the ground-truth seed stream ``_GT`` of ``experiments/ope_benchmark.py``, which another
-branch splits (issue 17); it needs a public name there."""
 
 
 @pytest.mark.parametrize("path", _seam_files(), ids=lambda p: str(p.relative_to(paths.repo_root())))
 def test_no_private_names_of_other_modules(path: Path) -> None:
     """No ``module._name`` of an imported dbsope module and no ``from dbsope.x import _name`` (e.g. the former
-    ``training._TORCH``), except the one listed in ``PRIVATE_IMPORTS_LEFT``."""
+    ``training._TORCH``)."""
     tree = ast.parse(path.read_text())
     aliases = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("dbsope"):
-            left = PRIVATE_IMPORTS_LEFT.get(path.name, ())
-            bad = [a.name for a in node.names if a.name.startswith("_") and a.name not in left]
+            bad = [a.name for a in node.names if a.name.startswith("_")]
             assert not bad, f"{path.name} imports private {bad} from {node.module}"
             aliases |= {a.asname or a.name for a in node.names}
         elif isinstance(node, ast.Import):

@@ -208,11 +208,11 @@ def simulate_truth(policy: Policy, setup: Setup, n_episodes: int, batch_size: in
     from dbsope.envs.core import make_env
     from dbsope.envs.rollout import rollout
     from dbsope.experiments import ope_targets as tg
-    from dbsope.experiments.ope_benchmark import GT_STREAM as _GT
+    from dbsope.experiments.ope_benchmark import GT_STREAM
 
     env_cfg = dataclasses.replace(setup.env, horizon=setup.horizon)
     env = make_env(env_cfg)
-    seed = tg.stage_seed(setup.benchmark.seed, _GT)
+    seed = tg.stage_seed(setup.benchmark.seed, GT_STREAM)
     per_episode = tg.brain_seconds(env_cfg, 1, setup.horizon)
     t0 = time.perf_counter()
     parts = []

@@ -33,10 +33,10 @@ from dbsope import cache, versions
 from dbsope.data import Trajectories
 from dbsope.experiments.ope_targets import (BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy,
                                            load_behaviour_data, task_threads)
-from dbsope.envs.core import PatternEnvConfig
 from dbsope.ope import registry
 from dbsope.ope.base import Estimator, EstimatorContext
 from dbsope.policy import Policy
+from dbsope.problems import problem_of
 
 ESTIMATES_KIND = "ope_estimates"
 ESTIMATES_FILE = "estimates.json"
@@ -131,11 +131,9 @@ def task_data(task: EstimateTask, data_dir: str | Path | None) -> Trajectories:
 
 
 def action_encoding(env: EnvConfigT) -> Any:
-    from dbsope.ope.dlmdp import ActionEncoding
-
-    if isinstance(env, PatternEnvConfig):
-        return ActionEncoding.top_k(env.n_pulses, env.n_slots)
-    return ActionEncoding.one_hot(len(env.freqs_hz))  # type: ignore[attr-defined]
+    """How a learned model encodes the executed actions of ``env``'s problem
+    (``dbsope.problems.ControlProblem.model_action_encoding``)."""
+    return problem_of(env).model_action_encoding(env)
 
 
 def estimator(family: str, params: dict[str, int], env: EnvConfigT, horizon: int, seed: int) -> Estimator:

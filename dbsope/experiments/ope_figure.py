@@ -21,9 +21,9 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from dbsope.experiments.ope_estimates import METHOD_LABELS, PAPER_METHODS
+from dbsope.problems import control_problem
 from dbsope.verdicts import DOES_NOT_HOLD, HOLDS, PARTLY, UNDETERMINED, Verdict, from_count
 
-PROBLEM_TITLES = {"pattern": "DBS pattern control (§5.1.1)", "frequency": "DBS frequency control (§5.1.2)"}
 DISPLAY_NAMES = {"dlmdp": "DL-MDP", "deis": "DEIS", "pdwis": "PDWIS", "pdis": "PDIS", "wis": "WIS", "tis": "TIS",
                  "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model"}
 _STYLE: dict[str, dict[str, Any]] = {
@@ -118,7 +118,7 @@ def draw_benchmark(fig: Figure, result: Any) -> np.ndarray:
     axes[1, 0].set_title("other estimators (DL-MDP dashed): RMSE, log scale", fontsize=9)
     axes[1, 1].set_title("other estimators: rank correlation", fontsize=9)
     gt = result.ground_truth_summary["targets"]
-    fig.suptitle(f"{PROBLEM_TITLES[result.config.problem]}: OPE of {len(result.truths)} targets "
+    fig.suptitle(f"{control_problem(result.config.problem).title}: OPE of {len(result.truths)} targets "
                  f"(true J: mean {gt['mean']:.2f}, range [{gt['min']:.2f}, {gt['max']:.2f}]), "
                  f"mean ± std over {result.config.n_repetitions} repetitions", fontsize=9)  # fmt: skip
     return axes

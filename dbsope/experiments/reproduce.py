@@ -36,6 +36,7 @@ from typing import Any
 
 from dbsope import parallel, paths
 from dbsope.config import PROFILE_NAMES
+from dbsope.problems import PROBLEM_NAMES
 
 WINDOW_S = 2.0
 
@@ -78,7 +79,7 @@ def _training_cost(profile: str) -> float:
 
 
 def _run_training(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
-    return executor.map(train_problem, [TrainingTask(p, profile, data_dir) for p in ("pattern", "frequency")])
+    return executor.map(train_problem, [TrainingTask(p, profile, data_dir) for p in PROBLEM_NAMES])
 
 
 def _benchmark_stage(problem: str) -> tuple[Callable[[str, str, parallel.Executor], Any], Callable[[str], float]]:
@@ -115,12 +116,11 @@ def _ope_rl_cost(profile: str) -> float:
     return float(sum(planned_cost(cfg, m)["bgm_brain_s"] * len(cfg.seeds) for m in cfg.methods))
 
 
-_ope_pattern = _benchmark_stage("pattern")
-_ope_frequency = _benchmark_stage("frequency")
+OPE_FIGURES: dict[str, str] = {"pattern": "fig09", "frequency": "fig10"}
+"""The figure of each problem's Experiment 5.1 stage."""
 STAGES: tuple[Stage, ...] = (
-    Stage("controllers", (), ("fig05", "fig06", "fig07", "fig09", "fig10"), _run_training, _training_cost),
-    Stage("ope_pattern", ("controllers",), ("fig09",), *_ope_pattern),
-    Stage("ope_frequency", ("controllers",), ("fig10",), *_ope_frequency),
+    Stage("controllers", (), ("fig05", "fig06", "fig07", *OPE_FIGURES.values()), _run_training, _training_cost),
+    *(Stage(f"ope_{p}", ("controllers",), (OPE_FIGURES[p],), *_benchmark_stage(p)) for p in PROBLEM_NAMES),
     Stage("ope_rl", (), ("fig11",), _run_ope_rl, _ope_rl_cost),
 )
 
