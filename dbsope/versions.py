@@ -44,6 +44,13 @@ SIMULATOR_SOURCES_DIGEST: dict[str, dict[str, tuple[str, ...]]] = {
 """simulator → version → the source digests (``dbsope.envs.fingerprint.simulator_sources_digest``) known to give
 that version's outputs. Add a digest here only for an edit that provably changes no simulated number."""
 
+FLOAT32 = "f32.1"
+"""Suffix of the simulator version of artifacts simulated with the opt-in float32 kernel
+(``EnvConfig.precision="float32"``; equal to ``dbsope.bgm.kernel.FLOAT32_VERSION``): float32 and float64 artifacts
+never share a code version. The float64 default has no suffix, so every stored artifact keeps its version."""
+
+PRECISIONS: tuple[str, ...] = ("float64", "float32")
+
 OPE_SIMULATION_STAGE = "ope1"
 """Experiment 5.1's simulated stages (behaviour data, ground truth), on top of the simulator's version."""
 
@@ -69,11 +76,15 @@ DLMDP_DIAGNOSIS = "diag1"
 """The Fig. 8 diagnosis fits of the paper's DL-MDP on stored behaviour data (``dbsope.experiments.ope_diagnosis``)."""
 
 
-def simulated(simulator: str) -> str:
-    """The code version of an artifact simulated with ``simulator`` ("bgm" or "synthetic")."""
+def simulated(simulator: str, precision: str = "float64") -> str:
+    """The code version of an artifact simulated with ``simulator`` ("bgm" or "synthetic") at ``precision``
+    ("float64", the default, or "float32": ``+FLOAT32`` appended)."""
     if simulator not in SIMULATOR:
         raise ValueError(f"simulator must be one of {sorted(SIMULATOR)}, got {simulator!r}")
-    return f"{BASE}+sim.{SIMULATOR[simulator]}"
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    suffix = f"+{FLOAT32}" if precision == "float32" else ""
+    return f"{BASE}+sim.{SIMULATOR[simulator]}{suffix}"
 
 
 def estimator(family: str) -> str:
@@ -93,14 +104,14 @@ def dlmdp_diagnosis() -> str:
     return f"{BASE}+{DLMDP_DIAGNOSIS}"
 
 
-def ope_simulation(simulator: str) -> str:
+def ope_simulation(simulator: str, precision: str = "float64") -> str:
     """The code version of Experiment 5.1's simulated stages (behaviour data, ground truth)."""
-    return f"{simulated(simulator)}+{OPE_SIMULATION_STAGE}"
+    return f"{simulated(simulator, precision)}+{OPE_SIMULATION_STAGE}"
 
 
-def algorithm1(simulator: str) -> str:
+def algorithm1(simulator: str, precision: str = "float64") -> str:
     """The code version of an Algorithm 1 run (``dbsope.experiments.ope_rl``)."""
-    return f"{simulated(simulator)}+alg1.{ALGORITHM1}"
+    return f"{simulated(simulator, precision)}+alg1.{ALGORITHM1}"
 
 
 ARTIFACT_VERSIONS: dict[str, Callable[..., str]] = {
@@ -119,12 +130,13 @@ ARTIFACT_VERSIONS: dict[str, Callable[..., str]] = {
     "pattern_search_iteration": simulated,
     "pattern_search_validation": simulated,
 }
-"""Every artifact kind the package writes → the function of its code version; its argument is what the version
-depends on: nothing (``base``), the simulator ("bgm", "synthetic") or the estimator family."""
+"""Every artifact kind the package writes → the function of its code version; its arguments are what the version
+depends on: nothing (``base``), the simulator ("bgm", "synthetic") and its precision, or the estimator family."""
 
+_SIMULATED_ARGUMENTS = tuple((s, p) for s in SIMULATOR for p in PRECISIONS)
 VERSION_ARGUMENTS: dict[Callable[..., str], tuple[tuple[str, ...], ...]] = {
-    base: ((),), dlmdp_diagnosis: ((),), simulated: tuple((s,) for s in SIMULATOR), ope_simulation: tuple((s,) for s in SIMULATOR),
-    algorithm1: tuple((s,) for s in SIMULATOR), estimator: tuple((f,) for f in ESTIMATORS),
+    base: ((),), dlmdp_diagnosis: ((),), simulated: _SIMULATED_ARGUMENTS, ope_simulation: _SIMULATED_ARGUMENTS,
+    algorithm1: _SIMULATED_ARGUMENTS, estimator: tuple((f,) for f in ESTIMATORS),
 }  # fmt: skip
 """The arguments each version function takes, for the versions the code can produce."""
 

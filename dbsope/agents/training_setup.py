@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
 from dbsope.agents import actor_critic, dqn
-from dbsope.config import resolve, to_dict
+from dbsope.config import KEY_NEUTRAL, resolve, to_dict
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.rewards import RewardConfig
 from dbsope.problems import PROBLEM_NAMES, control_problem
@@ -58,6 +58,8 @@ class TrainingConfig:
     xi_beta_mv2: float = float("nan")
     """ξ_β; NaN means the calibrated value (``dbsope.envs.calibration``)."""
     warmup_windows: int = 1
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``dbsope.envs.core.EnvConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
         if self.n_episodes < 1 or self.horizon < 1 or self.brains_per_controller < 1:
@@ -97,6 +99,7 @@ def env_config(problem: str, training: TrainingConfig, n_threads: int | None = N
         warmup_windows=training.warmup_windows,
         reward=RewardConfig(xi_beta_mv2=training.xi_beta_mv2),
         n_threads=n_threads,
+        precision=training.precision,
     )
     return control_problem(problem).env_config(**kw)
 

@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 
 from dbsope import cache, paths
+from dbsope.config import KEY_NEUTRAL
 from dbsope.config import quiet as config_quiet
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.rewards import RewardConfig
@@ -35,6 +36,8 @@ class CalibrationConfig:
     state_period_ms: float = 100.0
     simulator: Literal["bgm", "synthetic"] = "bgm"
     impl: Literal["kernel", "reference"] = "kernel"
+    precision: Literal["float64", "float32"] = dataclasses.field(default="float64", metadata=KEY_NEUTRAL)
+    """The kernel's arithmetic (``EnvConfig.precision``): a float32 environment is calibrated on float32 brains."""
 
     def __post_init__(self) -> None:
         if self.n_brains * self.n_windows < 20:
@@ -43,12 +46,12 @@ class CalibrationConfig:
     @staticmethod
     def for_env(config: EnvConfig, **overrides: Any) -> "CalibrationConfig":
         base = dict(window_ms=config.window_ms, state_period_ms=config.state_period_ms,
-                    simulator=config.simulator, impl=config.impl)  # fmt: skip
+                    simulator=config.simulator, impl=config.impl, precision=config.precision)  # fmt: skip
         return CalibrationConfig(**{**base, **overrides})
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(window_ms=self.window_ms, state_period_ms=self.state_period_ms,
-                         simulator=self.simulator, impl=self.impl)  # fmt: skip
+                         simulator=self.simulator, impl=self.impl, precision=self.precision)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -102,7 +105,7 @@ ARTIFACT_KIND = "xi_beta_calibration"
 
 def code_version(cfg: CalibrationConfig) -> str:
     """The package version plus the simulator fingerprint: a changed simulator is a new artifact."""
-    return simulated_code_version(cfg.simulator)
+    return simulated_code_version(cfg.simulator, cfg.precision)
 
 
 _MEMO: dict[tuple[str, str], Calibration] = {}

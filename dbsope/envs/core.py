@@ -13,9 +13,13 @@ from typing import Any, Literal, Protocol, Sequence
 
 import numpy as np
 
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.state import RecordingLike, StateTracker, stack_onsets
 from dbsope.policy import ActionKind, project_scores
+
+PRECISIONS: tuple[str, ...] = ("float64", "float32")
+"""The simulator precisions an environment config accepts (``EnvConfig.precision``)."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,11 @@ class EnvConfig:
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
     impl: Literal["kernel", "reference"] = "kernel"
     n_threads: int | None = None
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``dbsope.bgm.BrainBatch(precision=...)``, docs/simulator.md §Speed): "float64"
+    (default, the stored paper data) or the opt-in "float32" (≈ 2.9× faster, validated against the original's
+    standard errors, not bit-compatible: its artifacts carry another simulator version). The synthetic stand-in
+    computes in float64 either way; a float32 config of it still keys and versions its artifacts apart."""
 
     def __post_init__(self) -> None:
         if self.condition not in ("healthy", "pd"):
@@ -64,6 +73,12 @@ class EnvConfig:
             )
         if self.simulator not in ("bgm", "synthetic"):
             raise ValueError(f"simulator must be 'bgm' or 'synthetic', got {self.simulator!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        if self.precision != "float64" and self.impl != "kernel":
+            raise ValueError(
+                f"precision={self.precision!r} needs impl='kernel' (the reference is float64 only), got {self.impl!r}"
+            )
 
     @property
     def n_state_samples(self) -> int:
@@ -162,7 +177,8 @@ def make_simulator(config: EnvConfig, seeds: Sequence[int], condition: str | Non
         return SyntheticBrainBatch(cond, [int(s) for s in seeds])
     from dbsope.bgm import BrainBatch
 
-    return BrainBatch(cond, [int(s) for s in seeds], impl=config.impl, n_threads=config.n_threads)
+    seed_list = [int(s) for s in seeds]
+    return BrainBatch(cond, seed_list, impl=config.impl, n_threads=config.n_threads, precision=config.precision)
 
 
 def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConfig:

@@ -24,6 +24,7 @@ def simulator_sources_digest(simulator: str) -> str:
     return h.hexdigest()
 
 
-def simulated_code_version(simulator: str) -> str:
-    """The ``dbsope.cache`` code version of an artifact simulated with ``simulator``."""
-    return versions.simulated(simulator)
+def simulated_code_version(simulator: str, precision: str = "float64") -> str:
+    """The ``dbsope.cache`` code version of an artifact simulated with ``simulator`` at ``precision``
+    (``dbsope.versions.simulated``: float32 artifacts carry ``versions.FLOAT32``)."""
+    return versions.simulated(simulator, precision)

@@ -36,7 +36,7 @@ def code_version(cfg: OpeRLConfig) -> str:
     """``dbsope.versions.algorithm1``: the simulator version + ``ALGORITHM_VERSION``. The candidates' agent
     configs and the environment are in the key itself; edits of the agent or DL-MDP code do not invalidate runs
     (as for ``rl_checkpoint``) -- pass ``fresh=True`` after such a change."""
-    return versions.algorithm1(cfg.simulator)
+    return versions.algorithm1(cfg.simulator, cfg.precision)
 
 
 def run_key_config(cfg: OpeRLConfig, method: str, seed: int, data_dir: str | Path | None) -> dict[str, Any]:

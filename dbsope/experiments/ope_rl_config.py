@@ -13,9 +13,9 @@ from typing import Any, Literal
 import numpy as np
 
 from dbsope.agents import training as tr
-from dbsope.config import resolve
+from dbsope.config import KEY_NEUTRAL, resolve
 from dbsope.envs.calibration import resolved_reward
-from dbsope.envs.core import DBSEnv, make_env
+from dbsope.envs.core import PRECISIONS, DBSEnv, make_env
 from dbsope.envs.rewards import RewardConfig
 from dbsope.problems import PROBLEM_NAMES, control_problem, problem_of
 
@@ -82,6 +82,8 @@ class OpeRLConfig:
     """Also evaluate the candidates at the random baseline's selections (the OPE runs always are)."""
     claim_from_episode: int = 25
     """The paper's claim is checked at visits from this episode on (paper: ≥ 25)."""
+    precision: Literal["float64", "float32"] = dataclasses.field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``dbsope.envs.core.EnvConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
         if self.n_episodes < 1 or self.horizon < 1:
@@ -105,6 +107,8 @@ class OpeRLConfig:
             raise ValueError(f"seeds must be distinct integers (at least one), got {list(self.seeds)}")
         if self.simulator not in ("bgm", "synthetic"):
             raise ValueError(f"simulator must be 'bgm' or 'synthetic', got {self.simulator!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if not 1 <= self.dlmdp_chunk_steps <= self.horizon or self.horizon % self.dlmdp_chunk_steps:
             raise ValueError(f"dlmdp_chunk_steps must divide horizon={self.horizon}, got {self.dlmdp_chunk_steps}")
         for name in (
@@ -177,6 +181,7 @@ def training_of(cfg: OpeRLConfig) -> tr.TrainingConfig:
         simulator=cfg.simulator,
         xi_beta_mv2=cfg.xi_beta_mv2,
         warmup_windows=cfg.warmup_windows,
+        precision=cfg.precision,
     )
 
 

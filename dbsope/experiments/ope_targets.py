@@ -221,7 +221,7 @@ def stage_seed(seed: int, *spawn_key: int) -> int:
 
 
 def simulation_code_version(env: EnvConfigT) -> str:
-    return versions.ope_simulation(env.simulator)
+    return versions.ope_simulation(env.simulator, env.precision)
 
 
 def brain_seconds(env: EnvConfigT, n_episodes: int, n_steps: int) -> float:

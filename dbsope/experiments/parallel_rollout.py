@@ -123,7 +123,7 @@ def rollout_code_version(chunk: RolloutChunk) -> str:
     """The simulator's version (``dbsope.versions.simulated``): a changed simulator makes new chunk artifacts."""
     from dbsope import versions
 
-    return versions.simulated(chunk.env.simulator)
+    return versions.simulated(chunk.env.simulator, chunk.env.precision)
 
 
 def produce_rollout_chunk(chunk: RolloutChunk, out: Path) -> dict[str, Any]:

@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.core import EnvConfig, make_simulator
 from dbsope.envs.rewards import window_means
 from dbsope.envs.state import StateTracker
@@ -205,6 +206,8 @@ class BrainObjectiveConfig:
     xi_beta_mv2: float = 0.0
     """ξ_β of the beta penalty (the calibrated threshold of eq. 4); used only when ``beta_penalty`` > 0."""
     beta_penalty: float = 0.0
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``EnvConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
         if self.beta_penalty < 0 or (self.beta_penalty > 0 and not self.xi_beta_mv2 > 0):
@@ -224,7 +227,8 @@ class BrainObjectiveConfig:
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(condition=self.condition, window_ms=self.window_ms, state_period_ms=self.state_period_ms,
-                         warmup_windows=self.warmup_windows, simulator=self.simulator, n_threads=1)
+                         warmup_windows=self.warmup_windows, simulator=self.simulator, n_threads=1,
+                         precision=self.precision)
 
 
 class BrainObjective:

@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Literal
 
 import numpy as np
 
 from dbsope import cache, versions
-from dbsope.config import Profiles, resolve
+from dbsope.config import KEY_NEUTRAL, Profiles, resolve
 from dbsope.experiments.pattern_search import (BrainObjective, BrainObjectiveConfig, CEMConfig, IterationResult,
                                                burst_pattern, cem_iteration, initial_probs)
 
@@ -68,6 +68,8 @@ class PatternSearchConfig:
     local_refinement: bool = True
     """After the plan: a local search on the first grid (fine-search sizes) from the injected pattern with the
     lowest training ē whatever its β̄ (training numbers only), in case the β penalty hid a pattern near ξ_e."""
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``dbsope.envs.core.EnvConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
         if set(self.train_seeds) & set(self.heldout_seeds):
@@ -82,15 +84,16 @@ class PatternSearchConfig:
         penalty = {} if xi_beta_mv2 is None else {"xi_beta_mv2": xi_beta_mv2, "beta_penalty": self.beta_penalty}
         return BrainObjectiveConfig(seeds=seeds, condition=condition, slot_ms=slot_ms,  # type: ignore[arg-type]
                                     window_ms=self.window_ms, n_windows=self.n_windows,
-                                    skip_windows=self.skip_windows, simulator=self.simulator, **penalty)
+                                    skip_windows=self.skip_windows, simulator=self.simulator,
+                                    precision=self.precision, **penalty)
 
 
 def calibrated_xi_beta(cfg: PatternSearchConfig, data_dir: str | Path | None) -> float:
     """ξ_β of eq. (4) for this simulator and window (the cached ``xi_beta_calibration`` artifact)."""
     from dbsope.envs.calibration import CalibrationConfig, load_or_calibrate
 
-    return load_or_calibrate(CalibrationConfig(window_ms=cfg.window_ms, simulator=cfg.simulator),
-                             data_dir=data_dir).xi_beta_mv2
+    cal = CalibrationConfig(window_ms=cfg.window_ms, simulator=cfg.simulator, precision=cfg.precision)
+    return load_or_calibrate(cal, data_dir=data_dir).xi_beta_mv2
 
 
 PROFILES: Profiles = {
@@ -158,7 +161,7 @@ def run_search(cfg: PatternSearchConfig, cem: CEMConfig, obj_cfg: BrainObjective
     """All iterations of one search; each is loaded if stored, else computed from the previous one and stored."""
     objective: list[BrainObjective] = []
     probs, elite, out = initial_probs(cem), None, []
-    version = versions.simulated(cfg.simulator)
+    version = versions.simulated(cfg.simulator, cfg.precision)
     for t in range(cem.n_iterations):
         def compute(d: Path, t: int = t, probs: np.ndarray = probs, elite: Any = elite) -> dict[str, Any]:
             if not objective:
@@ -196,7 +199,7 @@ def validate(cfg: PatternSearchConfig, stimulus: dict[str, Any], data_dir: str |
         return {"brain_windows": obj.n_brain_windows}
 
     art = cache.get_or_compute(VALIDATION_KIND, {"objective": obj_cfg, "stimulus": stim}, compute,
-                               data_dir=data_dir, code_version=versions.simulated(cfg.simulator))
+                               data_dir=data_dir, code_version=versions.simulated(cfg.simulator, cfg.precision))
     w = art.arrays("windows.npz")
     e, b = w["e_bar"].mean(axis=1), w["beta_bar"].mean(axis=1)
     sd = (lambda x: float(x.std(ddof=1)) if x.size > 1 else 0.0)
@@ -271,8 +274,9 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--profile", default="paper", choices=sorted(PROFILES))
     ap.add_argument("--data-dir", default="")
+    ap.add_argument("--precision", default="float64", choices=["float64", "float32"], help="the BGM kernel's")
     args = ap.parse_args(argv)
-    cfg = resolve(PatternSearchConfig, PROFILES, args.profile)
+    cfg = resolve(PatternSearchConfig, PROFILES, args.profile, overrides={"precision": args.precision})
     t0 = time.time()
     out = run_plan(cfg, args.data_dir or None, log=lambda s: print(f"[{time.time() - t0:7.0f} s] {s}", flush=True))
     print(f"patterns evaluated: {out['n_patterns_evaluated']}", flush=True)
