@@ -1,6 +1,7 @@
 """``dbsope reproduce``: every stage of the paper in dependency order, then every figure notebook (issue 9).
 
     dbsope reproduce --profile {smoke,paper} [--fresh] [--only fig09 ...] [--scheduler ADDR | --workers N]
+                     [--precision {float64,float32}]
 
 Stages (each a set of ``dbsope.cache`` artifacts, so an interrupted run resumes from what was saved):
 
@@ -21,7 +22,11 @@ The simulation-heavy tasks run on one ``dbsope.parallel`` executor (in-process, 
 (figures that need no stage — Fig. 2, Fig. 8, and Figs. 5/6's open-loop rows — compute their few seconds of
 simulation in the notebook itself). Progress is reported in simulated brain-seconds with an ETA from the measured
 rate. ``--fresh`` recomputes everything into a new, empty data directory (default ``fresh-data/``), never touching
-the shipped artifacts in ``data/``.
+the shipped artifacts in ``data/``. ``--precision float32`` runs every stage's simulator on the opt-in float32
+kernel (``EnvConfig.precision``; docs/reproduction.md §Fast reproduction): training, behaviour data, ground truth,
+Algorithm 1 and their ξ_β calibrations. Its artifacts carry their own keys and code versions, so they never mix
+with the float64 ones, and the stored paper data (float64) is not used by such a run. The figure notebooks draw the
+float64 artifacts, so a float32 run runs the stages only.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from typing import Any
 
 from dbsope import parallel, paths
 from dbsope.config import PROFILE_NAMES
+from dbsope.envs.core import PRECISIONS
 from dbsope.problems import PROBLEM_NAMES
 
 WINDOW_S = 2.0
@@ -49,13 +55,22 @@ class TrainingTask:
     profile: str
     data_dir: str
     seed: int = 0
+    precision: str = "float64"
+
+
+def training_config(profile: str, precision: str = "float64") -> Any:
+    """The profile's ``TrainingConfig`` with the simulator ``precision`` of the run."""
+    from dbsope.agents import training
+
+    return training.training_config(profile, precision=precision)
 
 
 def train_problem(task: TrainingTask) -> str:
     from dbsope.agents import training
 
-    training.train_controllers(task.problem, profile=task.profile, seed=task.seed, data_dir=task.data_dir)
-    training.evaluate_controllers(task.problem, task.profile, task.seed, data_dir=task.data_dir)
+    cfg = training_config(task.profile, task.precision)
+    training.train_controllers(task.problem, profile=task.profile, seed=task.seed, training=cfg, data_dir=task.data_dir)
+    training.evaluate_controllers(task.problem, task.profile, task.seed, training=cfg, data_dir=task.data_dir)
     return task.problem
 
 
@@ -64,8 +79,8 @@ class Stage:
     name: str
     needs: tuple[str, ...]
     figures: tuple[str, ...]
-    run: Callable[[str, str, parallel.Executor], Any]
-    """(profile, data_dir, executor) → anything; loads what is stored, computes what is missing."""
+    run: Callable[[str, str, parallel.Executor, str], Any]
+    """(profile, data_dir, executor, precision) → anything; loads what is stored, computes what is missing."""
     cost_brain_s: Callable[[str], float]
     """Planned simulated brain-seconds at a profile (for progress and ETA)."""
 
@@ -78,15 +93,27 @@ def _training_cost(profile: str) -> float:
     return 2 * per_problem if t.simulator == "bgm" else 0.0
 
 
-def _run_training(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
-    return executor.map(train_problem, [TrainingTask(p, profile, data_dir) for p in PROBLEM_NAMES])
+def _run_training(profile: str, data_dir: str, executor: parallel.Executor, precision: str) -> Any:
+    tasks = [TrainingTask(p, profile, data_dir, precision=precision) for p in PROBLEM_NAMES]
+    return executor.map(train_problem, tasks)
 
 
-def _benchmark_stage(problem: str) -> tuple[Callable[[str, str, parallel.Executor], Any], Callable[[str], float]]:
-    def run(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
-        from dbsope.experiments.ope_benchmark import benchmark_config, run_benchmark
+def stage_configs(profile: str, precision: str = "float64") -> dict[str, Any]:
+    """The config each simulating stage runs with at ``profile`` and ``precision`` (stage name → config)."""
+    from dbsope.experiments.ope_benchmark import benchmark_config, with_precision
+    from dbsope.experiments.ope_rl import experiment_config
 
-        return run_benchmark(benchmark_config(problem, profile), data_dir, executor)
+    configs: dict[str, Any] = {"controllers": training_config(profile, precision)}
+    configs |= {f"ope_{p}": with_precision(benchmark_config(p, profile), precision) for p in PROBLEM_NAMES}
+    configs["ope_rl"] = experiment_config(profile, precision=precision)
+    return configs
+
+
+def _benchmark_stage(problem: str) -> tuple[Callable[[str, str, parallel.Executor, str], Any], Callable[[str], float]]:
+    def run(profile: str, data_dir: str, executor: parallel.Executor, precision: str) -> Any:
+        from dbsope.experiments.ope_benchmark import run_benchmark
+
+        return run_benchmark(stage_configs(profile, precision)[f"ope_{problem}"], data_dir, executor)
 
     def cost(profile: str) -> float:
         from dbsope.experiments.ope_benchmark import benchmark_config, gt_steps
@@ -101,10 +128,10 @@ def _benchmark_stage(problem: str) -> tuple[Callable[[str, str, parallel.Executo
     return run, cost
 
 
-def _run_ope_rl(profile: str, data_dir: str, executor: parallel.Executor) -> Any:
-    from dbsope.experiments.ope_rl import experiment_config, run_experiment
+def _run_ope_rl(profile: str, data_dir: str, executor: parallel.Executor, precision: str) -> Any:
+    from dbsope.experiments.ope_rl import run_experiment
 
-    return run_experiment(experiment_config(profile), data_dir=data_dir, executor=executor)
+    return run_experiment(stage_configs(profile, precision)["ope_rl"], data_dir=data_dir, executor=executor)
 
 
 def _ope_rl_cost(profile: str) -> float:
@@ -146,13 +173,16 @@ def plan(only: Sequence[str] = ()) -> tuple[list[Stage], list[Path]]:
 
 def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, data_dir: str | None = None,
               scheduler: str | None = None, workers: int | None = None, figures_dir: str | None = None,
-              out: Any = sys.stdout) -> int:  # fmt: skip
-    """Run the planned stages on one executor, then the notebooks; returns an exit code (0: all ok)."""
+              out: Any = sys.stdout, precision: str = "float64") -> int:  # fmt: skip
+    """Run the planned stages on one executor, then the notebooks; returns an exit code (0: all ok).
+    ``precision``: the simulator arithmetic of every stage ("float64", or the opt-in "float32")."""
     from dbsope.config import quiet
     from dbsope.notebooks import NotebookError, run_notebook
 
     if profile not in PROFILE_NAMES:
         raise ValueError(f"profile must be one of {list(PROFILE_NAMES)}, got {profile!r}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
     if fresh:
         root = Path(data_dir) if data_dir else paths.default_root() / "fresh-data"
         if root.exists() and any(root.iterdir()):
@@ -161,10 +191,14 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
         data_dir = str(root)
     data = str(paths.data_dir(data_dir))
     stages, notebooks = plan(only)
+    if precision != "float64":
+        print(f"dbsope reproduce: precision {precision}: the stages only; the figure notebooks draw the float64 "
+              "artifacts (they take no precision), so none is run", file=out, flush=True)  # fmt: skip
+        notebooks = []
     backend = "dask" if scheduler else ("processes" if workers and workers > 1 else "inprocess")
     planned = {s.name: s.cost_brain_s(profile) for s in stages}
     total = sum(planned.values())
-    print(f"dbsope reproduce: profile {profile}, data {data}, backend {backend}; stages "
+    print(f"dbsope reproduce: profile {profile}, precision {precision}, data {data}, backend {backend}; stages "
           f"{[s.name for s in stages]} ({total:,.0f} simulated brain-seconds planned at most; cached artifacts are "
           f"loaded, not recomputed), then {len(notebooks)} notebooks", file=out, flush=True)  # fmt: skip
     done_brain_s, t_start = 0.0, time.perf_counter()
@@ -176,7 +210,7 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
         for stage in stages:
             t0 = time.perf_counter()
             bar.set_postfix_str(stage.name)
-            stage.run(profile, data, executor)
+            stage.run(profile, data, executor, precision)
             wall = time.perf_counter() - t0
             done_brain_s += planned[stage.name]
             bar.update(planned[stage.name])
@@ -208,6 +242,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: in-process)")
     p.add_argument("--data-dir", default=None)
     p.add_argument("--figures-dir", default=None)
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="float64",
+        help="simulator arithmetic of every stage: float64 (default, the stored data) or the opt-in float32 kernel "
+        "(about 2.9x faster; its artifacts are keyed apart)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -220,7 +261,8 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         return reproduce(args.profile, only=args.only, fresh=args.fresh, data_dir=args.data_dir,
-                         scheduler=args.scheduler, workers=args.workers, figures_dir=args.figures_dir)  # fmt: skip
+                         scheduler=args.scheduler, workers=args.workers, figures_dir=args.figures_dir,
+                         precision=args.precision)  # fmt: skip
     except ValueError as e:
         print(f"dbsope reproduce: {e}", file=sys.stderr)
         return 2

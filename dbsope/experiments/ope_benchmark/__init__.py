@@ -30,7 +30,13 @@ the run prints that check).
 """
 
 from dbsope.experiments.ope_benchmark.cli import main
-from dbsope.experiments.ope_benchmark.config import PROBLEM_SETTINGS, PROFILES, OPEBenchmarkConfig, benchmark_config
+from dbsope.experiments.ope_benchmark.config import (
+    PROBLEM_SETTINGS,
+    PROFILES,
+    OPEBenchmarkConfig,
+    benchmark_config,
+    with_precision,
+)
 from dbsope.experiments.ope_benchmark.run import (
     METRICS_FILE,
     METRICS_KIND,
@@ -100,4 +106,5 @@ __all__ = [
     "stage_costs",
     "value_summary",
     "verdict",
+    "with_precision",
 ]

@@ -11,7 +11,8 @@ from typing import Any
 
 from dbsope import cache, parallel
 from dbsope.agents import training as tr
-from dbsope.experiments.ope_benchmark.config import PROFILES, benchmark_config
+from dbsope.envs.core import PRECISIONS
+from dbsope.experiments.ope_benchmark.config import PROFILES, benchmark_config, with_precision
 from dbsope.experiments.ope_benchmark.run import run_benchmark
 from dbsope.experiments.ope_benchmark.tables import verdict
 
@@ -30,6 +31,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--n-threads", type=int, default=1, help="threads per task")
     ap.add_argument("--batch-size", type=int, default=8, help="brains per simulator call")
     ap.add_argument("--data-dir", default=None)
+    ap.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="float64",
+        help="simulator arithmetic of every stage: float64 (default, the stored data) or the opt-in float32 kernel",
+    )
     ap.add_argument(
         "-p",
         "--set",
@@ -66,6 +73,7 @@ def _run_main(args: argparse.Namespace, problems: Sequence[str], overrides: dict
         for p in problems:
             t0 = time.perf_counter()
             cfg = benchmark_config(p, args.profile, **{"train_if_missing": args.train_if_missing or None, **overrides})
+            cfg = with_precision(cfg, args.precision)
             res = run_benchmark(cfg, args.data_dir, ex, batch_size=args.batch_size)
             gt = res.ground_truth_summary["targets"]
             print(

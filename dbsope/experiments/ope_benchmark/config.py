@@ -1,14 +1,15 @@
 """The configuration of Experiment 5.1 (paper §5.1; mdp.md §6): ``OPEBenchmarkConfig``, its profiles and the
-per-problem settings, and ``benchmark_config``."""
+per-problem settings, ``benchmark_config`` and ``with_precision``."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
 from dbsope.config import KEY_NEUTRAL, resolve
+from dbsope.envs.core import PRECISIONS
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
 
@@ -137,3 +138,11 @@ def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> 
     given = {k: v for k, v in overrides.items() if v is not None}  # None must not hide a PROBLEM_SETTINGS value
     settings = PROBLEM_SETTINGS.get(profile, {}).get(problem, {})
     return resolve(OPEBenchmarkConfig, PROFILES, profile, overrides={**settings, **given, "problem": problem})
+
+
+def with_precision(cfg: OPEBenchmarkConfig, precision: str) -> OPEBenchmarkConfig:
+    """``cfg`` with every simulating stage (its controllers' training, behaviour data, ground truth, ξ_β) on the
+    kernel of ``precision`` ("float64" or the opt-in "float32", ``dbsope.envs.core.EnvConfig.precision``)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    return replace(cfg, training=replace(cfg.training, precision=precision))
