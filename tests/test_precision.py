@@ -33,6 +33,7 @@ from dbsope.experiments import ope_targets as tg
 from dbsope.experiments import reproduce
 from dbsope.experiments.ope_rl_cache import code_version as algorithm1_version
 from dbsope.experiments.ope_rl_config import experiment_config, training_of
+from dbsope.experiments.open_loop_runs import OpenLoopFigConfig, open_loop_figure_runs
 from dbsope.experiments.parallel_rollout import OpenLoopSpec, RolloutChunk, rollout_code_version
 from dbsope.experiments.pattern_search_plan import PatternSearchConfig
 
@@ -47,6 +48,7 @@ def _configs(precision: str) -> dict[str, Any]:
         "calibration": CalibrationConfig(precision=precision),
         "ope_rl": experiment_config("smoke", precision=precision),
         "ope_benchmark": ob.with_precision(ob.benchmark_config("frequency", "smoke"), precision),
+        "open_loop_figure": OpenLoopFigConfig(n_brains=2, n_windows=1, precision=precision),
         "pattern_search": PatternSearchConfig(precision=precision),
         "pattern_objective": PatternSearchConfig(precision=precision).objective((1, 2), 10.0),
     }
@@ -105,6 +107,18 @@ def test_pattern_search_objective_simulates_at_its_precision() -> None:
     objective = PatternSearchConfig(precision="float32").objective((1, 2), 10.0, xi_beta_mv2=1.0)
     assert objective.env_config().precision == "float32" and objective.precision == "float32"
     assert PatternSearchConfig().objective((1, 2), 10.0).env_config().precision == "float64"
+
+
+def test_figs_5_6_open_loop_runs_at_float32_are_stored_apart(tmp_path: Path) -> None:
+    runs = {}
+    for p in ("float64", "float32"):
+        runs[p] = open_loop_figure_runs(OpenLoopFigConfig(n_brains=2, n_windows=1, precision=p), tmp_path)
+    assert not np.array_equal(runs["float64"]["pd"].states, runs["float32"]["pd"].states)
+    np.testing.assert_array_equal(runs["float64"]["pd"].seeds, runs["float32"]["pd"].seeds)
+    metas = [json.loads(m.read_text()) for m in (tmp_path / "open_loop_biomarkers").glob("*/" + cache.META_NAME)]
+    assert sorted(m["code_version"] for m in metas) == sorted(
+        [versions.simulated("bgm"), versions.simulated("bgm", "float32")]
+    )
 
 
 def test_make_simulator_passes_the_precision() -> None:

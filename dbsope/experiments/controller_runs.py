@@ -51,7 +51,8 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
     name = art.config["config_name"]
     training = tr.training_config(training_profile)
     env_cfg = dataclasses.replace(tr.env_config(problem, training), horizon=fig.n_windows, window_ms=fig.window_ms,
-                                  state_period_ms=fig.state_period_ms, impl=fig.impl)  # fmt: skip
+                                  state_period_ms=fig.state_period_ms, impl=fig.impl,
+                                  precision=fig.precision)  # fmt: skip
     key_cfg = {"figure": to_dict(fig), "problem": problem, "checkpoint": art.key, "form": "target"}
 
     def compute(out: Path) -> dict[str, Any]:
@@ -64,7 +65,7 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
         return {"simulated_brain_s": fig.n_brains * (fig.n_windows + env_cfg.warmup_windows) * fig.window_ms / 1e3}
 
     stored = cache.get_or_compute(ARTIFACT_KIND, key_cfg, compute, fresh=fresh, data_dir=data_dir,
-                                  code_version=simulated_code_version("bgm"))  # fmt: skip
+                                  code_version=simulated_code_version("bgm", fig.precision))  # fmt: skip
     a = stored.arrays("series.npz")
     pulse_hz = float(a["pulses_per_window"].mean() / (fig.window_ms / 1000.0))
     series = WindowSeries("pd", pulse_hz, a["seeds"], a["states"], a["warmup_states"], fig.window_ms,

@@ -4,13 +4,14 @@ biomarker table. Each run is ``dbsope.envs.open_loop.run_open_loop``; the drawin
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
 from dbsope import cache
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.core import EnvConfig
 from dbsope.envs.fingerprint import simulated_code_version
 from dbsope.envs.open_loop import WindowSeries, run_open_loop
@@ -77,6 +78,8 @@ class OpenLoopFigConfig:
     window_ms: float = 2000.0
     state_period_ms: float = 100.0
     impl: Literal["kernel", "reference"] = "kernel"
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic of the figure's brains (``EnvConfig.precision``; float32 is the opt-in kernel)."""
 
 
 FIG_PROFILES = {
@@ -90,7 +93,9 @@ def open_loop_figure_runs(
     cfg: OpenLoopFigConfig, data_dir: str | Path | None = None, fresh: bool = False
 ) -> dict[str, WindowSeries]:
     """The six runs of ``RUNS`` (same brains in each), from the ``dbsope.cache`` artifact or simulated and stored."""
-    env_cfg = EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
+    env_cfg = EnvConfig(
+        window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl, precision=cfg.precision
+    )
 
     def compute(out: Path) -> dict[str, float]:
         arrays = {}
@@ -101,9 +106,9 @@ def open_loop_figure_runs(
         cache.save_arrays(out / "runs.npz", arrays)
         return {"simulated_brain_s": len(RUNS) * cfg.n_brains * (cfg.n_windows + 1) * cfg.window_ms / 1000.0}
 
-    art = cache.get_or_compute(
-        "open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir, code_version=simulated_code_version("bgm")
-    )
+    version = simulated_code_version("bgm", cfg.precision)
+    art = cache.get_or_compute("open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir,
+                               code_version=version)
     a = art.arrays("runs.npz")
     return {
         key: WindowSeries(
