@@ -38,12 +38,13 @@ import torch
 from torch import nn
 
 from dbsope.data import Trajectories
-from dbsope.ope.dlmdp import (ActionEncoding, FitResult, LearnedMDP, RolloutConfig, TrainingHistory, ValueEstimate,
-                              gaussian_nll, rollout, seeded_streams, split_episodes, torch_generator,
-                              transitions)
+from dbsope.ope.learned_model import (ActionEncoding, FitResult, KStepData, LearnedMDP, RolloutConfig,
+                                      TrainingHistory, ValueEstimate, gaussian_nll, rollout, seeded_streams,
+                                      stratified_split, torch_generator, transitions)
 from dbsope.policy import Policy
 
-__all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluate_policies_plus", "kstep_error"]
+__all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluate_policies_plus", "kstep_error",
+           "KStepData", "stratified_split"]
 
 
 # ============================================================================================ 1. config
@@ -151,6 +152,7 @@ class DLMDPPlus(LearnedMDP):
     """K DL-MDPs (eqs. 22–23) in one module; inputs and outputs carry a leading member axis (K, B, ·)."""
 
     model_name = "dlmdp_plus"
+    config_class = DLMDPPlusConfig
 
     def __init__(self, config: DLMDPPlusConfig, state_shape: tuple[int, ...], generator: torch.Generator):
         super().__init__(config, state_shape)
@@ -216,33 +218,6 @@ class DLMDPPlus(LearnedMDP):
 
 
 # ============================================================================================ 4. k-step error
-@dataclass(frozen=True)
-class KStepData:
-    """Held-out windows for the k-step error: start states (W, S), logged encoded actions (W, k, A), logged rewards
-    (W, k) and logged next-state window means of the EI and beta rows (W, k, 2), all raw."""
-
-    states: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    biomarkers: np.ndarray
-
-    @staticmethod
-    def from_trajectories(traj: Trajectories, action: ActionEncoding, horizon: int, stride: int = 1) -> "KStepData":
-        """The windows of ``horizon`` consecutive logged steps of every episode starting at 0, stride, … ≤ T − horizon."""
-        n, T = traj.n_episodes, traj.horizon
-        k = min(horizon, T)
-        starts = [(i, t) for i in range(n) for t in range(0, T - k + 1, stride)]
-        ep, t0 = np.array([a for a, _ in starts]), np.array([b for _, b in starts])
-        steps = t0[:, None] + np.arange(k)
-        u = action.encode(traj.executed_actions)
-        u = u.reshape(n, T, action.dim)
-        nxt = traj.next_states.reshape(n, T, *traj.state_shape)
-        bio = nxt.reshape(n, T, traj.state_shape[0], -1).mean(-1)[..., :2] if len(traj.state_shape) == 2 and \
-            traj.state_shape[0] >= 2 else nxt.reshape(n, T, -1)[..., :2]
-        return KStepData(traj.states[ep, t0].reshape(len(ep), -1).astype(np.float32), u[ep[:, None], steps],
-                         traj.rewards[ep[:, None], steps].astype(np.float64), bio[ep[:, None], steps])
-
-
 @torch.no_grad()
 def kstep_error(model: DLMDPPlus, data: KStepData, gamma: float, noise: torch.Tensor) -> dict[str, float]:
     """Open-loop k-step prediction of every member through the logged actions (eqs. 16–17, s' sampled with the
@@ -306,23 +281,6 @@ def _group_means(v: torch.Tensor, state_shape: tuple[int, ...]) -> list[float]:
     S = flat.shape[1] - 1
     half = S // 2 if len(state_shape) == 2 and state_shape[0] == 2 else S
     return [float(flat[:, :half].mean()), float(flat[:, S - half if half < S else 0:S].mean()), float(flat[:, S].mean())]
-
-
-def stratified_split(traj: Trajectories, heldout_fraction: float, stream: np.random.SeedSequence
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """``split_episodes`` within each behaviour policy (``traj.policy_ids``), so every behaviour is held out in
-    proportion: with 3 episodes per behaviour one of each, not possibly both of one behaviour's."""
-    ids = np.asarray(traj.policy_ids)
-    groups = np.unique(ids)
-    if any((ids == g).sum() < 2 for g in groups):
-        return split_episodes(traj.n_episodes, heldout_fraction, stream)
-    train, held = [], []
-    for g, sub in zip(groups, stream.spawn(len(groups))):
-        eps = np.flatnonzero(ids == g)
-        tr, ho = split_episodes(len(eps), heldout_fraction, sub)
-        train.append(eps[tr])
-        held.append(eps[ho])
-    return np.sort(np.concatenate(train)), np.sort(np.concatenate(held))
 
 
 def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
@@ -414,7 +372,7 @@ def evaluate_policies_plus(model: DLMDPPlus, policies: Sequence[Policy], traj: T
                            horizon: int, seed: int) -> list[ValueEstimate]:
     """Model-based OPE (§4.1, eqs. 16–17) with one ensemble member per episode (PETS "TS-∞"): episode e of every
     target is simulated by member e mod K from the same logged initial state and noise (common random numbers,
-    ``dbsope.ope.dlmdp.rollout``), with the decoder's mean reward; V̂ is the mean over the episodes, its standard
+    ``dbsope.ope.learned_model.rollout``), with the decoder's mean reward; V̂ is the mean over the episodes, its standard
     error over episodes."""
     K = model.n_members
     if n_episodes < 2 * K:

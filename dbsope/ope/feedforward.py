@@ -3,7 +3,8 @@
 p_ψ(s_{j+1}, r_j | s_j, u_j) = N(μ_ψ(s_j, u_j), diag σ_ψ²(s_j, u_j)), one Gaussian MLP of the DL-MDP's sizes
 (384, 128) on the concatenated standardised state and encoded action, trained by maximum likelihood (the DL-MDP loss
 without the KL term). Training, held-out model selection (held-out log-likelihood, the ELBO with KL ≡ 0), rollouts,
-evaluation and checkpoints are those of ``dbsope.ope.dlmdp``; use ``dlmdp.evaluate_policies`` on the result.
+evaluation and checkpoints are the shared ones of ``dbsope.ope.learned_model`` (use its ``evaluate_policies`` on
+the result).
 """
 
 from __future__ import annotations
@@ -14,14 +15,14 @@ from typing import Any
 import torch
 
 from dbsope.data import Trajectories
-from dbsope.ope.dlmdp import (
+from dbsope.ope.learned_model import (
     ActionEncoding,
     FitResult,
     GaussianMLP,
     LearnedMDP,
-    _check_training_fields,
-    _layer_sizes,
+    check_training_fields,
     gaussian_nll,
+    layer_sizes,
     seeded_streams,
     torch_generator,
     train_model,
@@ -45,21 +46,25 @@ class FeedForwardConfig:
     """Early stopping after this many held-out evaluations without improvement (``DLMDPConfig.patience``)."""
 
     def __post_init__(self) -> None:
-        _check_training_fields(self)
+        check_training_fields(self)
 
 
 class FeedForwardMDP(LearnedMDP):
     """(s_j, u_j) ↦ N(μ_ψ, diag σ_ψ²) over [s_{j+1}, r_j]: no latent variable, no encoder."""
 
     model_name = "feedforward"
+    config_class = FeedForwardConfig
 
     def __init__(self, config: FeedForwardConfig, state_shape: tuple[int, ...], generator: torch.Generator):
         super().__init__(config, state_shape)
         self.noise_dim = self.state_dim + 1
-        self.dynamics = GaussianMLP(self.state_dim + self.action.dim, config.hidden_units, self.state_dim + 1,
-                                    config.min_std, generator)
+        self.dynamics = GaussianMLP(
+            self.state_dim + self.action.dim, config.hidden_units, self.state_dim + 1, config.min_std, generator
+        )
 
-    def loss_terms(self, s: torch.Tensor, u: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> dict[str, torch.Tensor]:
+    def loss_terms(
+        self, s: torch.Tensor, u: torch.Tensor, y: torch.Tensor, noise: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         mean, std = self.dynamics(torch.cat([s, u], dim=-1))
         nll = gaussian_nll(y, mean, std)
         return {"kl": torch.zeros_like(nll), "nll": nll}
@@ -75,9 +80,14 @@ class FeedForwardMDP(LearnedMDP):
         return {
             "model": self.model_name,
             "blocks": [
-                {"name": "dynamics", "symbol": "p_ψ(s_{j+1}, r_j | s_j, u_j)",
-                 "distribution": f"N(μ_ψ, diag σ_ψ²), dim {S + 1}", "inputs": [f"s_j ({S})", f"u_j ({A})"],
-                 "output": "s_{j+1}, r_j", "layers": _layer_sizes(self.dynamics)},
+                {
+                    "name": "dynamics",
+                    "symbol": "p_ψ(s_{j+1}, r_j | s_j, u_j)",
+                    "distribution": f"N(μ_ψ, diag σ_ψ²), dim {S + 1}",
+                    "inputs": [f"s_j ({S})", f"u_j ({A})"],
+                    "output": "s_{j+1}, r_j",
+                    "layers": layer_sizes(self.dynamics),
+                },
             ],
             "action_encoding": {"kind": self.action.kind, "dim": self.action.dim, "k": self.action.k},
             "state_shape": list(self.state_shape),

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from dbsope.data import Trajectories
-from dbsope.ope.dlmdp import ActionEncoding, truncation_horizon
+from dbsope.ope.learned_model import ActionEncoding, truncation_horizon
 from dbsope.policy import ActionKind, Policy, project_scores
 
 
