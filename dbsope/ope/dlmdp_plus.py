@@ -38,9 +38,9 @@ import torch
 from torch import nn
 
 from dbsope.data import Trajectories
-from dbsope.ope.learned_model import (ActionEncoding, FitResult, KStepData, LearnedMDP, RolloutConfig,
-                                      TrainingHistory, ValueEstimate, gaussian_nll, rollout, seeded_streams,
-                                      stratified_split, torch_generator, transitions)
+from dbsope.ope.learned_model import (ActionEncoding, BatchedAffine, FitResult, KStepData, LearnedMDP,
+                                      RolloutConfig, TrainingHistory, ValueEstimate, gaussian_nll, rollout,
+                                      seeded_streams, stratified_split, torch_generator, transitions)
 from dbsope.policy import Policy
 
 __all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluate_policies_plus", "kstep_error",
@@ -118,7 +118,7 @@ class EnsembleLinear(nn.Module):
         """(K, B, n_in) → (K, B, n_out); with ``member`` m: (B, n_in) → (B, n_out) through member m only."""
         if member is not None:
             return torch.addmm(self.bias[member], x, self.weight[member])
-        return torch.baddbmm(self.bias, x, self.weight)
+        return BatchedAffine.apply(self.bias, x, self.weight)
 
 
 class EnsembleGaussianMLP(nn.Module):
@@ -341,7 +341,9 @@ def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
     for step in range(1, cfg.n_steps + 1):
         idx = torch.randint(len(S_tr), (K, cfg.batch_size), generator=gen)
         noise = torch.randn(K, cfg.batch_size, model.noise_dim, generator=gen)
-        terms = model.loss_terms(S_tr[idx], U_tr[idx], Y_tr[idx], noise)
+        flat = idx.reshape(-1)
+        batch = [t.index_select(0, flat).view(K, cfg.batch_size, -1) for t in (S_tr, U_tr, Y_tr)]
+        terms = model.loss_terms(*batch, noise)
         kl_pen = torch.clamp(terms["kl_dims"].mean(1), min=cfg.free_bits).sum(-1).mean()
         kl, nll = terms["kl"].mean(), terms["nll"].mean()
         loss = cfg.kappa * kl_pen + nll

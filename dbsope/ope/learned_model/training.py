@@ -195,7 +195,7 @@ def train_model(
     for step in range(1, cfg.n_steps + 1):
         idx = torch.randint(len(S_tr), (cfg.batch_size,), generator=gen)
         noise = torch.randn(cfg.batch_size, model.noise_dim, generator=gen)
-        terms = model.loss_terms(S_tr[idx], U_tr[idx], Y_tr[idx], noise)
+        terms = model.loss_terms(S_tr.index_select(0, idx), U_tr.index_select(0, idx), Y_tr.index_select(0, idx), noise)
         kl, nll = terms["kl"].mean(), terms["nll"].mean()
         loss = kappa * kl + nll
         optimiser.zero_grad(set_to_none=True)
