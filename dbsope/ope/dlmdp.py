@@ -146,7 +146,7 @@ class DLMDP(LearnedMDP):
         self.noise_dim = d + self.state_dim + 1
         self.encoder = GaussianMLP(self.state_dim, config.hidden_units, d, config.min_std, generator)
         self.decoder = GaussianMLP(
-            d + self.action.dim, config.hidden_units, self.state_dim + 1, config.min_std, generator, n_grad_inputs=d
+            d + self.action.dim, config.hidden_units, self.state_dim + 1, config.min_std, generator
         )
 
     def loss_terms(

@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from dbsope.data import Trajectories
-from dbsope.ope.learned_model import (ActionEncoding, BatchedAffine, FitResult, KStepData, LearnedMDP,
+from dbsope.ope.learned_model import (ActionEncoding, FitResult, KStepData, LearnedMDP,
                                       RolloutConfig, TrainingHistory, ValueEstimate, gaussian_nll, rollout,
                                       seeded_streams, stratified_split, torch_generator, transitions)
 from dbsope.policy import Policy
@@ -118,7 +118,7 @@ class EnsembleLinear(nn.Module):
         """(K, B, n_in) → (K, B, n_out); with ``member`` m: (B, n_in) → (B, n_out) through member m only."""
         if member is not None:
             return torch.addmm(self.bias[member], x, self.weight[member])
-        return BatchedAffine.apply(self.bias, x, self.weight)
+        return torch.baddbmm(self.bias, x, self.weight)
 
 
 class EnsembleGaussianMLP(nn.Module):

@@ -112,68 +112,9 @@ def config_from_dict(cls: type, values: dict[str, Any]) -> Any:
 
 
 # ============================================================================================ 3. networks
-class Affine(torch.autograd.Function):
-    """y = x Wᵀ + b (``nn.functional.linear``) with its gradients written out as products, the numbers autograd
-    gives, at less CPU time; the gradient of x is computed for its first ``n_grad`` columns only (None: all) and is
-    zero for the rest, which are data (the encoded action of the decoder input [z_j, u_j])."""
-
-    @staticmethod
-    def forward(
-        ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, n_grad: int | None
-    ) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
-        ctx.n_grad = n_grad
-        return nn.functional.linear(x, weight, bias)
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        x, weight = ctx.saved_tensors
-        grad_x = None
-        if ctx.needs_input_grad[0]:
-            if ctx.n_grad is None:
-                grad_x = grad.mm(weight)
-            else:
-                grad_x = torch.zeros_like(x)
-                grad_x[:, : ctx.n_grad] = grad.mm(weight[:, : ctx.n_grad])
-        grad_w = grad.t().mm(x) if ctx.needs_input_grad[1] else None
-        grad_b = grad.sum(0) if ctx.needs_input_grad[2] else None
-        return grad_x, grad_w, grad_b, None
-
-
-class BatchedAffine(torch.autograd.Function):
-    """y = bias + x @ weight per member (``torch.baddbmm``) with the gradients written out as three batched
-    products: the same numbers as autograd's, at less CPU time (the ensemble layers of DL-MDP+)."""
-
-    @staticmethod
-    def forward(ctx: Any, bias: torch.Tensor, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
-        return torch.baddbmm(bias, x, weight)
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        x, weight = ctx.saved_tensors
-        need_bias, need_x, need_weight = ctx.needs_input_grad
-        return (
-            grad.sum(1, keepdim=True) if need_bias else None,
-            grad.bmm(weight.transpose(1, 2)) if need_x else None,
-            x.transpose(1, 2).bmm(grad) if need_weight else None,
-        )
-
-
-class SeededLinear(nn.Linear):
-    """nn.Linear (same parameters and state_dict) whose 2-D forward runs through ``Affine``; ``n_grad`` as there."""
-
-    n_grad: int | None = None
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() != 2 or not torch.is_grad_enabled():
-            return nn.functional.linear(x, self.weight, self.bias)
-        return Affine.apply(x, self.weight, self.bias, self.n_grad)
-
-
 def seeded_linear(n_in: int, n_out: int, generator: torch.Generator) -> nn.Linear:
     """nn.Linear with PyTorch's default initialisation drawn from ``generator`` (global RNG untouched)."""
-    layer = torch.nn.utils.skip_init(SeededLinear, n_in, n_out)
+    layer = torch.nn.utils.skip_init(nn.Linear, n_in, n_out)
     nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
     bound = 1.0 / math.sqrt(n_in)
     with torch.no_grad():
@@ -182,20 +123,9 @@ def seeded_linear(n_in: int, n_out: int, generator: torch.Generator) -> nn.Linea
 
 
 class GaussianMLP(nn.Module):
-    """x ↦ N(μ(x), diag σ²(x)): an MLP with ReLU hidden layers and a (μ, σ) head, σ = min_std + softplus(·).
+    """x ↦ N(μ(x), diag σ²(x)): an MLP with ReLU hidden layers and a (μ, σ) head, σ = min_std + softplus(·)."""
 
-    ``n_grad_inputs``: only the first that many input columns get a gradient in training (None: all); the rest are
-    treated as data (``Affine``)."""
-
-    def __init__(
-        self,
-        n_in: int,
-        hidden_units: Sequence[int],
-        n_out: int,
-        min_std: float,
-        generator: torch.Generator,
-        n_grad_inputs: int | None = None,
-    ):
+    def __init__(self, n_in: int, hidden_units: Sequence[int], n_out: int, min_std: float, generator: torch.Generator):
         super().__init__()
         self.n_in, self.hidden_units, self.n_out, self.min_std = n_in, tuple(hidden_units), n_out, min_std
         layers: list[nn.Module] = []
@@ -204,7 +134,6 @@ class GaussianMLP(nn.Module):
             layers += [seeded_linear(width, h, generator), nn.ReLU()]
             width = h
         layers.append(seeded_linear(width, 2 * n_out, generator))
-        layers[0].n_grad = n_grad_inputs
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
