@@ -55,8 +55,6 @@ Foundation (paths, files, configs, versions, data schema, cache, plotting); the 
 ends (``dbsope evaluate`` and the command line)."""
 
 PENDING_UNTIL_MERGE: dict[str, str] = {
-    "circle: dbsope.ope.dlmdp <-> dbsope.ope.feedforward": "wip-3 extracts ope/learned_model.py",
-    "size: dbsope/ope/dlmdp.py": "wip-3 extracts ope/learned_model.py",
     "size: dbsope/cache.py": "split on another branch (issue 17)",
 }
 """Offender → the branch that removes it. The lead deletes each entry when that branch is merged."""
