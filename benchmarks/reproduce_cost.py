@@ -1,0 +1,650 @@
+"""Cost model of ``dbsope reproduce --profile paper`` from an empty data directory (issue 21, item 4).
+
+Work: every task of the run, derived from the paper-profile configs (never hard-coded): simulated brain-s per
+batch size, agent gradient updates, DL-MDP steps, estimator fits; the DAG as ``dbsope reproduce`` runs it
+(``--schedule barrier``: stages in order, each ``executor.map`` a barrier, then the notebooks one after the other
+in the main process) or only its data dependencies (``--schedule dag``: the lower bound a task-level scheduler
+could reach).
+
+Rates (CPU s, one thread), measured in this run unless given: the kernel's CPU s per brain-s at each batch size
+(``stage_throughput.kernel_cpu_per_brain_s``), each simulating stage's overhead CPU per brain-s beyond the kernel
+and its per-task setup (from ``benchmarks/stage_throughput.py --out FILE``, passed as ``--throughput FILE``, else
+a quick measurement here), one agent gradient update per agent type, one Alg. 1 DL-MDP step; the estimator fits
+from the shipped paper-profile ``ope_estimates`` artifacts' producer times (full-size fits on this machine's
+profile, one thread; scaled by ``--estimator-speedup``).
+
+Prediction: list scheduling of the tasks, in submission order, on N single-thread workers (N = 2, 8, 64), the
+critical path (infinitely many workers), the per-stage table. Speed-ups from other work plug in as factors::
+
+    python benchmarks/reproduce_cost.py [--throughput st.json] [--kernel-speedup 1.5]
+        [--estimator-speedup fqe=3 deis=3 dlmdp=3] [--agent-speedup 1] [--json]
+    python benchmarks/reproduce_cost.py --validate     # real paper-profile stages end to end, predicted vs measured
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import heapq
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+WINDOW_KEYS = ("training", "behaviour", "gt", "evaluation", "alg1_visit", "alg1_truth", "calibration", "openloop",
+               "pattern_search")  # fmt: skip
+"""Overhead kinds: which measured stage's overhead per brain-s applies to a task's simulation."""
+
+
+# ---------------------------------------------------------------------------------------------------- work
+@dataclass(frozen=True)
+class Task:
+    """One unit the executor runs: simulation per (kind, batch size), agent updates, DL-MDP steps, an estimator fit."""
+
+    name: str
+    stage: str
+    group: str
+    """Tasks of one ``executor.map`` call (a barrier in the code's schedule)."""
+    sim: tuple[tuple[str, int, float], ...] = ()
+    """(overhead kind, batch size, brain-s)."""
+    updates: tuple[tuple[str, int], ...] = ()
+    """(agent type "actor_critic"/"dqn", gradient updates)."""
+    dlmdp_steps: int = 0
+    fit: tuple[str, str, int] | None = None
+    """(problem, family, episodes per behaviour) of an estimator fit."""
+    needs: tuple[str, ...] = ()
+    """Groups this task's inputs come from (its data dependencies)."""
+
+    @property
+    def brain_s(self) -> float:
+        return sum(b for _, _, b in self.sim)
+
+
+def batches(n_episodes: int, batch_size: int) -> list[int]:
+    """The batch sizes ``dbsope.envs.rollout`` uses for ``n_episodes`` episodes."""
+    return [min(batch_size, n_episodes - lo) for lo in range(0, n_episodes, batch_size)]
+
+
+def rollout_sim(
+    kind: str, n_episodes: int, batch_size: int, windows: int, window_s: float
+) -> list[tuple[str, int, float]]:
+    """Brain-s of a rollout per batch size (warm-up windows included in ``windows``)."""
+    out: dict[int, float] = {}
+    for b in batches(n_episodes, batch_size):
+        out[b] = out.get(b, 0.0) + b * windows * window_s
+    return [(kind, b, v) for b, v in sorted(out.items())]
+
+
+def updates_after_start(n_steps: int, transitions_per_step: int, learning_starts: int, updates_per_step: int) -> int:
+    """Gradient updates of an agent observing ``transitions_per_step`` per step for ``n_steps`` steps: ``update``
+    is a no-op while its buffer holds fewer than ``learning_starts`` transitions (``dqn``/``actor_critic``)."""
+    first = -(-learning_starts // transitions_per_step) - 1  # first 0-based step whose update runs
+    return max(0, n_steps - first) * updates_per_step
+
+
+def training_tasks(profile: str) -> list[Task]:
+    """``controllers``: one task per problem (4 controllers on one batch) and its held-out evaluation."""
+    from dbsope.agents import training as tr
+
+    t = tr.training_config(profile)
+    ev = tr.evaluation_config(profile)
+    out = []
+    for problem in tr.PROBLEMS:
+        env = tr.env_config(problem, t)
+        window_s = env.window_ms / 1000.0
+        names = tr.config_names(problem)
+        B = len(names) * t.brains_per_controller
+        sim = [("training", B, t.n_episodes * B * (t.horizon + t.warmup_windows) * window_s)]
+        agent = "actor_critic" if problem == "pattern" else "dqn"
+        ups = 0
+        for n in names:
+            a = tr.agent_config(problem, n)
+            ups += updates_after_start(t.n_episodes * t.horizon, t.brains_per_controller, a.learning_starts,
+                                       a.updates_per_step)  # fmt: skip
+        n_policies = len(names) + len(tr.baseline_policies())
+        evaluation = rollout_sim("evaluation", ev.n_episodes, ev.batch_size, ev.n_steps + t.warmup_windows, window_s)
+        sim += [(k, b, v * n_policies) for k, b, v in evaluation]
+        out.append(Task(f"train_{problem}", "controllers", "controllers", tuple(sim) if t.simulator == "bgm" else (),
+                        ((agent, ups),), needs=("calibration",)))  # fmt: skip
+    return out
+
+
+def benchmark_tasks(problem: str, profile: str, batch_size: int = 8) -> list[Task]:
+    """Experiment 5.1 of one problem: behaviour data, ground truth, then every estimator family (one map each)."""
+    from dbsope.agents import training as tr
+    from dbsope.experiments import ope_benchmark as ob
+
+    cfg = ob.benchmark_config(problem, profile)
+    env = ob._unresolved_env(cfg)
+    window_s = env.window_ms / 1000.0
+    n_b = len(tr.config_names(problem))
+    n_targets = n_b * (1 + len(cfg.mixture_weights))
+    stage = f"ope_{problem}"
+    bgm = cfg.training.simulator == "bgm"
+    out = []
+    for r in range(cfg.n_repetitions):
+        for i in range(n_b):
+            sim = rollout_sim("behaviour", cfg.n_behaviour_episodes, batch_size,
+                              cfg.behaviour_horizon + env.warmup_windows, window_s)  # fmt: skip
+            out.append(Task(f"{stage}/data_r{r}_b{i}", stage, f"{stage}/data", tuple(sim) if bgm else (),
+                            needs=("controllers",)))  # fmt: skip
+    T_gt = ob.gt_steps(cfg)
+    for k in range(n_targets + n_b):
+        sim = rollout_sim("gt", cfg.n_gt_episodes, batch_size, T_gt + env.warmup_windows, window_s)
+        out.append(Task(f"{stage}/gt_{k}", stage, f"{stage}/gt", tuple(sim) if bgm else (), needs=("controllers",)))
+    for f in cfg.families:
+        for r in range(cfg.n_repetitions):
+            for kk in cfg.data_sizes:
+                out.append(Task(f"{stage}/est_{f}_r{r}_k{kk}", stage, f"{stage}/est_{f}", fit=(problem, f, kk),
+                                needs=(f"{stage}/data",)))  # fmt: skip
+    return out
+
+
+def alg1_tasks(profile: str) -> list[Task]:
+    """``ope_rl``: one task per (method, seed) — visits (1 brain), held-out truth, updates, DL-MDP refits."""
+    from dbsope.experiments import ope_rl
+
+    cfg = ope_rl.experiment_config(profile)
+    agent = "actor_critic" if cfg.problem == "pattern" else "dqn"
+    a = ope_rl.candidate_config(cfg, cfg.candidate_names[0])
+    n_visits, n_c = len(cfg.visit_episodes), len(cfg.candidate_names)
+    n_offline = cfg.n_episodes - n_visits
+    per_offline = cfg.horizon * a.updates_per_step if cfg.offline_updates_per_episode is None \
+        else cfg.offline_updates_per_episode  # fmt: skip
+    visit_updates = updates_after_start(n_visits * cfg.horizon, 1, a.learning_starts, a.updates_per_step)
+    out = []
+    for m in cfg.methods:
+        for s in cfg.seeds:
+            pc = ope_rl.planned_cost(cfg, m)
+            sim = [("alg1_visit", 1, pc["bgm_brain_s_visits"])]
+            if pc["bgm_brain_s_truth"]:
+                sim.append(("alg1_truth", cfg.truth_episodes, pc["bgm_brain_s_truth"]))
+            out.append(Task(f"ope_rl/{m}_s{s}", "ope_rl", "ope_rl", tuple(sim) if cfg.simulator == "bgm" else (),
+                            ((agent, visit_updates + n_offline * n_c * per_offline),), int(pc["dlmdp_fit_steps"]),
+                            needs=("calibration",)))  # fmt: skip
+    return out
+
+
+def notebook_tasks(profile: str) -> list[Task]:
+    """What the notebooks simulate themselves (main process, one after the other, after every stage): Figs. 5-6's
+    open-loop runs and the Fig. 5 pattern search plan (its CEM populations and held-out validations)."""
+    from dbsope.config import resolve
+    from dbsope.envs import openloop_runs as ol
+    from dbsope.experiments import pattern_search_plan as psp
+
+    fig = ol.OpenLoopFigConfig(**ol.FIG_PROFILES[profile])
+    w = fig.window_ms / 1000.0
+    openloop = (("openloop", fig.n_brains, len(ol.RUNS) * fig.n_brains * (fig.n_windows + 1) * w),)
+    cfg = resolve(psp.PatternSearchConfig, psp.PROFILES, profile)
+    w = cfg.window_ms / 1000.0
+    n_train, n_held = len(cfg.train_seeds), len(cfg.heldout_seeds)
+    per_pattern = n_train * cfg.n_windows * w
+    per_validation = n_held * (cfg.n_windows + 1) * w  # + the warm-up window of each validation objective
+    searches = [(g, cfg.n_pulses) for g in cfg.grids_ms] + [(cfg.grids_ms[0], k) for k in cfg.efficiency_pulses]
+    n_patterns = 0
+    for i, (g, k) in enumerate(searches):
+        fine = 0 < i < len(cfg.grids_ms)
+        if fine:
+            n_patterns += cfg.fine_population * cfg.fine_n_iterations
+        else:
+            c = psp.cem_config(cfg, g, k)
+            n_patterns += c.population * c.n_iterations
+    n_searches = len(searches)
+    if cfg.local_refinement:
+        n_patterns += cfg.fine_population * cfg.fine_n_iterations
+        n_searches += 1
+    n_slots0 = int(round(cfg.window_ms / cfg.grids_ms[0]))
+    n_validations = n_searches + 1 + len(cfg.efficiency_pulses) + 2 + len(psp.burst_family(n_slots0, cfg.n_pulses))
+    warmups = n_searches * n_train * w  # one warm-up window per search objective
+    search = (
+        ("pattern_search", n_train, n_patterns * per_pattern + warmups),
+        ("pattern_search_validation", n_held, n_validations * per_validation),
+    )
+    sim_ok = cfg.simulator == "bgm"
+    return [
+        Task("fig05_06/open_loop", "notebooks", "notebooks", openloop, needs=("calibration",)),
+        Task("fig05/pattern_search", "notebooks", "notebooks", search if sim_ok else (), needs=("calibration",)),
+    ]
+
+
+def calibration_task() -> Task:
+    """ξ_β (``dbsope.envs.calibration``), computed once by the first task that needs it."""
+    from dbsope.envs.calibration import CalibrationConfig, brain_seconds
+
+    cfg = CalibrationConfig()
+    return Task("calibration", "calibration", "calibration", (("calibration", cfg.n_brains, brain_seconds(cfg)),))
+
+
+def paper_plan(profile: str = "paper") -> list[Task]:
+    """Every task of ``dbsope reproduce --profile PROFILE`` in submission order."""
+    return [
+        calibration_task(),
+        *training_tasks(profile),
+        *benchmark_tasks("pattern", profile),
+        *benchmark_tasks("frequency", profile),
+        *alg1_tasks(profile),
+        *notebook_tasks(profile),
+    ]
+
+
+# ---------------------------------------------------------------------------------------------------- rates
+@dataclass
+class Rates:
+    """CPU seconds (one thread) per unit of work."""
+
+    kernel_cpu_per_brain_s: dict[int, float]
+    overhead_cpu_per_brain_s: dict[str, float]
+    setup_cpu_per_task: dict[str, float] = field(default_factory=dict)
+    update_cpu: dict[str, float] = field(default_factory=dict)
+    dlmdp_step_cpu: float = 0.0
+    fit_cpu: dict[tuple[str, str, int], float] = field(default_factory=dict)
+    kernel_speedup: float = 1.0
+    estimator_speedup: dict[str, float] = field(default_factory=dict)
+    agent_speedup: float = 1.0
+    overhead_scale: float = 1.0
+
+    def kernel(self, batch: int) -> float:
+        known = sorted(self.kernel_cpu_per_brain_s)
+        if batch in self.kernel_cpu_per_brain_s:
+            return self.kernel_cpu_per_brain_s[batch]
+        nearest = min(known, key=lambda b: (abs(b - batch), b))
+        return self.kernel_cpu_per_brain_s[nearest]
+
+    def task_cpu(self, t: Task) -> dict[str, float]:
+        """The task's CPU seconds by part: kernel, sim overhead, setup, agent updates, DL-MDP, estimator fit."""
+        kern = sum(bs * self.kernel(b) for _, b, bs in t.sim) / self.kernel_speedup
+        over = sum(bs * self.overhead_cpu_per_brain_s.get(_base(k), 0.0) for k, _, bs in t.sim) * self.overhead_scale
+        setup = max((self.setup_cpu_per_task.get(_base(k), 0.0) for k, _, _ in t.sim), default=0.0)
+        upd = sum(n * self.update_cpu.get(a, 0.0) for a, n in t.updates) / self.agent_speedup
+        dl = t.dlmdp_steps * self.dlmdp_step_cpu / self.estimator_speedup.get("dlmdp", 1.0)
+        fit = 0.0
+        if t.fit is not None:
+            fit = self.fit_cpu.get(t.fit, 0.0) / self.estimator_speedup.get(t.fit[1], 1.0)
+        return {"kernel": kern, "sim_overhead": over, "setup": setup, "agent_updates": upd, "dlmdp": dl,
+                "estimator": fit}  # fmt: skip
+
+
+def _base(kind: str) -> str:
+    return "pattern_search" if kind.startswith("pattern_search") else kind
+
+
+# ---------------------------------------------------------------------------------------------------- scheduling
+def list_schedule(
+    durations: Sequence[float], preds: Sequence[Sequence[int]], n_workers: int
+) -> tuple[float, list[float]]:
+    """Greedy list scheduling on ``n_workers`` identical workers: tasks are taken in index order; each starts when
+    its predecessors have finished and a worker is free (the earliest free one). Returns (makespan, start times)."""
+    if n_workers < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    for i, ps in enumerate(preds):
+        if any(not 0 <= p < i for p in ps):
+            raise ValueError(f"task {i}: predecessors must be earlier tasks, got {list(ps)}")
+    free = [0.0] * n_workers
+    heapq.heapify(free)
+    finish: list[float] = []
+    starts: list[float] = []
+    for i, d in enumerate(durations):
+        ready = max((finish[p] for p in preds[i]), default=0.0)
+        w = heapq.heappop(free)
+        start = max(w, ready)
+        starts.append(start)
+        finish.append(start + d)
+        heapq.heappush(free, finish[-1])
+    return (max(finish) if finish else 0.0), starts
+
+
+def critical_path(durations: Sequence[float], preds: Sequence[Sequence[int]]) -> tuple[float, list[int]]:
+    """The longest chain of the DAG (its length and task indices)."""
+    best: list[float] = []
+    back: list[int] = []
+    for i, d in enumerate(durations):
+        p = max(preds[i], key=lambda j: best[j], default=-1)
+        best.append(d + (best[p] if p >= 0 else 0.0))
+        back.append(p)
+    if not best:
+        return 0.0, []
+    i = max(range(len(best)), key=best.__getitem__)
+    path = []
+    while i >= 0:
+        path.append(i)
+        i = back[i]
+    return best[path[0]], path[::-1]
+
+
+def predecessors(tasks: Sequence[Task], schedule: str) -> list[list[int]]:
+    """``barrier``: every task waits for every task of the groups before it (the code's sequential maps; the
+    notebooks run one after the other); ``dag``: only for the groups named in ``needs`` (and a stage's name
+    stands for all its groups)."""
+    if schedule not in ("barrier", "dag"):
+        raise ValueError(f"schedule must be 'barrier' or 'dag', got {schedule!r}")
+    order: list[str] = []
+    for t in tasks:
+        if t.group not in order:
+            order.append(t.group)
+    members: dict[str, list[int]] = {}
+    for i, t in enumerate(tasks):
+        members.setdefault(t.group, []).append(i)
+        if t.stage != t.group:
+            members.setdefault(t.stage, []).append(i)
+    out: list[list[int]] = []
+    for i, t in enumerate(tasks):
+        if schedule == "barrier":
+            g = order.index(t.group)
+            ps = [j for j in range(i) if order.index(tasks[j].group) < g]
+            if t.group == "notebooks":
+                ps += [j for j in range(i) if tasks[j].group == "notebooks"]
+        else:
+            ps = sorted({j for n in t.needs for j in members.get(n, []) if j < i})
+        out.append(sorted(set(ps)))
+    return out
+
+
+def predict(tasks: Sequence[Task], rates: Rates, workers: Sequence[int] = (2, 8, 64)) -> dict[str, Any]:
+    """Per-stage CPU table, predicted wall time on each N (both schedules) and the critical paths."""
+    parts = [rates.task_cpu(t) for t in tasks]
+    durations = [sum(p.values()) for p in parts]
+    stages: dict[str, dict[str, float]] = {}
+    for t, p, d in zip(tasks, parts, durations, strict=True):
+        row = stages.setdefault(t.stage, {"tasks": 0, "brain_s": 0.0, "cpu_s": 0.0, **{k: 0.0 for k in p}})
+        row["tasks"] += 1
+        row["brain_s"] += t.brain_s
+        row["cpu_s"] += d
+        for k, v in p.items():
+            row[k] += v
+    out: dict[str, Any] = {
+        "stages": stages,
+        "total_cpu_s": sum(durations),
+        "total_brain_s": sum(t.brain_s for t in tasks),
+        "wall_s": {},
+        "critical_path": {},
+    }
+    for schedule in ("barrier", "dag"):
+        preds = predecessors(tasks, schedule)
+        out["wall_s"][schedule] = {str(n): list_schedule(durations, preds, n)[0] for n in workers}
+        length, path = critical_path(durations, preds)
+        out["critical_path"][schedule] = {"s": length, "tasks": [tasks[i].name for i in path]}
+    out["task_cpu_s"] = {t.name: d for t, d in zip(tasks, durations, strict=True)}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- measuring
+def measured_rates(throughput: Mapping[str, Any] | None, quick: bool = True) -> Rates:
+    """Kernel and overhead rates from a ``stage_throughput`` JSON (or measured now), updates and DL-MDP steps
+    measured now, estimator fits from the shipped artifacts."""
+    import stage_throughput as st
+
+    if throughput is None:
+        throughput = _run_throughput(quick)
+    kernel = {int(b): float(v) for b, v in throughput["kernel_cpu_per_brain_s_by_batch"].items()}
+    for b in (1, 2, 3, 4, 7, 8, 10):
+        kernel.setdefault(b, st.kernel_cpu_per_brain_s(b))
+    s = throughput["stages"]
+
+    def over(*names: str) -> float:
+        rows = [s[n] for n in names if n in s]
+        if not rows:
+            return 0.0
+        cpu = sum(r["cpu_s"] * (1 - r["cpu_split_share"]["agent_learn"] - r["cpu_split_share"]["setup"]) for r in rows)
+        return (cpu - sum(r["kernel_cpu_s"] for r in rows)) / sum(r["brain_s"] for r in rows)
+
+    def setup(*names: str) -> float:
+        rows = [s[n] for n in names if n in s]
+        return max((r["cpu_s"] * r["cpu_split_share"]["setup"] for r in rows), default=0.0)
+
+    overhead = {"training": over("training_pattern", "training_frequency"),
+                "behaviour": over("behaviour_pattern", "behaviour_frequency"),
+                "gt": over("gt_pattern", "gt_frequency"), "evaluation": over("gt_pattern", "gt_frequency"),
+                "alg1_visit": over("alg1"), "alg1_truth": over("alg1"), "calibration": over("calibration"),
+                "openloop": over("openloop_figs"), "pattern_search": over("pattern_search")}  # fmt: skip
+    setups = {"behaviour": setup("behaviour_pattern", "behaviour_frequency"), "gt": setup("gt_pattern", "gt_frequency")}
+    return Rates(kernel, overhead, setups, measure_update_cpu(), measure_dlmdp_step_cpu(), stored_fit_cpu())
+
+
+def _run_throughput(quick: bool) -> dict[str, Any]:
+    import os
+    import tempfile
+
+    import stage_throughput as st
+    import torch
+
+    os.environ["DBSOPE_THREADS"] = "1"
+    torch.set_num_threads(1)
+    st.warm_imports()
+    sh = st.Shortening(train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1,
+                       search_patterns=2) if quick else st.Shortening()  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="reproduce_cost_") as tmp:
+        stages = {n: st.measure_stage(n, sh, Path(tmp)) for n in st.STAGES}
+    kern = {str(b): st.kernel_cpu_per_brain_s(b) for b in sorted({int(b) for r in stages.values()
+                                                                  for b in r["brain_s_by_batch"]})}  # fmt: skip
+    return {"stages": stages, "kernel_cpu_per_brain_s_by_batch": kern}
+
+
+def measure_update_cpu(n: int = 30) -> dict[str, float]:
+    """CPU s of one gradient update of each agent type at its paper config (buffer filled past learning_starts)."""
+    import time
+
+    import numpy as np
+
+    from dbsope.agents import training as tr
+
+    out = {}
+    for problem, agent in (("pattern", "actor_critic"), ("frequency", "dqn")):
+        name = tr.config_names(problem)[0]
+        ag = tr.new_agent(problem, name, 0, (1.0, 10.0))
+        rng = np.random.default_rng(0)
+        env = tr.env_config(problem, tr.training_config("paper"))
+        shape = env.state_shape
+        for _ in range(ag.cfg.learning_starts + 1):
+            s = rng.random((1, *shape)).astype(np.float32)
+            a, _ = ag.act(s, rng)
+            ag.observe(s, a, np.zeros(1), s)
+        ag.update()
+        t0 = time.process_time()
+        for _ in range(n):
+            ag.update()
+        out[agent] = (time.process_time() - t0) / n
+    return out
+
+
+def measure_dlmdp_step_cpu(n_steps: int = 100) -> float:
+    """CPU s per step of an Alg. 1 DL-MDP refit (paper sizes: batch 256, latent 16) on 1 000 synthetic tuples."""
+    import time
+
+    import numpy as np
+
+    from dbsope.data import Trajectories
+    from dbsope.experiments import ope_rl
+    from dbsope.ope import dlmdp
+
+    cfg = ope_rl.experiment_config("paper")
+    rng = np.random.default_rng(0)
+    n, T = 50, cfg.dlmdp_chunk_steps
+    s = rng.random((n, T + 1, 2, 20)).astype(np.float32)
+    traj = Trajectories(states=s[:, :-1], actions=rng.integers(0, 13, (n, T)), rewards=rng.random((n, T)),
+                        next_states=s[:, 1:], behavior_logp=np.zeros((n, T)), policy_ids=np.zeros(n, dtype=np.int64),
+                        seeds=np.arange(n), gamma=0.5, kind="discrete")  # fmt: skip
+    dcfg = dlmdp.DLMDPConfig(
+        action=dlmdp.ActionEncoding.one_hot(13),
+        latent_dim=cfg.dlmdp_latent_dim,
+        n_steps=n_steps,
+        batch_size=cfg.dlmdp_batch_size,
+        eval_every=n_steps,
+        seed=0,
+    )
+    dlmdp.fit_dlmdp(traj, dataclasses.replace(dcfg, n_steps=5, eval_every=5), progress=False)
+    t0 = time.process_time()
+    dlmdp.fit_dlmdp(traj, dcfg, progress=False)
+    return (time.process_time() - t0) / n_steps
+
+
+def stored_fit_cpu(data_dir: str | None = None) -> dict[tuple[str, str, int], float]:
+    """(problem, family, k) → mean producer seconds of the shipped paper-profile estimate artifacts (one thread)."""
+    from dbsope import paths
+
+    root = Path(paths.data_dir(data_dir)) / "ope_estimates"
+    acc: dict[tuple[str, str, int], list[float]] = {}
+    for meta in root.glob("*/meta.json"):
+        d = json.loads(meta.read_text())
+        c = d["config"]
+        wall = d.get("stats", {}).get("wall_s")
+        if wall is None or c["env"].get("simulator") != "bgm":
+            continue
+        acc.setdefault((c["targets"][0]["problem"], c["family"], int(c["episodes_per_behaviour"])), []).append(wall)
+    return {k: sum(v) / len(v) for k, v in acc.items()}
+
+
+# ---------------------------------------------------------------------------------------------------- validation
+def validate(rates: Rates) -> list[dict[str, Any]]:
+    """Real paper-profile stages end to end (1 thread) into a temporary data directory, the controllers read from
+    the shipped data: the ξ_β calibration, Figs. 5-6's open-loop runs, the first pattern behaviour-data task and a
+    frequency ground-truth task (a synthetic target); predicted vs measured CPU s."""
+    import functools
+    import os
+    import tempfile
+    import time
+
+    from dbsope import paths
+    from dbsope.envs import calibration as cal
+    from dbsope.envs import openloop_runs as ol
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_targets as tg
+
+    os.environ["DBSOPE_THREADS"] = "1"
+    stored = str(paths.data_dir(None))
+
+    def one_task(problem: str, kind: str, index: int) -> None:
+        cfg = ob.benchmark_config(problem, "paper")
+        targets, behaviours = ob.policy_specs(cfg, stored)
+        if kind == "data":
+            task, produce = ob.behaviour_data_tasks(cfg, behaviours, stored)[index], tg.produce_behaviour_data
+        else:
+            task, produce = ob.ground_truth_tasks(cfg, [*targets, *behaviours], stored)[index], tg.produce_ground_truth
+        out = Path(tmp) / f"{kind}_{problem}_{index}"
+        out.mkdir()
+        functools.partial(produce, data_dir=stored, batch_size=8)(task, out)
+
+    pattern, frequency = benchmark_tasks("pattern", "paper"), benchmark_tasks("frequency", "paper")
+    runs = [("calibration", calibration_task(), lambda: cal.load_or_calibrate(cal.CalibrationConfig(), tmp)),
+            ("open_loop_figs_5_6", notebook_tasks("paper")[0],
+             lambda: ol.open_loop_figure_runs(ol.OpenLoopFigConfig(**ol.FIG_PROFILES["paper"]), tmp)),
+            ("behaviour_data_pattern_r0_b0", pattern[0], lambda: one_task("pattern", "data", 0)),
+            ("ground_truth_frequency_4", next(t for t in frequency if t.name.endswith("/gt_4")),
+             lambda: one_task("frequency", "gt", 4))]  # fmt: skip
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="reproduce_cost_validate_") as tmp:
+        for name, task, fn in runs:
+            c0, w0 = time.process_time(), time.perf_counter()
+            fn()
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            rows.append({"stage": name, "brain_s": task.brain_s, "predicted_cpu_s": sum(rates.task_cpu(task).values()),
+                         "measured_cpu_s": cpu, "measured_wall_s": wall})  # fmt: skip
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------------- output
+def parse_speedups(items: Sequence[str]) -> dict[str, float]:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            factor = float(value)
+        except ValueError:
+            factor = float("nan")
+        if not sep or not name or not factor > 0:
+            raise ValueError(f"--estimator-speedup takes FAMILY=FACTOR with FACTOR > 0 (e.g. fqe=3), got {item!r}")
+        out[name] = factor
+    return out
+
+
+def report(pred: dict[str, Any], rates: Rates) -> str:
+    lines = [
+        "| stage | tasks | brain-s | kernel CPU-s | sim overhead | setup | agent updates | DL-MDP | estimators "
+        "| CPU-s total |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in pred["stages"].items():
+        lines.append(f"| {name} | {r['tasks']} | {r['brain_s']:,.0f} | {r['kernel']:,.0f} | {r['sim_overhead']:,.0f} "
+                     f"| {r['setup']:,.0f} | {r['agent_updates']:,.0f} | {r['dlmdp']:,.0f} | {r['estimator']:,.0f} "
+                     f"| {r['cpu_s']:,.0f} |")  # fmt: skip
+    lines.append(f"| total | {sum(r['tasks'] for r in pred['stages'].values())} | {pred['total_brain_s']:,.0f} | | | "
+                 f"| | | | {pred['total_cpu_s']:,.0f} ({pred['total_cpu_s'] / 3600:.2f} core-h) |")  # fmt: skip
+    lines.append("")
+    lines.append("| workers N | wall, code's schedule (barriers) | wall, data dependencies only |")
+    lines.append("|---|---|---|")
+    for n in pred["wall_s"]["barrier"]:
+        b, d = pred["wall_s"]["barrier"][n], pred["wall_s"]["dag"][n]
+        lines.append(f"| {n} | {b / 3600:.2f} h ({b:,.0f} s) | {d / 3600:.2f} h ({d:,.0f} s) |")
+    for schedule, cp in pred["critical_path"].items():
+        lines.append(
+            f"critical path ({schedule}): {cp['s']:,.0f} s = {cp['s'] / 3600:.2f} h through "
+            f"{len(cp['tasks'])} tasks, longest: {max(cp['tasks'], key=pred['task_cpu_s'].get)}"
+        )
+    lines.append(f"rates: kernel CPU s/brain-s {_fmt(rates.kernel_cpu_per_brain_s)} / {rates.kernel_speedup:g}; "
+                 f"overhead CPU s/brain-s {_fmt(rates.overhead_cpu_per_brain_s)}; update CPU s "
+                 f"{_fmt(rates.update_cpu)}; DL-MDP step {rates.dlmdp_step_cpu * 1e3:.2f} ms")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _fmt(d: Mapping[Any, float]) -> str:
+    return "{" + ", ".join(f"{k}: {v:.4f}" for k, v in d.items()) + "}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--throughput", default="", help="JSON of benchmarks/stage_throughput.py --out (else measured)")
+    ap.add_argument("--kernel-speedup", type=float, default=1.0)
+    ap.add_argument("--agent-speedup", type=float, default=1.0, help="speed-up of the RL agents' updates")
+    ap.add_argument("--overhead-scale", type=float, default=1.0, help="multiplies every stage's overhead")
+    ap.add_argument(
+        "--estimator-speedup",
+        nargs="*",
+        default=[],
+        metavar="FAMILY=X",
+        help="e.g. fqe=3 deis=3 dlmdp=3 (dlmdp also scales Alg. 1's refits)",
+    )
+    ap.add_argument("--workers", type=int, nargs="+", default=[2, 8, 64])
+    ap.add_argument("--profile", default="paper")
+    ap.add_argument("--validate", action="store_true", help="run real paper-profile stages (≈ 8 CPU-min) and compare")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    for name in ("kernel_speedup", "agent_speedup", "overhead_scale"):
+        if not getattr(args, name) > 0:
+            ap.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    if any(n < 1 for n in args.workers):
+        ap.error(f"--workers must be >= 1, got {args.workers}")
+    try:
+        speedups = parse_speedups(args.estimator_speedup)
+    except ValueError as e:
+        ap.error(str(e))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
+    rates = measured_rates(throughput)
+    rates.kernel_speedup, rates.agent_speedup, rates.overhead_scale = args.kernel_speedup, args.agent_speedup, \
+        args.overhead_scale  # fmt: skip
+    rates.estimator_speedup = speedups
+    tasks = paper_plan(args.profile)
+    pred = predict(tasks, rates, args.workers)
+    if args.validate:
+        pred["validation"] = validate(rates)
+    if args.json:
+        print(json.dumps({**pred, "rates": _jsonable(dataclasses.asdict(rates))}, indent=1))
+    else:
+        print(report(pred, rates))
+        for row in pred.get("validation", []):
+            print(f"validation {row['stage']}: predicted {row['predicted_cpu_s']:.1f} CPU-s, measured "
+                  f"{row['measured_cpu_s']:.1f} CPU-s ({row['measured_cpu_s'] / row['predicted_cpu_s'] - 1:+.1%}), "
+                  f"wall {row['measured_wall_s']:.1f} s")  # fmt: skip
+    return 0
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {(k if isinstance(k, str) else "/".join(map(str, k)) if isinstance(k, tuple) else str(k)): _jsonable(v)
+                for k, v in x.items()}  # fmt: skip
+    return x
+
+
+if __name__ == "__main__":
+    sys.exit(main())

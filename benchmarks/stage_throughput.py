@@ -1,0 +1,449 @@
+"""Throughput of every simulating stage of ``dbsope reproduce --profile paper`` as a share of the kernel's own
+(issue 21, item 2: goal >= 90 %).
+
+Each stage runs shortened (the paper profile's configs, policies, batch sizes and thread count; fewer episodes or
+steps) in one process, one thread (kernel ``n_threads=1``, torch 1 intra-op thread), and is timed in process CPU
+seconds. Its throughput (simulated brain-s per CPU-s) is divided by the kernel's own, measured in the same run on
+``BrainBatch.run`` at every batch size the stage used (PD brains, 130-Hz DBS, one 2-s window per call), weighted
+by the brain-s simulated at each batch size::
+
+    share = sum_B brain_s(B) * kernel_cpu_per_brain_s(B) / stage_cpu_s
+
+The rest of the stage's CPU time is split, by timers around the calls, into: ``sim_wrapper`` (``BrainBatch.run``
+inside the stage beyond the kernel's standalone time at that B, e.g. stimulus building, other DBS rates),
+``env`` (``DBSEnv.reset``/``step`` beyond the simulator: biomarkers, state, reward), ``policy`` (``act`` of every
+policy / agent, outermost call only), ``agent_learn`` (``observe`` + ``update`` of learning agents), ``other``
+(logging, saving, deep copies, loading). ``--threads default`` runs with the in-process defaults of
+``dbsope reproduce`` without ``--workers`` (kernel and torch on every core) to show oversubscription;
+``--cprofile STAGE`` prints that stage's top functions.
+
+    python benchmarks/stage_throughput.py [--quick] [--json] [--stages gt_pattern,alg1] [--cprofile gt_pattern]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import cProfile
+import dataclasses
+import functools
+import io
+import json
+import os
+import pstats
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+WINDOW_MS = 2000.0
+CATEGORIES = ("kernel", "sim_wrapper", "env", "policy", "agent_learn", "setup", "other")
+
+
+# ---------------------------------------------------------------------------------------------------- the kernel
+@functools.cache
+def kernel_cpu_per_brain_s(n_brains: int, n_windows: int = 2, repeats: int = 2) -> float:
+    """CPU s per simulated brain-s of ``BrainBatch.run`` (kernel, 1 thread) at batch size ``n_brains``: best of
+    ``repeats`` runs of ``n_windows`` 2-s windows after a warm-up window (PD, 130-Hz DBS)."""
+    from dbsope.bgm import BrainBatch
+
+    sim = BrainBatch("pd", list(range(1000, 1000 + n_brains)), impl="kernel", n_threads=1)
+    sim.run(WINDOW_MS, dbs_hz=130.0)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for _ in range(n_windows):
+            sim.run(WINDOW_MS, dbs_hz=130.0)
+        best = min(best, time.process_time() - t0)
+    return best / (n_brains * n_windows * WINDOW_MS / 1000.0)
+
+
+# ---------------------------------------------------------------------------------------------------- meters
+class Meter:
+    """CPU seconds per category (outermost call only) and simulated brain-s per batch size."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = defaultdict(float)
+        self.brain_s: dict[int, float] = defaultdict(float)
+        self.sim_cpu_by_b: dict[int, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._depth: dict[str, int] = defaultdict(int)
+
+    @contextlib.contextmanager
+    def timing(self, category: str) -> Iterator[None]:
+        self._depth[category] += 1
+        t0 = time.process_time()
+        try:
+            yield
+        finally:
+            self._depth[category] -= 1
+            if self._depth[category] == 0:
+                self.cpu[category] += time.process_time() - t0
+                self.calls[category] += 1
+
+
+class TimedSim:
+    """A simulator whose ``run`` calls are timed and counted by batch size."""
+
+    def __init__(self, sim: Any, meter: Meter) -> None:
+        self._sim, self._meter = sim, meter
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sim, name)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> TimedSim:
+        import copy
+
+        return TimedSim(copy.deepcopy(self._sim, memo), self._meter)
+
+    def run(self, duration_ms: float, **stimulus: Any) -> Any:
+        B = int(self._sim.n_brains)
+        t0 = time.process_time()
+        try:
+            return self._sim.run(duration_ms, **stimulus)
+        finally:
+            self._meter.sim_cpu_by_b[B] += time.process_time() - t0
+            self._meter.brain_s[B] += B * duration_ms / 1000.0
+
+
+def _wrap_method(cls: type, name: str, meter: Meter, category: str) -> Callable[[], None]:
+    original = cls.__dict__[name]
+
+    @functools.wraps(original)
+    def timed(self: Any, *args: Any, **kwargs: Any) -> Any:
+        with meter.timing(category):
+            return original(self, *args, **kwargs)
+
+    setattr(cls, name, timed)
+    return lambda: setattr(cls, name, original)
+
+
+@contextlib.contextmanager
+def instrumented(meter: Meter) -> Iterator[None]:
+    """Patch the simulator factory, the environment and every policy/agent class for the duration."""
+    from dbsope.agents import actor_critic, dqn, mixture, open_loop
+    from dbsope.envs import core, openloop_runs
+    from dbsope.experiments import ope_targets, pattern_search
+
+    real_make = core.make_simulator
+    real_build = ope_targets.build_policy
+
+    def build(*args: Any, **kwargs: Any) -> Any:
+        with meter.timing("setup"):
+            return real_build(*args, **kwargs)
+
+    ope_targets.build_policy = build
+
+    def make(*args: Any, **kwargs: Any) -> TimedSim:
+        return TimedSim(real_make(*args, **kwargs), meter)
+
+    patched = [(core, "make_simulator"), (openloop_runs, "make_simulator"), (pattern_search, "make_simulator")]
+    for mod, name in patched:
+        setattr(mod, name, make)
+    undo = [_wrap_method(core.DBSEnv, "reset", meter, "env"), _wrap_method(core.DBSEnv, "step", meter, "env")]
+    for cls in (actor_critic.ScoresPolicy, actor_critic.ActorCriticAgent, dqn.EpsilonGreedyPolicy, dqn.DQNAgent,
+                mixture.MixturePolicy, open_loop.PeriodicFrequency, open_loop.FixedPattern):  # fmt: skip
+        if "act" in cls.__dict__:
+            undo.append(_wrap_method(cls, "act", meter, "policy"))
+    for cls in (actor_critic.ActorCriticAgent, dqn.DQNAgent):
+        undo += [_wrap_method(cls, "observe", meter, "agent_learn"), _wrap_method(cls, "update", meter, "agent_learn")]
+    try:
+        yield
+    finally:
+        for fn in undo:
+            fn()
+        for mod, name in patched:
+            setattr(mod, name, real_make)
+        ope_targets.build_policy = real_build
+
+
+# ---------------------------------------------------------------------------------------------------- stages
+@dataclasses.dataclass(frozen=True)
+class Shortening:
+    """How much shorter than the paper profile each stage runs (``--quick`` halves the steps)."""
+
+    train_horizon: int = 100
+    data_horizon: int = 20
+    gt_episodes: int = 10
+    alg1_horizon: int = 100
+    openloop_windows: int = 2
+    search_patterns: int = 4
+
+
+def _stored_data() -> str:
+    from dbsope import paths
+
+    return str(paths.data_dir(None))
+
+
+def _xi_beta(problem: str) -> float:
+    from dbsope.agents import training as tr
+    from dbsope.envs.core import resolved_reward
+
+    env = tr.env_config(problem, tr.training_config("paper"))
+    return resolved_reward(env, _stored_data()).xi_beta_mv2
+
+
+def stage_training(problem: str, sh: Shortening, tmp: Path) -> str:
+    """``train_problem``: the 4 controllers of one problem on one batch of 4 brains (paper: 50 episodes x 200
+    steps); here 1 episode of ``train_horizon`` steps (updates start at step 64), ξ_β = the stored calibration."""
+    from dbsope.agents import training as tr
+
+    training = tr.training_config("paper", n_episodes=1, horizon=sh.train_horizon, xi_beta_mv2=_xi_beta(problem))
+    tr.train_controllers(problem, training=training, data_dir=str(tmp / f"train_{problem}"))
+    return f"1 episode x {sh.train_horizon} steps, B = 4 (one brain per controller)"
+
+
+def _benchmark_cfg(problem: str) -> Any:
+    from dbsope.experiments import ope_benchmark as ob
+
+    return ob.benchmark_config(problem, "paper")
+
+
+def stage_behaviour(problem: str, sh: Shortening, tmp: Path) -> str:
+    """One behaviour-data task (paper: 15 episodes x 200 steps, batch 8); here 15 episodes x ``data_horizon``."""
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_targets as tg
+
+    cfg, root = _benchmark_cfg(problem), _stored_data()
+    _, behaviours = ob.policy_specs(cfg, root)
+    task = ob.behaviour_data_tasks(cfg, behaviours, root)[0]
+    task = dataclasses.replace(task, env=dataclasses.replace(task.env, horizon=sh.data_horizon))
+    out = tmp / f"data_{problem}"
+    out.mkdir()
+    tg.produce_behaviour_data(task, out, data_dir=root, batch_size=8)
+    return f"{task.n_episodes} episodes x {sh.data_horizon} steps of {task.policy.name}, batch 8"
+
+
+def stage_ground_truth(problem: str, sh: Shortening, tmp: Path) -> str:
+    """One ground-truth task of a synthetic target (paper: 50 episodes x T_gt = 15, batch 8 → 6 x 8 + 2); here
+    ``gt_episodes`` episodes (8 + 2)."""
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_targets as tg
+
+    cfg, root = _benchmark_cfg(problem), _stored_data()
+    targets, behaviours = ob.policy_specs(cfg, root)
+    task = ob.ground_truth_tasks(cfg, [*targets, *behaviours], root)[4]
+    task = dataclasses.replace(task, n_episodes=sh.gt_episodes)
+    out = tmp / f"gt_{problem}"
+    out.mkdir()
+    tg.produce_ground_truth(task, out, data_dir=root, batch_size=8)
+    return f"{task.n_episodes} episodes x {task.n_steps} steps of {task.policy.name}, batch 8"
+
+
+def stage_alg1(sh: Shortening, tmp: Path, meter: Meter) -> str:
+    """Algorithm 1, the simulating part: a visit (1 brain, DQN learning online) and the held-out truth of the 4
+    candidates (3 brains x T_gt); the offline updates between them are timed apart (``offline_updates``)."""
+    from dbsope.experiments import ope_rl
+
+    cfg = ope_rl.experiment_config("paper", n_episodes=2, f_patient=2, horizon=sh.alg1_horizon,
+                                   truth_for_random=True, xi_beta_mv2=_xi_beta("frequency"))  # fmt: skip
+    real = ope_rl._offline_episode
+
+    def offline(*args: Any) -> None:
+        with meter.timing("offline_updates"):
+            real(*args)
+
+    ope_rl._offline_episode = offline
+    try:
+        ope_rl.run_algorithm1(cfg, "random", 0, n_threads=meter_threads(), torch_threads=torch_threads())
+    finally:
+        ope_rl._offline_episode = real
+    return f"1 visit of {sh.alg1_horizon} steps (B = 1) + truth 4 x 3 brains x {cfg.truth_steps} steps (B = 3)"
+
+
+def stage_calibration(sh: Shortening, tmp: Path) -> str:
+    """The ξ_β calibration (paper size: 2 groups x 10 brains x (1 + 3) windows, B = 10), not stored."""
+    from dbsope.envs.calibration import CalibrationConfig, calibrate
+
+    calibrate(CalibrationConfig(), progress=False)
+    return "full size: 2 x 10 brains x 4 windows, B = 10"
+
+
+def stage_openloop(sh: Shortening, tmp: Path) -> str:
+    """Figs. 5-6's six open-loop runs (paper: 8 brains x (1 + 10) windows each, B = 8); here ``openloop_windows``."""
+    from dbsope.envs import openloop_runs as ol
+
+    cfg = ol.OpenLoopFigConfig(**{**ol.FIG_PROFILES["paper"], "n_windows": sh.openloop_windows})
+    env = ol.EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)
+    for _, cond, f in ol.RUNS:
+        ol.run_open_loop(env, cond, f, cfg.n_brains, cfg.n_windows, cfg.seed)
+    return f"6 runs x 8 brains x (1 + {sh.openloop_windows}) windows, B = 8"
+
+
+def stage_pattern_search(sh: Shortening, tmp: Path) -> str:
+    """The Fig. 5 pattern search's objective (paper: CEM populations on 4 training brains, 4 windows, B = 4)."""
+    from dbsope.experiments import pattern_search_plan as psp
+    from dbsope.experiments.pattern_search import BrainObjective
+
+    cfg = psp.PatternSearchConfig()
+    obj = BrainObjective(cfg.objective(cfg.train_seeds, cfg.grids_ms[0], xi_beta_mv2=_xi_beta("pattern")))
+    cem = psp.cem_config(cfg, cfg.grids_ms[0], cfg.n_pulses)
+    patterns = np.zeros((sh.search_patterns, cem.n_slots), dtype=np.int8)
+    for i, slots in enumerate(cem.injected[: sh.search_patterns]):
+        patterns[i, list(slots)] = 1
+    obj(patterns)
+    return f"{sh.search_patterns} patterns x 4 brains x 4 windows (+ 1 warm-up window), B = 4"
+
+
+def meter_threads() -> int | None:
+    return None if os.environ.get("DBSOPE_THREADS") == "" else int(os.environ.get("DBSOPE_THREADS", "1"))
+
+
+def torch_threads() -> int | None:
+    import torch
+
+    return torch.get_num_threads()
+
+
+STAGES: dict[str, Callable[[Shortening, Path, Meter], str]] = {
+    "training_pattern": lambda sh, tmp, m: stage_training("pattern", sh, tmp),
+    "training_frequency": lambda sh, tmp, m: stage_training("frequency", sh, tmp),
+    "behaviour_pattern": lambda sh, tmp, m: stage_behaviour("pattern", sh, tmp),
+    "behaviour_frequency": lambda sh, tmp, m: stage_behaviour("frequency", sh, tmp),
+    "gt_pattern": lambda sh, tmp, m: stage_ground_truth("pattern", sh, tmp),
+    "gt_frequency": lambda sh, tmp, m: stage_ground_truth("frequency", sh, tmp),
+    "alg1": stage_alg1,
+    "calibration": lambda sh, tmp, m: stage_calibration(sh, tmp),
+    "openloop_figs": lambda sh, tmp, m: stage_openloop(sh, tmp),
+    "pattern_search": lambda sh, tmp, m: stage_pattern_search(sh, tmp),
+}
+
+
+def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -> dict[str, Any]:
+    """Run one stage under the meters; its CPU split into ``CATEGORIES`` and its share of the kernel's speed."""
+    meter = Meter()
+    prof = cProfile.Profile() if profile else None
+    with instrumented(meter):
+        t0, w0 = time.process_time(), time.perf_counter()
+        if prof:
+            prof.enable()
+        what = STAGES[name](sh, tmp, meter)
+        if prof:
+            prof.disable()
+        cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    kernel = sum(bs * kernel_cpu_per_brain_s(B) for B, bs in meter.brain_s.items())
+    sim = sum(meter.sim_cpu_by_b.values())
+    offline = meter.cpu.get("offline_updates", 0.0)
+    learn = meter.cpu.get("agent_learn", 0.0)
+    split = {
+        "kernel": kernel,
+        "sim_wrapper": sim - kernel,
+        "env": meter.cpu["env"] - sim if meter.cpu["env"] else 0.0,
+        "policy": meter.cpu["policy"],
+        "agent_learn": learn - offline,
+        "setup": meter.cpu["setup"],
+        "other": 0.0,
+    }
+    split["other"] = cpu - offline - sum(v for k, v in split.items() if k != "other")
+    stage_cpu = cpu - offline
+    brain_s = float(sum(meter.brain_s.values()))
+    out: dict[str, Any] = {
+        "what": what, "brain_s": brain_s, "brain_s_by_batch": {str(b): v for b, v in sorted(meter.brain_s.items())},
+        "cpu_s": stage_cpu, "wall_s": wall - offline, "kernel_cpu_s": kernel,
+        "throughput_brain_s_per_cpu_s": brain_s / stage_cpu,
+        "kernel_throughput_brain_s_per_cpu_s": brain_s / kernel if kernel else None,
+        "share_of_kernel": kernel / stage_cpu, "cpu_split_share": {k: split[k] / stage_cpu for k in CATEGORIES},
+        "policy_calls": meter.calls["policy"],
+        "policy_cpu_ms_per_call": 1e3 * meter.cpu["policy"] / max(meter.calls["policy"], 1),
+    }  # fmt: skip
+    if offline:
+        out["offline_updates_cpu_s"] = offline
+    if learn:
+        out["agent_learn_calls"] = meter.calls["agent_learn"]
+    if prof:
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(18)
+        out["cprofile_top"] = buf.getvalue()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- main
+def warm_imports() -> None:
+    """Import what every stage imports (a once-per-worker-process cost, reported apart as
+    ``import_cpu_s_per_process``) and load the kernel library, so no stage is charged for them."""
+    import scipy.stats  # noqa: F401
+
+    from dbsope.agents import training  # noqa: F401
+    from dbsope.experiments import ope_benchmark, ope_rl, pattern_search_plan  # noqa: F401
+
+    kernel_cpu_per_brain_s(1, n_windows=1, repeats=1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated, from {list(STAGES)}")
+    ap.add_argument("--quick", action="store_true", help="half the steps (noisier)")
+    ap.add_argument(
+        "--threads",
+        choices=("one", "default"),
+        default="one",
+        help="one: kernel and torch 1 thread (--workers runs); default: in-process defaults",
+    )
+    ap.add_argument("--cprofile", default="", help="print this stage's top functions (cProfile, tottime)")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", default="", help="also write the JSON here")
+    args = ap.parse_args(argv)
+    names = [s for s in args.stages.split(",") if s]
+    bad = [s for s in names if s not in STAGES]
+    if bad:
+        ap.error(f"--stages: unknown {bad}; stages: {list(STAGES)}")
+    if args.cprofile and args.cprofile not in names:
+        ap.error(f"--cprofile must name one of the stages run, got {args.cprofile!r}")
+    import torch
+
+    if args.threads == "one":
+        os.environ["DBSOPE_THREADS"] = "1"
+        torch.set_num_threads(1)
+    else:
+        os.environ.pop("DBSOPE_THREADS", None)
+    os.environ.setdefault("DBSOPE_QUIET", "1")
+    t_import = time.process_time()
+    warm_imports()
+    results_import = time.process_time() - t_import
+    sh = Shortening()
+    if args.quick:
+        sh = Shortening(train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1,
+                        search_patterns=2)  # fmt: skip
+    results: dict[str, Any] = {
+        "threads": args.threads, "torch_threads": torch.get_num_threads(),
+        "kernel_threads": os.environ.get("DBSOPE_THREADS", "default (all cores)"), "cpu_count": os.cpu_count(),
+        "shortening": dataclasses.asdict(sh), "import_cpu_s_per_process": results_import, "stages": {},
+    }  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="stage_throughput_") as tmp:
+        for name in names:
+            results["stages"][name] = measure_stage(name, sh, Path(tmp), profile=name == args.cprofile)
+            if not args.json:
+                _print_row(name, results["stages"][name])
+    results["kernel_cpu_per_brain_s_by_batch"] = {
+        str(b): kernel_cpu_per_brain_s(b) for b in sorted({int(b) for r in results["stages"].values()
+                                                           for b in r["brain_s_by_batch"]})}  # fmt: skip
+    text = json.dumps(results, indent=1)
+    if args.out:
+        Path(args.out).write_text(text)
+    if args.json:
+        print(text)
+    else:
+        print(
+            "kernel CPU s per brain-s by batch size (same run):",
+            {b: round(v, 4) for b, v in results["kernel_cpu_per_brain_s_by_batch"].items()},
+        )
+        for r in results["stages"].values():
+            if "cprofile_top" in r:
+                print(r["cprofile_top"])
+    return 0
+
+
+def _print_row(name: str, r: dict[str, Any]) -> None:
+    split = " ".join(f"{k} {v:5.1%}" for k, v in r["cpu_split_share"].items())
+    print(f"{name:20s} {r['brain_s']:7.0f} brain-s {r['cpu_s']:7.1f} CPU-s  share of kernel {r['share_of_kernel']:6.1%}"
+          f"  | {split} | {r['what']}", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,131 @@
+"""The cost model's arithmetic (``benchmarks/reproduce_cost.py``): list scheduling and critical paths on toy DAGs
+with known answers, the work amounts equal to the ones ``dbsope reproduce`` and the stage configs plan."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import reproduce_cost as rc  # noqa: E402
+
+
+def test_list_schedule_independent_tasks_greedy_in_order() -> None:
+    # 2 workers, tasks 3, 2, 2, 1 in order: w1 runs 3 then 1 (ends 4), w2 runs 2 then 2 (ends 4)
+    makespan, starts = rc.list_schedule([3.0, 2.0, 2.0, 1.0], [[], [], [], []], 2)
+    assert makespan == 4.0
+    assert starts == [0.0, 0.0, 2.0, 3.0]
+    assert rc.list_schedule([3.0, 2.0, 2.0, 1.0], [[], [], [], []], 1)[0] == 8.0
+    assert rc.list_schedule([3.0, 2.0, 2.0, 1.0], [[], [], [], []], 64)[0] == 3.0
+
+
+def test_list_schedule_waits_for_predecessors() -> None:
+    # diamond a(1) -> b(5), c(2) -> d(1): with 2 workers d starts when b ends at 6
+    durations, preds = [1.0, 5.0, 2.0, 1.0], [[], [0], [0], [1, 2]]
+    makespan, starts = rc.list_schedule(durations, preds, 2)
+    assert (makespan, starts) == (7.0, [0.0, 1.0, 1.0, 6.0])
+    assert rc.list_schedule(durations, preds, 1)[0] == 9.0
+    length, path = rc.critical_path(durations, preds)
+    assert (length, path) == (7.0, [0, 1, 3])
+
+
+def test_list_schedule_rejects_bad_input() -> None:
+    with pytest.raises(ValueError, match="n_workers"):
+        rc.list_schedule([1.0], [[]], 0)
+    with pytest.raises(ValueError, match="predecessors"):
+        rc.list_schedule([1.0, 1.0], [[1], []], 2)
+
+
+def test_barrier_and_dag_predecessors() -> None:
+    tasks = [rc.Task("cal", "calibration", "calibration"),
+             rc.Task("a1", "s", "s/a", needs=("calibration",)), rc.Task("a2", "s", "s/a", needs=("calibration",)),
+             rc.Task("b1", "s", "s/b", needs=("calibration",)), rc.Task("c1", "s", "s/c", needs=("s/a",))]  # fmt: skip
+    assert rc.predecessors(tasks, "barrier") == [[], [0], [0], [0, 1, 2], [0, 1, 2, 3]]
+    assert rc.predecessors(tasks, "dag") == [[], [0], [0], [0], [1, 2]]
+    with pytest.raises(ValueError, match="schedule"):
+        rc.predecessors(tasks, "fifo")
+
+
+def test_toy_prediction_uses_rates() -> None:
+    rates = rc.Rates({1: 0.05, 8: 0.04}, {"gt": 0.01}, {"gt": 2.0}, {"dqn": 0.003}, 0.01, {("p", "fqe", 3): 10.0})
+    sim = rc.Task("g", "s", "s/g", sim=(("gt", 8, 100.0), ("gt", 1, 10.0)), updates=(("dqn", 1000),),
+                  dlmdp_steps=100)  # fmt: skip
+    fit = rc.Task("f", "s", "s/f", fit=("p", "fqe", 3))
+    part = rates.task_cpu(sim)
+    assert part["kernel"] == pytest.approx(100 * 0.04 + 10 * 0.05)
+    assert part["sim_overhead"] == pytest.approx(110 * 0.01)
+    assert part["setup"] == 2.0 and part["agent_updates"] == pytest.approx(3.0) and part["dlmdp"] == pytest.approx(1)
+    rates.kernel_speedup, rates.estimator_speedup = 2.0, {"fqe": 4.0, "dlmdp": 2.0}
+    assert rates.task_cpu(sim)["kernel"] == pytest.approx(2.25) and rates.task_cpu(sim)["dlmdp"] == pytest.approx(0.5)
+    assert rates.task_cpu(fit)["estimator"] == pytest.approx(2.5)
+    pred = rc.predict([sim, fit], rates, workers=(1, 2))
+    total = sum(rates.task_cpu(sim).values()) + 2.5
+    assert pred["total_cpu_s"] == pytest.approx(total)
+    assert pred["wall_s"]["barrier"]["1"] == pytest.approx(total)
+    assert pred["wall_s"]["dag"]["2"] == pytest.approx(max(total - 2.5, 2.5))
+
+
+def test_batches_and_rollout_brain_seconds() -> None:
+    assert rc.batches(50, 8) == [8] * 6 + [2]
+    assert rc.batches(15, 8) == [8, 7]
+    sim = rc.rollout_sim("gt", 50, 8, 16, 2.0)
+    assert sim == [("gt", 2, 64.0), ("gt", 8, 48 * 32.0)]
+    assert sum(b for _, _, b in sim) == 50 * 16 * 2.0
+
+
+@pytest.mark.parametrize("n_steps, per_step, starts", [(10, 1, 4), (200, 1, 64), (5, 4, 6), (3, 1, 64)])
+def test_updates_after_start_matches_a_real_agent(n_steps: int, per_step: int, starts: int) -> None:
+    from dbsope.agents import dqn
+
+    cfg = dataclasses.replace(dqn.get_config(next(iter(dqn.CONFIGS))), learning_starts=starts, batch_size=2)
+    agent = dqn.make_agent(cfg, (1.0, 10.0), np.random.SeedSequence(0))
+    rng = np.random.default_rng(0)
+    n = 0
+    for _ in range(n_steps):
+        s = rng.random((per_step, 2, 20)).astype(np.float32)
+        a, _ = agent.act(s, rng)
+        agent.observe(s, a, np.zeros(per_step), s)
+        n += agent.update() is not None
+    assert rc.updates_after_start(n_steps, per_step, starts, 1) == n
+
+
+def test_work_amounts_equal_the_reproduce_plan() -> None:
+    from dbsope.envs.calibration import CalibrationConfig, brain_seconds
+    from dbsope.experiments import reproduce
+
+    tasks = rc.paper_plan("paper")
+    by_stage: dict[str, float] = {}
+    for t in tasks:
+        by_stage[t.stage] = by_stage.get(t.stage, 0.0) + sum(b for k, _, b in t.sim if k != "evaluation")
+    for stage in reproduce.STAGES:
+        assert by_stage[stage.name] == pytest.approx(stage.cost_brain_s("paper")), stage.name
+    assert by_stage["calibration"] == brain_seconds(CalibrationConfig())
+    names = [t.name for t in tasks]
+    assert len(names) == len(set(names))
+
+
+def test_task_counts_follow_the_configs() -> None:
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_rl
+
+    tasks = rc.paper_plan("paper")
+    cfg = ob.benchmark_config("pattern", "paper")
+    mine = [t for t in tasks if t.stage == "ope_pattern"]
+    assert sum(t.group == "ope_pattern/data" for t in mine) == cfg.n_repetitions * 4
+    assert sum(t.group == "ope_pattern/gt" for t in mine) == 24
+    assert sum(t.fit is not None for t in mine) == len(cfg.families) * cfg.n_repetitions * len(cfg.data_sizes)
+    alg = ope_rl.experiment_config("paper")
+    runs = [t for t in tasks if t.stage == "ope_rl"]
+    assert len(runs) == len(alg.methods) * len(alg.seeds)
+    assert sum(t.dlmdp_steps for t in runs) == len(alg.seeds) * len(alg.selection_episodes) * alg.dlmdp_steps
+
+
+def test_speedup_parsing() -> None:
+    assert rc.parse_speedups(["fqe=3", "deis=1.5"]) == {"fqe": 3.0, "deis": 1.5}
+    for bad in ("fqe", "fqe=0", "=2", "fqe=x"):
+        with pytest.raises(ValueError, match="FAMILY=FACTOR"):
+            rc.parse_speedups([bad])
