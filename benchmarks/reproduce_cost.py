@@ -33,8 +33,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-WINDOW_KEYS = ("training", "behaviour", "gt", "evaluation", "alg1_visit", "alg1_truth", "calibration", "openloop",
-               "pattern_search")  # fmt: skip
+WINDOW_KEYS = (
+    "training",
+    "behaviour",
+    "gt",
+    "evaluation",
+    "alg1_visit",
+    "alg1_truth",
+    "calibration",
+    "openloop",
+    "pattern_search",
+)
 """Overhead kinds: which measured stage's overhead per brain-s applies to a task's simulation."""
 
 
@@ -101,13 +110,22 @@ def training_tasks(profile: str) -> list[Task]:
         ups = 0
         for n in names:
             a = tr.agent_config(problem, n)
-            ups += updates_after_start(t.n_episodes * t.horizon, t.brains_per_controller, a.learning_starts,
-                                       a.updates_per_step)  # fmt: skip
+            ups += updates_after_start(
+                t.n_episodes * t.horizon, t.brains_per_controller, a.learning_starts, a.updates_per_step
+            )
         n_policies = len(names) + len(tr.baseline_policies())
         evaluation = rollout_sim("evaluation", ev.n_episodes, ev.batch_size, ev.n_steps + t.warmup_windows, window_s)
         sim += [(k, b, v * n_policies) for k, b, v in evaluation]
-        out.append(Task(f"train_{problem}", "controllers", "controllers", tuple(sim) if t.simulator == "bgm" else (),
-                        ((agent, ups),), needs=("calibration",)))  # fmt: skip
+        out.append(
+            Task(
+                f"train_{problem}",
+                "controllers",
+                "controllers",
+                tuple(sim) if t.simulator == "bgm" else (),
+                ((agent, ups),),
+                needs=("calibration",),
+            )
+        )
     return out
 
 
@@ -126,10 +144,14 @@ def benchmark_tasks(problem: str, profile: str, batch_size: int = 8) -> list[Tas
     out = []
     for r in range(cfg.n_repetitions):
         for i in range(n_b):
-            sim = rollout_sim("behaviour", cfg.n_behaviour_episodes, batch_size,
-                              cfg.behaviour_horizon + env.warmup_windows, window_s)  # fmt: skip
-            out.append(Task(f"{stage}/data_r{r}_b{i}", stage, f"{stage}/data", tuple(sim) if bgm else (),
-                            needs=("controllers",)))  # fmt: skip
+            sim = rollout_sim(
+                "behaviour", cfg.n_behaviour_episodes, batch_size, cfg.behaviour_horizon + env.warmup_windows, window_s
+            )
+            out.append(
+                Task(
+                    f"{stage}/data_r{r}_b{i}", stage, f"{stage}/data", tuple(sim) if bgm else (), needs=("controllers",)
+                )
+            )
     T_gt = ob.gt_steps(cfg)
     for k in range(n_targets + n_b):
         sim = rollout_sim("gt", cfg.n_gt_episodes, batch_size, T_gt + env.warmup_windows, window_s)
@@ -137,8 +159,15 @@ def benchmark_tasks(problem: str, profile: str, batch_size: int = 8) -> list[Tas
     for f in cfg.families:
         for r in range(cfg.n_repetitions):
             for kk in cfg.data_sizes:
-                out.append(Task(f"{stage}/est_{f}_r{r}_k{kk}", stage, f"{stage}/est_{f}", fit=(problem, f, kk),
-                                needs=(f"{stage}/data",)))  # fmt: skip
+                out.append(
+                    Task(
+                        f"{stage}/est_{f}_r{r}_k{kk}",
+                        stage,
+                        f"{stage}/est_{f}",
+                        fit=(problem, f, kk),
+                        needs=(f"{stage}/data",),
+                    )
+                )
     return out
 
 
@@ -151,8 +180,9 @@ def alg1_tasks(profile: str) -> list[Task]:
     a = ope_rl.candidate_config(cfg, cfg.candidate_names[0])
     n_visits, n_c = len(cfg.visit_episodes), len(cfg.candidate_names)
     n_offline = cfg.n_episodes - n_visits
-    per_offline = cfg.horizon * a.updates_per_step if cfg.offline_updates_per_episode is None \
-        else cfg.offline_updates_per_episode  # fmt: skip
+    per_offline = (
+        cfg.horizon * a.updates_per_step if cfg.offline_updates_per_episode is None else cfg.offline_updates_per_episode
+    )
     visit_updates = updates_after_start(n_visits * cfg.horizon, 1, a.learning_starts, a.updates_per_step)
     out = []
     for m in cfg.methods:
@@ -161,9 +191,17 @@ def alg1_tasks(profile: str) -> list[Task]:
             sim = [("alg1_visit", 1, pc["bgm_brain_s_visits"])]
             if pc["bgm_brain_s_truth"]:
                 sim.append(("alg1_truth", cfg.truth_episodes, pc["bgm_brain_s_truth"]))
-            out.append(Task(f"ope_rl/{m}_s{s}", "ope_rl", "ope_rl", tuple(sim) if cfg.simulator == "bgm" else (),
-                            ((agent, visit_updates + n_offline * n_c * per_offline),), int(pc["dlmdp_fit_steps"]),
-                            needs=("calibration",)))  # fmt: skip
+            out.append(
+                Task(
+                    f"ope_rl/{m}_s{s}",
+                    "ope_rl",
+                    "ope_rl",
+                    tuple(sim) if cfg.simulator == "bgm" else (),
+                    ((agent, visit_updates + n_offline * n_c * per_offline),),
+                    int(pc["dlmdp_fit_steps"]),
+                    needs=("calibration",),
+                )
+            )
     return out
 
 
@@ -262,8 +300,14 @@ class Rates:
         fit = 0.0
         if t.fit is not None:
             fit = self.fit_cpu.get(t.fit, 0.0) / self.estimator_speedup.get(t.fit[1], 1.0)
-        return {"kernel": kern, "sim_overhead": over, "setup": setup, "agent_updates": upd, "dlmdp": dl,
-                "estimator": fit}  # fmt: skip
+        return {
+            "kernel": kern,
+            "sim_overhead": over,
+            "setup": setup,
+            "agent_updates": upd,
+            "dlmdp": dl,
+            "estimator": fit,
+        }
 
 
 def _base(kind: str) -> str:
@@ -274,25 +318,38 @@ def _base(kind: str) -> str:
 def list_schedule(
     durations: Sequence[float], preds: Sequence[Sequence[int]], n_workers: int
 ) -> tuple[float, list[float]]:
-    """Greedy list scheduling on ``n_workers`` identical workers: tasks are taken in index order; each starts when
-    its predecessors have finished and a worker is free (the earliest free one). Returns (makespan, start times)."""
+    """List scheduling on ``n_workers`` identical workers: whenever a worker is free, it starts the lowest-index
+    task whose predecessors have all finished (a task-level executor with submission order as priority; with the
+    barrier predecessors this is the code's sequence of ``executor.map`` calls). Returns (makespan, start times)."""
     if n_workers < 1:
         raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    n = len(durations)
+    waiting = [len(set(ps)) for ps in preds]
+    succs: list[list[int]] = [[] for _ in range(n)]
     for i, ps in enumerate(preds):
         if any(not 0 <= p < i for p in ps):
             raise ValueError(f"task {i}: predecessors must be earlier tasks, got {list(ps)}")
-    free = [0.0] * n_workers
-    heapq.heapify(free)
-    finish: list[float] = []
-    starts: list[float] = []
-    for i, d in enumerate(durations):
-        ready = max((finish[p] for p in preds[i]), default=0.0)
-        w = heapq.heappop(free)
-        start = max(w, ready)
-        starts.append(start)
-        finish.append(start + d)
-        heapq.heappush(free, finish[-1])
-    return (max(finish) if finish else 0.0), starts
+        for p in set(ps):
+            succs[p].append(i)
+    ready = [i for i in range(n) if waiting[i] == 0]
+    heapq.heapify(ready)
+    running: list[tuple[float, int]] = []
+    starts = [0.0] * n
+    now, idle, done = 0.0, n_workers, 0
+    while done < n:
+        while idle and ready:
+            i = heapq.heappop(ready)
+            starts[i] = now
+            heapq.heappush(running, (now + durations[i], i))
+            idle -= 1
+        now, i = heapq.heappop(running)
+        idle += 1
+        done += 1
+        for j in succs[i]:
+            waiting[j] -= 1
+            if waiting[j] == 0:
+                heapq.heappush(ready, j)
+    return max((s + d for s, d in zip(starts, durations, strict=True)), default=0.0), starts
 
 
 def critical_path(durations: Sequence[float], preds: Sequence[Sequence[int]]) -> tuple[float, list[int]]:
@@ -393,11 +450,17 @@ def measured_rates(throughput: Mapping[str, Any] | None, quick: bool = True) -> 
         rows = [s[n] for n in names if n in s]
         return max((r["cpu_s"] * r["cpu_split_share"]["setup"] for r in rows), default=0.0)
 
-    overhead = {"training": over("training_pattern", "training_frequency"),
-                "behaviour": over("behaviour_pattern", "behaviour_frequency"),
-                "gt": over("gt_pattern", "gt_frequency"), "evaluation": over("gt_pattern", "gt_frequency"),
-                "alg1_visit": over("alg1"), "alg1_truth": over("alg1"), "calibration": over("calibration"),
-                "openloop": over("openloop_figs"), "pattern_search": over("pattern_search")}  # fmt: skip
+    overhead = {
+        "training": over("training_pattern", "training_frequency"),
+        "behaviour": over("behaviour_pattern", "behaviour_frequency"),
+        "gt": over("gt_pattern", "gt_frequency"),
+        "evaluation": over("gt_pattern", "gt_frequency"),
+        "alg1_visit": over("alg1"),
+        "alg1_truth": over("alg1"),
+        "calibration": over("calibration"),
+        "openloop": over("openloop_figs"),
+        "pattern_search": over("pattern_search"),
+    }
     setups = {"behaviour": setup("behaviour_pattern", "behaviour_frequency"), "gt": setup("gt_pattern", "gt_frequency")}
     return Rates(kernel, overhead, setups, measure_update_cpu(), measure_dlmdp_step_cpu(), stored_fit_cpu())
 
@@ -412,12 +475,19 @@ def _run_throughput(quick: bool) -> dict[str, Any]:
     os.environ["DBSOPE_THREADS"] = "1"
     torch.set_num_threads(1)
     st.warm_imports()
-    sh = st.Shortening(train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1,
-                       search_patterns=2) if quick else st.Shortening()  # fmt: skip
+    sh = (
+        st.Shortening(
+            train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1, search_patterns=2
+        )
+        if quick
+        else st.Shortening()
+    )
     with tempfile.TemporaryDirectory(prefix="reproduce_cost_") as tmp:
         stages = {n: st.measure_stage(n, sh, Path(tmp)) for n in st.STAGES}
-    kern = {str(b): st.kernel_cpu_per_brain_s(b) for b in sorted({int(b) for r in stages.values()
-                                                                  for b in r["brain_s_by_batch"]})}  # fmt: skip
+    kern = {
+        str(b): st.kernel_cpu_per_brain_s(b)
+        for b in sorted({int(b) for r in stages.values() for b in r["brain_s_by_batch"]})
+    }
     return {"stages": stages, "kernel_cpu_per_brain_s_by_batch": kern}
 
 
@@ -432,9 +502,9 @@ def measure_update_cpu(n: int = 30) -> dict[str, float]:
     out = {}
     for problem, agent in (("pattern", "actor_critic"), ("frequency", "dqn")):
         name = tr.config_names(problem)[0]
-        ag = tr.new_agent(problem, name, 0, (1.0, 10.0))
-        rng = np.random.default_rng(0)
         env = tr.env_config(problem, tr.training_config("paper"))
+        ag = tr.new_agent(problem, name, 0, (1.0, 10.0), env_gamma=env.gamma)
+        rng = np.random.default_rng(0)
         shape = env.state_shape
         for _ in range(ag.cfg.learning_starts + 1):
             s = rng.random((1, *shape)).astype(np.float32)
@@ -462,9 +532,17 @@ def measure_dlmdp_step_cpu(n_steps: int = 100) -> float:
     rng = np.random.default_rng(0)
     n, T = 50, cfg.dlmdp_chunk_steps
     s = rng.random((n, T + 1, 2, 20)).astype(np.float32)
-    traj = Trajectories(states=s[:, :-1], actions=rng.integers(0, 13, (n, T)), rewards=rng.random((n, T)),
-                        next_states=s[:, 1:], behavior_logp=np.zeros((n, T)), policy_ids=np.zeros(n, dtype=np.int64),
-                        seeds=np.arange(n), gamma=0.5, kind="discrete")  # fmt: skip
+    traj = Trajectories(
+        states=s[:, :-1],
+        actions=rng.integers(0, 13, (n, T)),
+        rewards=rng.random((n, T)),
+        next_states=s[:, 1:],
+        behavior_logp=np.zeros((n, T)),
+        policy_ids=np.zeros(n, dtype=np.int64),
+        seeds=np.arange(n),
+        gamma=0.5,
+        kind="discrete",
+    )
     dcfg = dlmdp.DLMDPConfig(
         action=dlmdp.ActionEncoding.one_hot(13),
         latent_dim=cfg.dlmdp_latent_dim,
@@ -526,20 +604,35 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
         functools.partial(produce, data_dir=stored, batch_size=8)(task, out)
 
     pattern, frequency = benchmark_tasks("pattern", "paper"), benchmark_tasks("frequency", "paper")
-    runs = [("calibration", calibration_task(), lambda: cal.load_or_calibrate(cal.CalibrationConfig(), tmp)),
-            ("open_loop_figs_5_6", notebook_tasks("paper")[0],
-             lambda: ol.open_loop_figure_runs(ol.OpenLoopFigConfig(**ol.FIG_PROFILES["paper"]), tmp)),
-            ("behaviour_data_pattern_r0_b0", pattern[0], lambda: one_task("pattern", "data", 0)),
-            ("ground_truth_frequency_4", next(t for t in frequency if t.name.endswith("/gt_4")),
-             lambda: one_task("frequency", "gt", 4))]  # fmt: skip
+    runs = [
+        ("calibration", calibration_task(), lambda: cal.load_or_calibrate(cal.CalibrationConfig(), tmp)),
+        (
+            "open_loop_figs_5_6",
+            notebook_tasks("paper")[0],
+            lambda: ol.open_loop_figure_runs(ol.OpenLoopFigConfig(**ol.FIG_PROFILES["paper"]), tmp),
+        ),
+        ("behaviour_data_pattern_r0_b0", pattern[0], lambda: one_task("pattern", "data", 0)),
+        (
+            "ground_truth_frequency_4",
+            next(t for t in frequency if t.name.endswith("/gt_4")),
+            lambda: one_task("frequency", "gt", 4),
+        ),
+    ]
     rows = []
     with tempfile.TemporaryDirectory(prefix="reproduce_cost_validate_") as tmp:
         for name, task, fn in runs:
             c0, w0 = time.process_time(), time.perf_counter()
             fn()
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            rows.append({"stage": name, "brain_s": task.brain_s, "predicted_cpu_s": sum(rates.task_cpu(task).values()),
-                         "measured_cpu_s": cpu, "measured_wall_s": wall})  # fmt: skip
+            rows.append(
+                {
+                    "stage": name,
+                    "brain_s": task.brain_s,
+                    "predicted_cpu_s": sum(rates.task_cpu(task).values()),
+                    "measured_cpu_s": cpu,
+                    "measured_wall_s": wall,
+                }
+            )
     return rows
 
 
@@ -565,11 +658,15 @@ def report(pred: dict[str, Any], rates: Rates) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in pred["stages"].items():
-        lines.append(f"| {name} | {r['tasks']} | {r['brain_s']:,.0f} | {r['kernel']:,.0f} | {r['sim_overhead']:,.0f} "
-                     f"| {r['setup']:,.0f} | {r['agent_updates']:,.0f} | {r['dlmdp']:,.0f} | {r['estimator']:,.0f} "
-                     f"| {r['cpu_s']:,.0f} |")  # fmt: skip
-    lines.append(f"| total | {sum(r['tasks'] for r in pred['stages'].values())} | {pred['total_brain_s']:,.0f} | | | "
-                 f"| | | | {pred['total_cpu_s']:,.0f} ({pred['total_cpu_s'] / 3600:.2f} core-h) |")  # fmt: skip
+        lines.append(
+            f"| {name} | {r['tasks']} | {r['brain_s']:,.0f} | {r['kernel']:,.0f} | {r['sim_overhead']:,.0f} "
+            f"| {r['setup']:,.0f} | {r['agent_updates']:,.0f} | {r['dlmdp']:,.0f} | {r['estimator']:,.0f} "
+            f"| {r['cpu_s']:,.0f} |"
+        )
+    lines.append(
+        f"| total | {sum(r['tasks'] for r in pred['stages'].values())} | {pred['total_brain_s']:,.0f} | | | "
+        f"| | | | {pred['total_cpu_s']:,.0f} ({pred['total_cpu_s'] / 3600:.2f} core-h) |"
+    )
     lines.append("")
     lines.append("| workers N | wall, code's schedule (barriers) | wall, data dependencies only |")
     lines.append("|---|---|---|")
@@ -581,9 +678,11 @@ def report(pred: dict[str, Any], rates: Rates) -> str:
             f"critical path ({schedule}): {cp['s']:,.0f} s = {cp['s'] / 3600:.2f} h through "
             f"{len(cp['tasks'])} tasks, longest: {max(cp['tasks'], key=pred['task_cpu_s'].get)}"
         )
-    lines.append(f"rates: kernel CPU s/brain-s {_fmt(rates.kernel_cpu_per_brain_s)} / {rates.kernel_speedup:g}; "
-                 f"overhead CPU s/brain-s {_fmt(rates.overhead_cpu_per_brain_s)}; update CPU s "
-                 f"{_fmt(rates.update_cpu)}; DL-MDP step {rates.dlmdp_step_cpu * 1e3:.2f} ms")  # fmt: skip
+    lines.append(
+        f"rates: kernel CPU s/brain-s {_fmt(rates.kernel_cpu_per_brain_s)} / {rates.kernel_speedup:g}; "
+        f"overhead CPU s/brain-s {_fmt(rates.overhead_cpu_per_brain_s)}; update CPU s "
+        f"{_fmt(rates.update_cpu)}; DL-MDP step {rates.dlmdp_step_cpu * 1e3:.2f} ms"
+    )
     return "\n".join(lines)
 
 
@@ -621,8 +720,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
     rates = measured_rates(throughput)
-    rates.kernel_speedup, rates.agent_speedup, rates.overhead_scale = args.kernel_speedup, args.agent_speedup, \
-        args.overhead_scale  # fmt: skip
+    rates.kernel_speedup, rates.agent_speedup, rates.overhead_scale = (
+        args.kernel_speedup,
+        args.agent_speedup,
+        args.overhead_scale,
+    )
     rates.estimator_speedup = speedups
     tasks = paper_plan(args.profile)
     pred = predict(tasks, rates, args.workers)
@@ -633,16 +735,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         print(report(pred, rates))
         for row in pred.get("validation", []):
-            print(f"validation {row['stage']}: predicted {row['predicted_cpu_s']:.1f} CPU-s, measured "
-                  f"{row['measured_cpu_s']:.1f} CPU-s ({row['measured_cpu_s'] / row['predicted_cpu_s'] - 1:+.1%}), "
-                  f"wall {row['measured_wall_s']:.1f} s")  # fmt: skip
+            print(
+                f"validation {row['stage']}: predicted {row['predicted_cpu_s']:.1f} CPU-s, measured "
+                f"{row['measured_cpu_s']:.1f} CPU-s ({row['measured_cpu_s'] / row['predicted_cpu_s'] - 1:+.1%}), "
+                f"wall {row['measured_wall_s']:.1f} s"
+            )
     return 0
 
 
 def _jsonable(x: Any) -> Any:
     if isinstance(x, dict):
-        return {(k if isinstance(k, str) else "/".join(map(str, k)) if isinstance(k, tuple) else str(k)): _jsonable(v)
-                for k, v in x.items()}  # fmt: skip
+        return {
+            (k if isinstance(k, str) else "/".join(map(str, k)) if isinstance(k, tuple) else str(k)): _jsonable(v)
+            for k, v in x.items()
+        }
     return x
 
 

@@ -4,13 +4,14 @@
 Each stage runs shortened (the paper profile's configs, policies, batch sizes and thread count; fewer episodes or
 steps) in one process, one thread (kernel ``n_threads=1``, torch 1 intra-op thread), and is timed in process CPU
 seconds. Its throughput (simulated brain-s per CPU-s) is divided by the kernel's own, measured in the same run on
-``BrainBatch.run`` at every batch size the stage used (PD brains, 130-Hz DBS, one 2-s window per call), weighted
-by the brain-s simulated at each batch size::
+``BrainBatch.run`` at every batch size the stage used (PD brains, 130-Hz DBS, one 2-s window per call; the
+``bgm_speed.py`` convention), weighted by the brain-s simulated at each batch size::
 
     share = sum_B brain_s(B) * kernel_cpu_per_brain_s(B) / stage_cpu_s
 
-The rest of the stage's CPU time is split, by timers around the calls, into: ``sim_wrapper`` (``BrainBatch.run``
-inside the stage beyond the kernel's standalone time at that B, e.g. stimulus building, other DBS rates),
+The rest of the stage's CPU time is split, by timers around the calls, into: ``kernel_stimulus`` (the C kernel
+call inside the stage beyond its standalone time: the stage's own stimulation, e.g. no DBS or other pulse rates,
+costs more or less than 130 Hz), ``sim_wrapper`` (the Python of ``BrainBatch.run`` beyond its standalone share),
 ``env`` (``DBSEnv.reset``/``step`` beyond the simulator: biomarkers, state, reward), ``policy`` (``act`` of every
 policy / agent, outermost call only), ``agent_learn`` (``observe`` + ``update`` of learning agents), ``other``
 (logging, saving, deep copies, loading). ``--threads default`` runs with the in-process defaults of
@@ -42,25 +43,54 @@ from typing import Any
 import numpy as np
 
 WINDOW_MS = 2000.0
-CATEGORIES = ("kernel", "sim_wrapper", "env", "policy", "agent_learn", "setup", "other")
+CATEGORIES = ("kernel", "kernel_stimulus", "sim_wrapper", "env", "policy", "agent_learn", "setup", "other")
 
 
 # ---------------------------------------------------------------------------------------------------- the kernel
+def kernel_cpu_per_brain_s(n_brains: int) -> float:
+    """CPU s per simulated brain-s of ``BrainBatch.run`` (kernel, 1 thread) at batch size ``n_brains``."""
+    return _kernel_rates(n_brains)[0]
+
+
+def kernel_call_cpu_per_brain_s(n_brains: int) -> float:
+    """The part of ``kernel_cpu_per_brain_s`` spent in the C call (``dbsope.bgm.kernel.run``)."""
+    return _kernel_rates(n_brains)[1]
+
+
 @functools.cache
-def kernel_cpu_per_brain_s(n_brains: int, n_windows: int = 2, repeats: int = 2) -> float:
-    """CPU s per simulated brain-s of ``BrainBatch.run`` (kernel, 1 thread) at batch size ``n_brains``: best of
-    ``repeats`` runs of ``n_windows`` 2-s windows after a warm-up window (PD, 130-Hz DBS)."""
+def _kernel_rates(n_brains: int, n_windows: int = 2, repeats: int = 2) -> tuple[float, float]:
+    """(BrainBatch.run, kernel.run) CPU s per brain-s: best of ``repeats`` runs of ``n_windows`` 2-s windows after
+    a warm-up window (PD, 130-Hz DBS)."""
     from dbsope.bgm import BrainBatch
+    from dbsope.bgm import kernel as kernel_module
 
     sim = BrainBatch("pd", list(range(1000, 1000 + n_brains)), impl="kernel", n_threads=1)
     sim.run(WINDOW_MS, dbs_hz=130.0)
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.process_time()
-        for _ in range(n_windows):
-            sim.run(WINDOW_MS, dbs_hz=130.0)
-        best = min(best, time.process_time() - t0)
-    return best / (n_brains * n_windows * WINDOW_MS / 1000.0)
+    real = kernel_module.run
+    spent = [0.0]
+
+    def timed(**kwargs: Any) -> Any:
+        t = time.process_time()
+        try:
+            return real(**kwargs)
+        finally:
+            spent[0] += time.process_time() - t
+
+    best, best_call = float("inf"), float("inf")
+    kernel_module.run = timed
+    try:
+        for _ in range(repeats):
+            spent[0] = 0.0
+            t0 = time.process_time()
+            for _ in range(n_windows):
+                sim.run(WINDOW_MS, dbs_hz=130.0)
+            elapsed = time.process_time() - t0
+            if elapsed < best:
+                best, best_call = elapsed, spent[0]
+    finally:
+        kernel_module.run = real
+    scale = n_brains * n_windows * WINDOW_MS / 1000.0
+    return best / scale, best_call / scale
 
 
 # ---------------------------------------------------------------------------------------------------- meters
@@ -127,6 +157,7 @@ def _wrap_method(cls: type, name: str, meter: Meter, category: str) -> Callable[
 def instrumented(meter: Meter) -> Iterator[None]:
     """Patch the simulator factory, the environment and every policy/agent class for the duration."""
     from dbsope.agents import actor_critic, dqn, mixture, open_loop
+    from dbsope.bgm import kernel as kernel_module
     from dbsope.envs import core, openloop_runs
     from dbsope.experiments import ope_targets, pattern_search
 
@@ -138,6 +169,13 @@ def instrumented(meter: Meter) -> Iterator[None]:
             return real_build(*args, **kwargs)
 
     ope_targets.build_policy = build
+    real_kernel = kernel_module.run
+
+    def kernel_run(**kwargs: Any) -> Any:
+        with meter.timing("kernel_call"):
+            return real_kernel(**kwargs)
+
+    kernel_module.run = kernel_run
 
     def make(*args: Any, **kwargs: Any) -> TimedSim:
         return TimedSim(real_make(*args, **kwargs), meter)
@@ -146,8 +184,15 @@ def instrumented(meter: Meter) -> Iterator[None]:
     for mod, name in patched:
         setattr(mod, name, make)
     undo = [_wrap_method(core.DBSEnv, "reset", meter, "env"), _wrap_method(core.DBSEnv, "step", meter, "env")]
-    for cls in (actor_critic.ScoresPolicy, actor_critic.ActorCriticAgent, dqn.EpsilonGreedyPolicy, dqn.DQNAgent,
-                mixture.MixturePolicy, open_loop.PeriodicFrequency, open_loop.FixedPattern):  # fmt: skip
+    for cls in (
+        actor_critic.ScoresPolicy,
+        actor_critic.ActorCriticAgent,
+        dqn.EpsilonGreedyPolicy,
+        dqn.DQNAgent,
+        mixture.MixturePolicy,
+        open_loop.PeriodicFrequency,
+        open_loop.FixedPattern,
+    ):
         if "act" in cls.__dict__:
             undo.append(_wrap_method(cls, "act", meter, "policy"))
     for cls in (actor_critic.ActorCriticAgent, dqn.DQNAgent):
@@ -160,6 +205,7 @@ def instrumented(meter: Meter) -> Iterator[None]:
         for mod, name in patched:
             setattr(mod, name, real_make)
         ope_targets.build_policy = real_build
+        kernel_module.run = real_kernel
 
 
 # ---------------------------------------------------------------------------------------------------- stages
@@ -241,8 +287,14 @@ def stage_alg1(sh: Shortening, tmp: Path, meter: Meter) -> str:
     candidates (3 brains x T_gt); the offline updates between them are timed apart (``offline_updates``)."""
     from dbsope.experiments import ope_rl
 
-    cfg = ope_rl.experiment_config("paper", n_episodes=2, f_patient=2, horizon=sh.alg1_horizon,
-                                   truth_for_random=True, xi_beta_mv2=_xi_beta("frequency"))  # fmt: skip
+    cfg = ope_rl.experiment_config(
+        "paper",
+        n_episodes=2,
+        f_patient=2,
+        horizon=sh.alg1_horizon,
+        truth_for_random=True,
+        xi_beta_mv2=_xi_beta("frequency"),
+    )
     real = ope_rl._offline_episode
 
     def offline(*args: Any) -> None:
@@ -328,12 +380,15 @@ def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -
             prof.disable()
         cpu, wall = time.process_time() - t0, time.perf_counter() - w0
     kernel = sum(bs * kernel_cpu_per_brain_s(B) for B, bs in meter.brain_s.items())
+    kernel_call = sum(bs * kernel_call_cpu_per_brain_s(B) for B, bs in meter.brain_s.items())
     sim = sum(meter.sim_cpu_by_b.values())
     offline = meter.cpu.get("offline_updates", 0.0)
     learn = meter.cpu.get("agent_learn", 0.0)
+    in_stage_kernel = meter.cpu["kernel_call"]
     split = {
         "kernel": kernel,
-        "sim_wrapper": sim - kernel,
+        "kernel_stimulus": in_stage_kernel - kernel_call,
+        "sim_wrapper": (sim - in_stage_kernel) - (kernel - kernel_call),
         "env": meter.cpu["env"] - sim if meter.cpu["env"] else 0.0,
         "policy": meter.cpu["policy"],
         "agent_learn": learn - offline,
@@ -344,14 +399,21 @@ def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -
     stage_cpu = cpu - offline
     brain_s = float(sum(meter.brain_s.values()))
     out: dict[str, Any] = {
-        "what": what, "brain_s": brain_s, "brain_s_by_batch": {str(b): v for b, v in sorted(meter.brain_s.items())},
-        "cpu_s": stage_cpu, "wall_s": wall - offline, "kernel_cpu_s": kernel,
+        "what": what,
+        "brain_s": brain_s,
+        "brain_s_by_batch": {str(b): v for b, v in sorted(meter.brain_s.items())},
+        "cpu_s": stage_cpu,
+        "wall_s": wall - offline,
+        "kernel_cpu_s": kernel,
+        "in_stage_kernel_cpu_s": in_stage_kernel,
+        "share_of_in_stage_kernel": in_stage_kernel / stage_cpu,
         "throughput_brain_s_per_cpu_s": brain_s / stage_cpu,
         "kernel_throughput_brain_s_per_cpu_s": brain_s / kernel if kernel else None,
-        "share_of_kernel": kernel / stage_cpu, "cpu_split_share": {k: split[k] / stage_cpu for k in CATEGORIES},
+        "share_of_kernel": kernel / stage_cpu,
+        "cpu_split_share": {k: split[k] / stage_cpu for k in CATEGORIES},
         "policy_calls": meter.calls["policy"],
         "policy_cpu_ms_per_call": 1e3 * meter.cpu["policy"] / max(meter.calls["policy"], 1),
-    }  # fmt: skip
+    }
     if offline:
         out["offline_updates_cpu_s"] = offline
     if learn:
@@ -372,7 +434,7 @@ def warm_imports() -> None:
     from dbsope.agents import training  # noqa: F401
     from dbsope.experiments import ope_benchmark, ope_rl, pattern_search_plan  # noqa: F401
 
-    kernel_cpu_per_brain_s(1, n_windows=1, repeats=1)
+    _kernel_rates(1, n_windows=1, repeats=1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -408,21 +470,27 @@ def main(argv: list[str] | None = None) -> int:
     results_import = time.process_time() - t_import
     sh = Shortening()
     if args.quick:
-        sh = Shortening(train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1,
-                        search_patterns=2)  # fmt: skip
+        sh = Shortening(
+            train_horizon=80, data_horizon=10, gt_episodes=10, alg1_horizon=80, openloop_windows=1, search_patterns=2
+        )
     results: dict[str, Any] = {
-        "threads": args.threads, "torch_threads": torch.get_num_threads(),
-        "kernel_threads": os.environ.get("DBSOPE_THREADS", "default (all cores)"), "cpu_count": os.cpu_count(),
-        "shortening": dataclasses.asdict(sh), "import_cpu_s_per_process": results_import, "stages": {},
-    }  # fmt: skip
+        "threads": args.threads,
+        "torch_threads": torch.get_num_threads(),
+        "kernel_threads": os.environ.get("DBSOPE_THREADS", "default (all cores)"),
+        "cpu_count": os.cpu_count(),
+        "shortening": dataclasses.asdict(sh),
+        "import_cpu_s_per_process": results_import,
+        "stages": {},
+    }
     with tempfile.TemporaryDirectory(prefix="stage_throughput_") as tmp:
         for name in names:
             results["stages"][name] = measure_stage(name, sh, Path(tmp), profile=name == args.cprofile)
             if not args.json:
                 _print_row(name, results["stages"][name])
     results["kernel_cpu_per_brain_s_by_batch"] = {
-        str(b): kernel_cpu_per_brain_s(b) for b in sorted({int(b) for r in results["stages"].values()
-                                                           for b in r["brain_s_by_batch"]})}  # fmt: skip
+        str(b): kernel_cpu_per_brain_s(b)
+        for b in sorted({int(b) for r in results["stages"].values() for b in r["brain_s_by_batch"]})
+    }
     text = json.dumps(results, indent=1)
     if args.out:
         Path(args.out).write_text(text)
@@ -441,8 +509,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _print_row(name: str, r: dict[str, Any]) -> None:
     split = " ".join(f"{k} {v:5.1%}" for k, v in r["cpu_split_share"].items())
-    print(f"{name:20s} {r['brain_s']:7.0f} brain-s {r['cpu_s']:7.1f} CPU-s  share of kernel {r['share_of_kernel']:6.1%}"
-          f"  | {split} | {r['what']}", flush=True)  # fmt: skip
+    print(
+        f"{name:20s} {r['brain_s']:7.0f} brain-s {r['cpu_s']:7.1f} CPU-s  share of kernel {r['share_of_kernel']:6.1%}"
+        f"  | {split} | {r['what']}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -33,6 +33,12 @@ def test_list_schedule_waits_for_predecessors() -> None:
     assert (length, path) == (7.0, [0, 1, 3])
 
 
+def test_list_schedule_lets_a_ready_later_task_use_an_idle_worker() -> None:
+    # a(10); b(1) needs a; c(5) free: c must not wait behind b, so b runs 10-11 and c 0-5
+    makespan, starts = rc.list_schedule([10.0, 1.0, 5.0], [[], [0], []], 2)
+    assert (makespan, starts) == (11.0, [0.0, 10.0, 0.0])
+
+
 def test_list_schedule_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="n_workers"):
         rc.list_schedule([1.0], [[]], 0)
@@ -41,9 +47,13 @@ def test_list_schedule_rejects_bad_input() -> None:
 
 
 def test_barrier_and_dag_predecessors() -> None:
-    tasks = [rc.Task("cal", "calibration", "calibration"),
-             rc.Task("a1", "s", "s/a", needs=("calibration",)), rc.Task("a2", "s", "s/a", needs=("calibration",)),
-             rc.Task("b1", "s", "s/b", needs=("calibration",)), rc.Task("c1", "s", "s/c", needs=("s/a",))]  # fmt: skip
+    tasks = [
+        rc.Task("cal", "calibration", "calibration"),
+        rc.Task("a1", "s", "s/a", needs=("calibration",)),
+        rc.Task("a2", "s", "s/a", needs=("calibration",)),
+        rc.Task("b1", "s", "s/b", needs=("calibration",)),
+        rc.Task("c1", "s", "s/c", needs=("s/a",)),
+    ]
     assert rc.predecessors(tasks, "barrier") == [[], [0], [0], [0, 1, 2], [0, 1, 2, 3]]
     assert rc.predecessors(tasks, "dag") == [[], [0], [0], [0], [1, 2]]
     with pytest.raises(ValueError, match="schedule"):
@@ -52,8 +62,7 @@ def test_barrier_and_dag_predecessors() -> None:
 
 def test_toy_prediction_uses_rates() -> None:
     rates = rc.Rates({1: 0.05, 8: 0.04}, {"gt": 0.01}, {"gt": 2.0}, {"dqn": 0.003}, 0.01, {("p", "fqe", 3): 10.0})
-    sim = rc.Task("g", "s", "s/g", sim=(("gt", 8, 100.0), ("gt", 1, 10.0)), updates=(("dqn", 1000),),
-                  dlmdp_steps=100)  # fmt: skip
+    sim = rc.Task("g", "s", "s/g", sim=(("gt", 8, 100.0), ("gt", 1, 10.0)), updates=(("dqn", 1000),), dlmdp_steps=100)
     fit = rc.Task("f", "s", "s/f", fit=("p", "fqe", 3))
     part = rates.task_cpu(sim)
     assert part["kernel"] == pytest.approx(100 * 0.04 + 10 * 0.05)
