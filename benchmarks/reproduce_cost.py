@@ -484,10 +484,7 @@ def _run_throughput(quick: bool) -> dict[str, Any]:
     )
     with tempfile.TemporaryDirectory(prefix="reproduce_cost_") as tmp:
         stages = {n: st.measure_stage(n, sh, Path(tmp)) for n in st.STAGES}
-    kern = {
-        str(b): st.kernel_cpu_per_brain_s(b)
-        for b in sorted({int(b) for r in stages.values() for b in r["brain_s_by_batch"]})
-    }
+    kern = st.median_reference(stages.values())
     return {"stages": stages, "kernel_cpu_per_brain_s_by_batch": kern}
 
 
@@ -611,12 +608,12 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
             notebook_tasks("paper")[0],
             lambda: ol.open_loop_figure_runs(ol.OpenLoopFigConfig(**ol.FIG_PROFILES["paper"]), tmp),
         ),
-        ("behaviour_data_pattern_r0_b0", pattern[0], lambda: one_task("pattern", "data", 0)),
         (
             "ground_truth_frequency_4",
             next(t for t in frequency if t.name.endswith("/gt_4")),
             lambda: one_task("frequency", "gt", 4),
         ),
+        ("behaviour_data_pattern_r0_b0", pattern[0], lambda: one_task("pattern", "data", 0)),
     ]
     rows = []
     with tempfile.TemporaryDirectory(prefix="reproduce_cost_validate_") as tmp:
@@ -633,6 +630,7 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
                     "measured_wall_s": wall,
                 }
             )
+            print(f"validation {name}: {rows[-1]}", file=sys.stderr, flush=True)
     return rows
 
 

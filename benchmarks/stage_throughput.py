@@ -370,6 +370,7 @@ STAGES: dict[str, Callable[[Shortening, Path, Meter], str]] = {
 def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -> dict[str, Any]:
     """Run one stage under the meters; its CPU split into ``CATEGORIES`` and its share of the kernel's speed."""
     meter = Meter()
+    _kernel_rates.cache_clear()  # the reference is measured right after each stage, under the same machine load
     prof = cProfile.Profile() if profile else None
     with instrumented(meter):
         t0, w0 = time.process_time(), time.perf_counter()
@@ -411,6 +412,7 @@ def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -
         "kernel_throughput_brain_s_per_cpu_s": brain_s / kernel if kernel else None,
         "share_of_kernel": kernel / stage_cpu,
         "cpu_split_share": {k: split[k] / stage_cpu for k in CATEGORIES},
+        "kernel_ref_cpu_per_brain_s_by_batch": {str(b): kernel_cpu_per_brain_s(b) for b in sorted(meter.brain_s)},
         "policy_calls": meter.calls["policy"],
         "policy_cpu_ms_per_call": 1e3 * meter.cpu["policy"] / max(meter.calls["policy"], 1),
     }
@@ -487,10 +489,7 @@ def main(argv: list[str] | None = None) -> int:
             results["stages"][name] = measure_stage(name, sh, Path(tmp), profile=name == args.cprofile)
             if not args.json:
                 _print_row(name, results["stages"][name])
-    results["kernel_cpu_per_brain_s_by_batch"] = {
-        str(b): kernel_cpu_per_brain_s(b)
-        for b in sorted({int(b) for r in results["stages"].values() for b in r["brain_s_by_batch"]})
-    }
+    results["kernel_cpu_per_brain_s_by_batch"] = median_reference(results["stages"].values())
     text = json.dumps(results, indent=1)
     if args.out:
         Path(args.out).write_text(text)
@@ -505,6 +504,15 @@ def main(argv: list[str] | None = None) -> int:
             if "cprofile_top" in r:
                 print(r["cprofile_top"])
     return 0
+
+
+def median_reference(stages: Any) -> dict[str, float]:
+    """Per batch size, the median of the kernel references measured after each stage."""
+    by_b: dict[str, list[float]] = defaultdict(list)
+    for r in stages:
+        for b, v in r["kernel_ref_cpu_per_brain_s_by_batch"].items():
+            by_b[b].append(v)
+    return {b: float(np.median(v)) for b, v in sorted(by_b.items(), key=lambda kv: int(kv[0]))}
 
 
 def _print_row(name: str, r: dict[str, Any]) -> None:
