@@ -93,39 +93,74 @@ def updates_after_start(n_steps: int, transitions_per_step: int, learning_starts
     return max(0, n_steps - first) * updates_per_step
 
 
-def training_tasks(profile: str) -> list[Task]:
-    """``controllers``: one task per problem (4 controllers on one batch) and its held-out evaluation."""
+def training_tasks(profile: str, split: bool = False) -> list[Task]:
+    """``controllers``: one task per problem (its 4 controllers on one batch) with its held-out evaluation; with
+    ``split``, the proposed layout: one task per controller (its own brains), then one evaluation task per problem
+    (results bit-identical, docs/performance.md)."""
     from dbsope.agents import training as tr
 
     t = tr.training_config(profile)
     ev = tr.evaluation_config(profile)
+    bgm = t.simulator == "bgm"
     out = []
     for problem in tr.PROBLEMS:
-        env = tr.env_config(problem, t)
-        window_s = env.window_ms / 1000.0
+        window_s = tr.env_config(problem, t).window_ms / 1000.0
         names = tr.config_names(problem)
-        B = len(names) * t.brains_per_controller
-        sim = [("training", B, t.n_episodes * B * (t.horizon + t.warmup_windows) * window_s)]
         agent = "actor_critic" if problem == "pattern" else "dqn"
-        ups = 0
+        per: list[tuple[str, int, tuple[tuple[str, int, float], ...], int]] = []
         for n in names:
             a = tr.agent_config(problem, n)
-            ups += updates_after_start(
+            ups = updates_after_start(
                 t.n_episodes * t.horizon, t.brains_per_controller, a.learning_starts, a.updates_per_step
             )
+            bs = t.n_episodes * t.brains_per_controller * (t.horizon + t.warmup_windows) * window_s
+            per.append((n, t.brains_per_controller, (("training", 0, bs),), ups))
         n_policies = len(names) + len(tr.baseline_policies())
         evaluation = rollout_sim("evaluation", ev.n_episodes, ev.batch_size, ev.n_steps + t.warmup_windows, window_s)
-        sim += [(k, b, v * n_policies) for k, b, v in evaluation]
+        evaluation = [(k, b, v * n_policies) for k, b, v in evaluation]
+        if split:
+            for n, b, sim, ups in per:
+                sim = tuple((k, b, v) for k, _, v in sim)
+                out.append(
+                    Task(
+                        f"train_{problem}/{n}",
+                        "controllers",
+                        "controllers",
+                        sim if bgm else (),
+                        ((agent, ups),),
+                        needs=("calibration",),
+                    )
+                )
+            continue
+        B = len(names) * t.brains_per_controller
+        sim = [("training", B, sum(v for _, _, sims, _ in per for _, _, v in sims)), *evaluation]
         out.append(
             Task(
                 f"train_{problem}",
                 "controllers",
                 "controllers",
-                tuple(sim) if t.simulator == "bgm" else (),
-                ((agent, ups),),
+                tuple(sim) if bgm else (),
+                ((agent, sum(u for *_, u in per)),),
                 needs=("calibration",),
             )
         )
+    if split:
+        for problem in tr.PROBLEMS:
+            window_s = tr.env_config(problem, t).window_ms / 1000.0
+            n_policies = len(tr.config_names(problem)) + len(tr.baseline_policies())
+            evaluation = rollout_sim(
+                "evaluation", ev.n_episodes, ev.batch_size, ev.n_steps + t.warmup_windows, window_s
+            )
+            sim = tuple((k, b, v * n_policies) for k, b, v in evaluation)
+            out.append(
+                Task(
+                    f"evaluate_{problem}",
+                    "controllers",
+                    "controllers/evaluation",
+                    sim if bgm else (),
+                    needs=("controllers",),
+                )
+            )
     return out
 
 
@@ -255,11 +290,12 @@ def calibration_task() -> Task:
     return Task("calibration", "calibration", "calibration", (("calibration", cfg.n_brains, brain_seconds(cfg)),))
 
 
-def paper_plan(profile: str = "paper") -> list[Task]:
-    """Every task of ``dbsope reproduce --profile PROFILE`` in submission order."""
+def paper_plan(profile: str = "paper", split_training: bool = False) -> list[Task]:
+    """Every task of ``dbsope reproduce --profile PROFILE`` in submission order (``split_training``: the proposed
+    one task per controller)."""
     return [
         calibration_task(),
-        *training_tasks(profile),
+        *training_tasks(profile, split_training),
         *benchmark_tasks("pattern", profile),
         *benchmark_tasks("frequency", profile),
         *alg1_tasks(profile),
@@ -444,7 +480,7 @@ def measured_rates(throughput: Mapping[str, Any] | None, quick: bool = True) -> 
         if not rows:
             return 0.0
         cpu = sum(r["cpu_s"] * (1 - r["cpu_split_share"]["agent_learn"] - r["cpu_split_share"]["setup"]) for r in rows)
-        return (cpu - sum(r["kernel_cpu_s"] for r in rows)) / sum(r["brain_s"] for r in rows)
+        return max(0.0, (cpu - sum(r["kernel_cpu_s"] for r in rows)) / sum(r["brain_s"] for r in rows))
 
     def setup(*names: str) -> float:
         rows = [s[n] for n in names if n in s]
@@ -702,6 +738,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="e.g. fqe=3 deis=3 dlmdp=3 (dlmdp also scales Alg. 1's refits)",
     )
     ap.add_argument("--workers", type=int, nargs="+", default=[2, 8, 64])
+    ap.add_argument("--split-training", action="store_true", help="the proposed one training task per controller")
     ap.add_argument("--profile", default="paper")
     ap.add_argument("--validate", action="store_true", help="run real paper-profile stages (≈ 8 CPU-min) and compare")
     ap.add_argument("--json", action="store_true")
@@ -724,7 +761,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.overhead_scale,
     )
     rates.estimator_speedup = speedups
-    tasks = paper_plan(args.profile)
+    tasks = paper_plan(args.profile, args.split_training)
     pred = predict(tasks, rates, args.workers)
     if args.validate:
         pred["validation"] = validate(rates)
