@@ -125,7 +125,7 @@ def training_tasks(profile: str, split: bool = False) -> list[Task]:
                     Task(
                         f"train_{problem}/{n}",
                         "controllers",
-                        "controllers",
+                        "controllers/train",
                         sim if bgm else (),
                         ((agent, ups),),
                         needs=("calibration",),
@@ -138,7 +138,7 @@ def training_tasks(profile: str, split: bool = False) -> list[Task]:
             Task(
                 f"train_{problem}",
                 "controllers",
-                "controllers",
+                "controllers/train",
                 tuple(sim) if bgm else (),
                 ((agent, sum(u for *_, u in per)),),
                 needs=("calibration",),
@@ -158,7 +158,7 @@ def training_tasks(profile: str, split: bool = False) -> list[Task]:
                     "controllers",
                     "controllers/evaluation",
                     sim if bgm else (),
-                    needs=("controllers",),
+                    needs=("controllers/train",),
                 )
             )
     return out
@@ -184,13 +184,19 @@ def benchmark_tasks(problem: str, profile: str, batch_size: int = 8) -> list[Tas
             )
             out.append(
                 Task(
-                    f"{stage}/data_r{r}_b{i}", stage, f"{stage}/data", tuple(sim) if bgm else (), needs=("controllers",)
+                    f"{stage}/data_r{r}_b{i}",
+                    stage,
+                    f"{stage}/data",
+                    tuple(sim) if bgm else (),
+                    needs=("controllers/train",),
                 )
             )
     T_gt = ob.gt_steps(cfg)
     for k in range(n_targets + n_b):
         sim = rollout_sim("gt", cfg.n_gt_episodes, batch_size, T_gt + env.warmup_windows, window_s)
-        out.append(Task(f"{stage}/gt_{k}", stage, f"{stage}/gt", tuple(sim) if bgm else (), needs=("controllers",)))
+        out.append(
+            Task(f"{stage}/gt_{k}", stage, f"{stage}/gt", tuple(sim) if bgm else (), needs=("controllers/train",))
+        )
     for f in cfg.families:
         for r in range(cfg.n_repetitions):
             for kk in cfg.data_sizes:

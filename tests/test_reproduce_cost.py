@@ -145,7 +145,7 @@ def test_split_training_keeps_the_work() -> None:
     assert len(whole) == 2 and len(split) == 2 * 4 + 2
     assert sum(t.brain_s for t in split) == pytest.approx(sum(t.brain_s for t in whole))
     assert sum(n for t in split for _, n in t.updates) == sum(n for t in whole for _, n in t.updates)
-    assert {b for t in split if t.group == "controllers" for _, b, _ in t.sim} == {1}
+    assert {b for t in split if t.group == "controllers/train" for _, b, _ in t.sim} == {1}
     evaluation = [i for i, t in enumerate(split) if t.group == "controllers/evaluation"]
     preds = rc.predecessors([rc.calibration_task(), *split], "dag")
     assert all(set(preds[i + 1]) >= set(range(1, 9)) for i in evaluation)
