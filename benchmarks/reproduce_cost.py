@@ -758,6 +758,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         speedups = parse_speedups(args.estimator_speedup)
     except ValueError as e:
         ap.error(str(e))
+    from dbsope.experiments.ope_estimates import FAMILIES
+
+    unknown = sorted(set(speedups) - set(FAMILIES))
+    if unknown:
+        ap.error(f"--estimator-speedup: unknown families {unknown}; families: {list(FAMILIES)}")
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
     rates = measured_rates(throughput)
