@@ -167,3 +167,53 @@ def test_score_actions_contextual_bandit() -> None:
     assert abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0, log_density=True) - truth) < 0.3
     with pytest.raises(ValueError, match="log_density=True"):  # score log-densities exceed 0: not probabilities
         imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0)
+
+
+def _pattern_policies() -> list:
+    """The policy shapes of the paper's pattern targets: an actor (σ = 0.1 and σ = 0), a fixed pattern with noise,
+    eq.-26 mixtures, and a mixture whose behaviour is itself a mixture (periodic + actor)."""
+    from dbsope.agents.actor_critic import Actor, ActorCriticConfig, ScoresPolicy
+    from dbsope.agents.mixture import MixturePolicy
+    from dbsope.agents.open_loop import FixedPattern, evenly_spaced_pattern
+
+    cfg = ActorCriticConfig(hidden=(16,), n_slots=30, n_pulses=9, state_dim=8)
+    torch.manual_seed(0)
+    actor, other = ScoresPolicy(Actor(cfg), (2.0, 3.0), 0.1), ScoresPolicy(Actor(cfg), (1.0, 1.0), 0.1)
+    periodic = FixedPattern(evenly_spaced_pattern(9, 30), sigma=0.1)
+    behaviour = MixturePolicy(periodic, other, 0.3)
+    deterministic = ScoresPolicy(actor.actor, (2.0, 3.0), 0.0)
+    return [actor, deterministic, periodic, MixturePolicy(actor, other, 0.4), MixturePolicy(actor, behaviour, 0.6)]
+
+
+def test_action_sampler_draws_what_act_draws() -> None:
+    """For every pattern policy shape, 5 successive ActionSampler draws on 50 states (seed 3) equal 5 successive
+    ``act`` draws from an equal generator, bit for bit and dtype for dtype, and leave the generator in the same state."""
+    from dbsope.ope.fqe import ActionSampler
+
+    states = np.random.default_rng(1).normal(size=(50, 2, 4)).astype(np.float32)
+    for pi in _pattern_policies():
+        r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+        draw = ActionSampler(pi, states)
+        for _ in range(5):
+            a, b = pi.act(states, r1)[0], draw(r2)
+            assert a.dtype == b.dtype and np.array_equal(a, b), pi
+        assert r1.random() == r2.random(), pi
+
+
+def test_top_k_equals_project_scores() -> None:
+    """top_k = project_scores on 300 random (B, D, k) with many ties (integer scores, signed zeros, float32 and
+    float64), on continuous scores, and on rows with NaN (handed to project_scores)."""
+    from dbsope.ope.fqe import top_k
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        D, B = int(rng.integers(1, 30)), int(rng.integers(1, 20))
+        k = int(rng.integers(1, D + 1))
+        x = rng.integers(-3, 3, size=(B, D)).astype(rng.choice([np.float32, np.float64]))
+        x[x == 0] = rng.choice([0.0, -0.0])
+        got = top_k(x, k)
+        assert got.dtype == np.int8 and np.array_equal(got, project_scores(x, k)), (x, k)
+    x = rng.normal(size=(400, 200)).astype(np.float32)
+    assert np.array_equal(top_k(x, 90), project_scores(x, 90))
+    x[3, 5] = np.nan
+    assert np.array_equal(top_k(x, 90), project_scores(x, 90))
