@@ -260,7 +260,7 @@ def _stored_target(problem: str, index: int, k: int, families: tuple[str, ...]) 
 
 
 @pytest.mark.skipif(not (REPO_DATA / "ope_estimates").is_dir(), reason="the paper artifacts are not in data/")
-@pytest.mark.parametrize("problem,families", [("frequency", ("is", "tpdis", "fqe")), ("pattern", ("is", "tpdis"))])
+@pytest.mark.parametrize("problem,families", [("frequency", ("is", "tpdis", "fqe")), ("pattern", ("is", "tpdis", "fqe"))])
 def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, families: tuple[str, ...],
                                                                tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Target 5 (π_1 mixed with μ_1 at c = 0.4, eq. 26) on paper:2400, repetition 0: every estimate equals the
