@@ -170,7 +170,7 @@ def benchmark_tasks(problem: str, profile: str, batch_size: int = 8) -> list[Tas
     from dbsope.experiments import ope_benchmark as ob
 
     cfg = ob.benchmark_config(problem, profile)
-    env = ob._unresolved_env(cfg)
+    env = ob.unresolved_env(cfg)
     window_s = env.window_ms / 1000.0
     n_b = len(tr.config_names(problem))
     n_targets = n_b * (1 + len(cfg.mixture_weights))
@@ -250,7 +250,7 @@ def notebook_tasks(profile: str) -> list[Task]:
     """What the notebooks simulate themselves (main process, one after the other, after every stage): Figs. 5-6's
     open-loop runs and the Fig. 5 pattern search plan (its CEM populations and held-out validations)."""
     from dbsope.config import resolve
-    from dbsope.envs import openloop_runs as ol
+    from dbsope.experiments import open_loop_runs as ol
     from dbsope.experiments import pattern_search_plan as psp
 
     fig = ol.OpenLoopFigConfig(**ol.FIG_PROFILES[profile])
@@ -624,7 +624,7 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
 
     from dbsope import paths
     from dbsope.envs import calibration as cal
-    from dbsope.envs import openloop_runs as ol
+    from dbsope.experiments import open_loop_runs as ol
     from dbsope.experiments import ope_benchmark as ob
     from dbsope.experiments import ope_targets as tg
 

@@ -158,7 +158,7 @@ def instrumented(meter: Meter) -> Iterator[None]:
     """Patch the simulator factory, the environment and every policy/agent class for the duration."""
     from dbsope.agents import actor_critic, dqn, mixture, open_loop
     from dbsope.bgm import kernel as kernel_module
-    from dbsope.envs import core, openloop_runs
+    from dbsope.envs import core, open_loop
     from dbsope.experiments import ope_targets, pattern_search
 
     real_make = core.make_simulator
@@ -180,7 +180,7 @@ def instrumented(meter: Meter) -> Iterator[None]:
     def make(*args: Any, **kwargs: Any) -> TimedSim:
         return TimedSim(real_make(*args, **kwargs), meter)
 
-    patched = [(core, "make_simulator"), (openloop_runs, "make_simulator"), (pattern_search, "make_simulator")]
+    patched = [(core, "make_simulator"), (open_loop, "make_simulator"), (pattern_search, "make_simulator")]
     for mod, name in patched:
         setattr(mod, name, make)
     undo = [_wrap_method(core.DBSEnv, "reset", meter, "env"), _wrap_method(core.DBSEnv, "step", meter, "env")]
@@ -285,7 +285,7 @@ def stage_ground_truth(problem: str, sh: Shortening, tmp: Path) -> str:
 def stage_alg1(sh: Shortening, tmp: Path, meter: Meter) -> str:
     """Algorithm 1, the simulating part: a visit (1 brain, DQN learning online) and the held-out truth of the 4
     candidates (3 brains x T_gt); the offline updates between them are timed apart (``offline_updates``)."""
-    from dbsope.experiments import ope_rl
+    from dbsope.experiments import ope_rl, ope_rl_algorithm
 
     cfg = ope_rl.experiment_config(
         "paper",
@@ -295,17 +295,17 @@ def stage_alg1(sh: Shortening, tmp: Path, meter: Meter) -> str:
         truth_for_random=True,
         xi_beta_mv2=_xi_beta("frequency"),
     )
-    real = ope_rl._offline_episode
+    real = ope_rl_algorithm._offline_episode
 
     def offline(*args: Any) -> None:
         with meter.timing("offline_updates"):
             real(*args)
 
-    ope_rl._offline_episode = offline
+    ope_rl_algorithm._offline_episode = offline
     try:
         ope_rl.run_algorithm1(cfg, "random", 0, n_threads=meter_threads(), torch_threads=torch_threads())
     finally:
-        ope_rl._offline_episode = real
+        ope_rl_algorithm._offline_episode = real
     return f"1 visit of {sh.alg1_horizon} steps (B = 1) + truth 4 x 3 brains x {cfg.truth_steps} steps (B = 3)"
 
 
@@ -319,7 +319,7 @@ def stage_calibration(sh: Shortening, tmp: Path) -> str:
 
 def stage_openloop(sh: Shortening, tmp: Path) -> str:
     """Figs. 5-6's six open-loop runs (paper: 8 brains x (1 + 10) windows each, B = 8); here ``openloop_windows``."""
-    from dbsope.envs import openloop_runs as ol
+    from dbsope.experiments import open_loop_runs as ol
 
     cfg = ol.OpenLoopFigConfig(**{**ol.FIG_PROFILES["paper"], "n_windows": sh.openloop_windows})
     env = ol.EnvConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms, impl=cfg.impl)

@@ -58,6 +58,7 @@ from dbsope.experiments.ope_benchmark.stages import (
     ground_truth_tasks,
     gt_steps,
     policy_specs,
+    unresolved_env,
 )
 from dbsope.experiments.ope_benchmark.tables import (
     BOOTSTRAPPED,
@@ -104,6 +105,7 @@ __all__ = [
     "ranking_reliability",
     "run_benchmark",
     "stage_costs",
+    "unresolved_env",
     "value_summary",
     "verdict",
     "with_precision",

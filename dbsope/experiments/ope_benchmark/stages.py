@@ -18,16 +18,16 @@ DATA_STREAM, GT_STREAM, EST_STREAM, BOOT_STREAM = 51, 52, 53, 54
 
 def behaviour_env(cfg: OPEBenchmarkConfig, data_dir: str | Path | None) -> tg.EnvConfigT:
     """The environment of the behaviour data, ξ_β resolved from the calibration in ``data_dir``."""
-    return tg.keyed_env(_unresolved_env(cfg), data_dir)
+    return tg.keyed_env(unresolved_env(cfg), data_dir)
 
 
-def _unresolved_env(cfg: OPEBenchmarkConfig) -> tg.EnvConfigT:
+def unresolved_env(cfg: OPEBenchmarkConfig) -> tg.EnvConfigT:
     return dataclasses.replace(tr.env_config(cfg.problem, cfg.training), horizon=cfg.behaviour_horizon)
 
 
 def gt_steps(cfg: OPEBenchmarkConfig) -> int:
     """T_gt (15 at γ = 0.5 for both problems; the reward bound does not depend on ξ_β)."""
-    return tg.truncation_steps(_unresolved_env(cfg), cfg.gt_tolerance)
+    return tg.truncation_steps(unresolved_env(cfg), cfg.gt_tolerance)
 
 
 def ground_truth_env(cfg: OPEBenchmarkConfig, data_dir: str | Path | None) -> tg.EnvConfigT:
