@@ -1,4 +1,4 @@
-"""The package's shape (issue 17; docs/architecture.md §Layout): no import circle among dbsope's modules, every
+"""The package's shape (issue 17; docs/architecture.md §Layers): no import circle among dbsope's modules, every
 module importing only from its layer or below (``LAYERS``), no module over ``MAX_LINES`` lines, and the
 infrastructure (``dbsope.parallel`` and everything it imports) nothing from the agents, environments, estimators or
 experiments.
