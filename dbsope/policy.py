@@ -15,6 +15,7 @@ States arrive batched: ``states`` has shape ``(B, *state_shape)``. Randomness co
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -61,3 +62,35 @@ def project_scores(scores: np.ndarray, k: int) -> np.ndarray:
     out = np.zeros(scores.shape, dtype=np.int8)
     np.put_along_axis(out, order, 1, axis=-1)
     return out
+
+
+ActionDraw = Callable[[np.random.Generator], np.ndarray]
+"""One draw of a policy's actions for a fixed batch of states, from the generator it is given."""
+
+
+def action_sampler(policy: Policy, states: np.ndarray) -> ActionDraw:
+    """Repeated draws of ``policy.act(states, rng)[0]`` for one fixed batch of states (FQE's Monte-Carlo expectation
+    over π, ope.md §5): the same actions from the same ``rng`` draws, bit for bit and dtype for dtype.
+
+    A policy may offer a faster path as ``fast_sampler(states) -> ActionDraw | None``: no log-probabilities, and
+    the deterministic part (e.g. an actor's mean scores) computed once for all draws; it returns None when it cannot
+    promise ``act``'s draws (a subclass that overrides ``act``). Otherwise each draw calls ``act``."""
+    fast = getattr(policy, "fast_sampler", None)
+    draw = fast(states) if callable(fast) else None
+    if draw is not None:
+        return draw
+    return lambda rng: policy.act(states, rng)[0]
+
+
+def top_k(scores: np.ndarray, k: int) -> np.ndarray:
+    """:func:`project_scores` of a (B, D) array (top-k slots, ties to the lower slot index), equal to it element for
+    element, by a partition instead of a full stable sort; rows with NaN go to ``project_scores`` itself."""
+    scores = np.asarray(scores)
+    if scores.ndim != 2 or not 0 < k <= scores.shape[1] or np.isnan(scores).any():
+        return project_scores(scores, k)
+    neg = -scores
+    kth = np.partition(neg, k - 1, axis=1)[:, k - 1 : k]
+    above = neg < kth
+    ties = neg == kth
+    chosen = above | (ties & (np.cumsum(ties, axis=1) <= k - above.sum(1, keepdims=True)))
+    return chosen.astype(np.int8)

@@ -186,14 +186,14 @@ def _pattern_policies() -> list:
 
 
 def test_action_sampler_draws_what_act_draws() -> None:
-    """For every pattern policy shape, 5 successive ActionSampler draws on 50 states (seed 3) equal 5 successive
+    """For every pattern policy shape, 5 successive ``policy.action_sampler`` draws on 50 states (seed 3) equal 5 successive
     ``act`` draws from an equal generator, bit for bit and dtype for dtype, and leave the generator in the same state."""
-    from dbsope.ope.fqe import ActionSampler
+    from dbsope.policy import action_sampler
 
     states = np.random.default_rng(1).normal(size=(50, 2, 4)).astype(np.float32)
     for pi in _pattern_policies():
         r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
-        draw = ActionSampler(pi, states)
+        draw = action_sampler(pi, states)
         for _ in range(5):
             a, b = pi.act(states, r1)[0], draw(r2)
             assert a.dtype == b.dtype and np.array_equal(a, b), pi
@@ -203,7 +203,7 @@ def test_action_sampler_draws_what_act_draws() -> None:
 def test_top_k_equals_project_scores() -> None:
     """top_k = project_scores on 300 random (B, D, k) with many ties (integer scores, signed zeros, float32 and
     float64), on continuous scores, and on rows with NaN (handed to project_scores)."""
-    from dbsope.ope.fqe import top_k
+    from dbsope.policy import top_k
 
     rng = np.random.default_rng(0)
     for _ in range(300):

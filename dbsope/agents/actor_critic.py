@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -229,6 +230,17 @@ class ScoresPolicy:
         x = torch.from_numpy(scale_states(states, self.state_scale))
         with torch.no_grad():
             return self.actor(x).numpy().astype(np.float64)
+
+    def fast_sampler(self, states: np.ndarray) -> Callable[[np.random.Generator], np.ndarray] | None:
+        """``act``'s scores without their log-density, the actor's mean computed once (``policy.action_sampler``)."""
+        if type(self).act is not ScoresPolicy.act:
+            return None
+        mean, sigma = self.mean_scores(states), self.sigma
+
+        def draw(rng: np.random.Generator) -> np.ndarray:
+            return (mean + sigma * rng.standard_normal(mean.shape) if sigma > 0 else mean).astype(np.float32)
+
+        return draw
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         mean = self.mean_scores(states)

@@ -9,11 +9,12 @@ the same mixture of the two Gaussian densities on the score vector; log-probabil
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Sequence
 
 import numpy as np
 
-from dbsope.policy import ActionKind, Policy
+from dbsope.policy import ActionKind, Policy, action_sampler
 
 MIXTURE_WEIGHTS: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
 """c of eq. (26) in the paper's experiments."""
@@ -41,6 +42,22 @@ class MixturePolicy:
 
     def __repr__(self) -> str:
         return f"MixturePolicy(c={self.c:g}, target={self.target!r}, behaviour={self.behaviour!r})"
+
+    def fast_sampler(self, states: np.ndarray) -> Callable[[np.random.Generator], np.ndarray] | None:
+        """``act``'s actions without their log-probabilities, from the components' own samplers
+        (``policy.action_sampler``): the same uniform, then π's draw, then μ's, as ``act`` draws them."""
+        if type(self).act is not MixturePolicy.act:
+            return None
+        n = np.shape(states)[0]
+        target, behaviour = action_sampler(self.target, states), action_sampler(self.behaviour, states)
+
+        def draw(rng: np.random.Generator) -> np.ndarray:
+            from_target = rng.random(n) < self.c
+            a_t, a_b = target(rng), behaviour(rng)
+            mask = from_target.reshape((-1,) + (1,) * (np.ndim(a_t) - 1))
+            return np.where(mask, a_t, a_b).astype(np.asarray(a_t).dtype)
+
+        return draw
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Per row: π's action with probability c, else μ's; both components draw from ``rng`` every call."""

@@ -25,14 +25,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from dbsope.agents.actor_critic import ScoresPolicy
-from dbsope.agents.mixture import MixturePolicy
-from dbsope.agents.open_loop import FixedPattern, check_states
 from dbsope.data import Trajectories
 from dbsope.ope.importance import flat_states
-from dbsope.policy import Policy, project_scores
+from dbsope.policy import Policy, action_sampler, top_k
 
-__all__ = ["ActionSampler", "FQEConfig", "FQEResult", "fqe", "Standardizer", "make_mlp", "seed_streams", "top_k"]
+__all__ = ["FQEConfig", "FQEResult", "fqe", "Standardizer", "make_mlp", "seed_streams"]
 
 
 # ------------------------------------------------------------------ shared torch helpers
@@ -82,69 +79,6 @@ def _check_positive(cfg: object, names: tuple[str, ...]) -> None:
     for name in names:
         if getattr(cfg, name) <= 0:
             raise ValueError(f"{type(cfg).__name__}.{name} must be > 0, got {getattr(cfg, name)}")
-
-
-# ------------------------------------------------------------------ π's action samples
-
-
-class ActionSampler:
-    """``policy.act(states, rng)[0]`` for a fixed batch of states, drawn again and again: the same actions from the
-    same ``rng`` draws, bit for bit, without the log-probabilities ``act`` also computes and with each component's
-    deterministic part (the actor's mean scores) computed once for all draws.
-
-    The fast path covers the policy types of the paper's targets, matched exactly (a subclass may override ``act``):
-    :class:`~dbsope.agents.mixture.MixturePolicy` (one uniform per row, then both components, eq. 26),
-    :class:`~dbsope.agents.actor_critic.ScoresPolicy` (mean + σ·N(0, I), as float32) and
-    :class:`~dbsope.agents.open_loop.FixedPattern`; any other policy is drawn through its own ``act``.
-    ``tests/test_ope_fqe_dr.py`` checks the equality with ``act`` for each."""
-
-    def __init__(self, policy: Policy, states: np.ndarray) -> None:
-        self.policy, self.states = policy, states
-        self._means: dict[int, np.ndarray] = {}
-
-    def __call__(self, rng: np.random.Generator) -> np.ndarray:
-        return self._draw(self.policy, rng)
-
-    def _mean(self, policy: Policy) -> np.ndarray:
-        if id(policy) not in self._means:
-            if type(policy) is ScoresPolicy:
-                self._means[id(policy)] = policy.mean_scores(self.states)
-            else:
-                B = check_states(self.states).shape[0]
-                self._means[id(policy)] = np.broadcast_to(policy.pattern, (B, policy.action_dim)).astype(np.float32)
-        return self._means[id(policy)]
-
-    def _draw(self, policy: Policy, rng: np.random.Generator) -> np.ndarray:
-        if type(policy) is MixturePolicy:
-            from_target = rng.random(np.shape(self.states)[0]) < policy.c
-            a_t, a_b = self._draw(policy.target, rng), self._draw(policy.behaviour, rng)
-            mask = from_target.reshape((-1,) + (1,) * (np.ndim(a_t) - 1))
-            return np.where(mask, a_t, a_b).astype(np.asarray(a_t).dtype)
-        if type(policy) is ScoresPolicy:
-            mean = self._mean(policy)
-            scores = mean + policy.sigma * rng.standard_normal(mean.shape) if policy.sigma > 0 else mean
-            return scores.astype(np.float32)
-        if type(policy) is FixedPattern:
-            scores = self._mean(policy)
-            if policy.sigma > 0:
-                scores = (scores + policy.sigma * rng.standard_normal(scores.shape)).astype(np.float32)
-            return scores
-        return policy.act(self.states, rng)[0]
-
-
-def top_k(scores: np.ndarray, k: int) -> np.ndarray:
-    """:func:`dbsope.policy.project_scores` (top-k slots, ties to the lower slot index) of a (B, D) array, equal
-    to it element for element, by a partition instead of a full stable sort; rows with NaN go to
-    ``project_scores`` itself."""
-    scores = np.asarray(scores)
-    if scores.ndim != 2 or not 0 < k <= scores.shape[1] or np.isnan(scores).any():
-        return project_scores(scores, k)
-    neg = -scores
-    kth = np.partition(neg, k - 1, axis=1)[:, k - 1 : k]
-    above = neg < kth
-    ties = neg == kth
-    chosen = above | (ties & (np.cumsum(ties, axis=1) <= k - above.sum(1, keepdims=True)))
-    return chosen.astype(np.int8)
 
 
 # ------------------------------------------------------------------ FQE
@@ -215,7 +149,7 @@ class _QModel:
 
     @staticmethod
     def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> torch.Tensor:
-        draw = ActionSampler(policy, states)
+        draw = action_sampler(policy, states)
         draws = []
         for _ in range(K):
             a = draw(rng)
