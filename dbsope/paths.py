@@ -13,6 +13,11 @@ Outputs are separated by profile: at any profile but ``"paper"`` the defaults ar
 ``data/<profile>/`` (ignored by git), so a smoke run never touches the paper's figures, artifacts or MANIFEST::
 
     figures_dir, data_dir = paths.profile_dirs(profile, figures_dir, data_dir)   # a notebook's first code cell
+
+A run on the opt-in float32 kernel (``dbsope reproduce --precision float32``) writes its figures to the
+``float32/`` folder of the profile's figures directory (``figures/float32/``, ``smoke/figures/float32/``;
+``precision_figures_dir``), so the float32 replicate never overwrites the float64 figures. Its artifacts share the
+data directory: their keys and code versions differ from the float64 ones.
 """
 
 from __future__ import annotations
@@ -79,6 +84,24 @@ def profile_dirs(profile: str, figures: str | os.PathLike[str] | None = None,
                  data: str | os.PathLike[str] | None = None) -> tuple[str, str]:
     """A notebook's ``(figures_dir, data_dir)`` parameters resolved for ``profile`` (``figures_dir``, ``data_dir``)."""
     return str(figures_dir(figures, profile)), str(data_dir(data, profile))
+
+
+FLOAT32_FIGURES = "float32"
+"""The subfolder of the figures directory that holds the float32 replicate's figures."""
+
+
+def precision_figures_dir(precision: str, override: str | os.PathLike[str] | None = None,
+                          profile: str | None = None) -> Path:
+    """Where a run at simulator ``precision`` writes its figures: ``override`` if given, else
+    ``figures_dir(None, profile)`` for "float64" and its ``float32/`` subfolder for "float32"."""
+    from dbsope.envs.core import PRECISIONS
+
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    if override is not None and str(override) != "":
+        return figures_dir(override)
+    base = figures_dir(None, profile)
+    return base / FLOAT32_FIGURES if precision == "float32" else base
 
 
 def notebooks_dir(override: str | os.PathLike[str] | None = None) -> Path:

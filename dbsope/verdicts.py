@@ -24,6 +24,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from dbsope.envs.core import PRECISIONS
+
 HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED = "holds", "partly", "does not hold", "undetermined"
 STATUSES: tuple[str, ...] = (HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED)
 TABLE_CLASS = "dbsope-verdict"
@@ -62,16 +64,29 @@ def level_status(value: float, healthy_limit: float, threshold: float) -> str:
     return HOLDS if value <= healthy_limit else PARTLY if value <= threshold else DOES_NOT_HOLD
 
 
+def precision_note(precision: str) -> str:
+    """The sentence a figure's verdict and closing note carry when its artifacts are the opt-in float32 kernel's
+    (docs/reproduction.md §Fast reproduction); "" for the float64 default."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    if precision == "float64":
+        return ""
+    return (" Float32 replicate: every simulated artifact comes from the opt-in float32 kernel, a statistical "
+            "replicate of the float64 run, not its numbers.")
+
+
 class VerdictTable:
     """The rendered verdict of one figure (HTML in Jupyter and nbconvert, Markdown and plain text as fallbacks)."""
 
-    def __init__(self, figure: str, rows: Sequence[Verdict], profile: str) -> None:
+    def __init__(self, figure: str, rows: Sequence[Verdict], profile: str, precision: str = "float64") -> None:
         if not rows:
             raise ValueError(f"{figure}: a verdict table needs at least one row")
-        self.figure, self.rows, self.profile = figure, tuple(rows), profile
+        precision_note(precision)
+        self.figure, self.rows, self.profile, self.precision = figure, tuple(rows), profile, precision
 
     def caption(self) -> str:
-        text = f"{self.figure}: the paper's claims checked on this run ({self.profile} profile)."
+        text = (f"{self.figure}: the paper's claims checked on this run ({self.profile} profile)."
+                + precision_note(self.precision))
         if self.profile != "paper":
             text += (" Smoke-profile sizes exercise the code only: these statuses say nothing about the paper; "
                      "the paper profile answers them.")

@@ -172,12 +172,14 @@ def controllers_stored(
     episode: int | None = None,
     names: Sequence[str] | None = None,
     *,
+    training: TrainingConfig | None = None,
     data_dir: str | Path | None = None,
 ) -> bool:
-    """Whether the checkpoints of ``names`` (default: the problem's four) after ``episode`` are all stored."""
+    """Whether the checkpoints of ``names`` (default: the problem's four) after ``episode`` of the training run
+    ``training`` (default: the profile's) are all stored."""
     try:
         for name in names or config_names(problem):
-            load_checkpoint(problem, name, episode, profile, seed, data_dir=data_dir)
+            load_checkpoint(problem, name, episode, profile, seed, training=training, data_dir=data_dir)
     except cache.CacheMiss:
         return False
     return True

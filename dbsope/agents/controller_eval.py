@@ -203,17 +203,22 @@ def resolve_controller(
     seed: int = 0,
     episode: int | None = None,
     *,
+    training: TrainingConfig | None = None,
     data_dir: str | Path | None = None,
     train_if_missing: bool = False,
 ) -> tuple[Agent, cache.Artifact]:
     """The stored controller ``config_name`` (None: ``best_controller``) and its checkpoint artifact, trained first
-    when missing and ``train_if_missing`` (all four configs when the best one is asked for). Raises
-    ``CacheMiss`` (or ``ArtifactMissing`` in cached-only mode) when it is not stored and not trained here."""
+    when missing and ``train_if_missing`` (all four configs when the best one is asked for). ``training``: the
+    training run whose checkpoints are meant (default: the profile's, float64; pass ``training_config(profile,
+    precision="float32")`` for the float32 replicate's controllers). Raises ``CacheMiss`` (or ``ArtifactMissing``
+    in cached-only mode) when it is not stored and not trained here."""
     needed = None if config_name is None else [config_name]
-    if train_if_missing and not controllers_stored(problem, profile, seed, episode, needed, data_dir=data_dir):
-        train_controllers(problem, needed, profile, seed, data_dir=data_dir)
-    name = config_name or best_controller(problem, profile, seed, episode, data_dir=data_dir)
-    return load_checkpoint(problem, name, episode, profile, seed, data_dir=data_dir)
+    if train_if_missing and not controllers_stored(
+        problem, profile, seed, episode, needed, training=training, data_dir=data_dir
+    ):
+        train_controllers(problem, needed, profile, seed, training=training, data_dir=data_dir)
+    name = config_name or best_controller(problem, profile, seed, episode, training=training, data_dir=data_dir)
+    return load_checkpoint(problem, name, episode, profile, seed, training=training, data_dir=data_dir)
 
 
 def best_controller(

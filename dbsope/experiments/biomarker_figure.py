@@ -65,9 +65,11 @@ class BiomarkerRuns:
 
 def load_runs(cfg: OpenLoopFigConfig, profile: str, data_dir: str, rl_rows: bool = True) -> BiomarkerRuns:
     """The ξ_β calibration, the open-loop runs and (if ``rl_rows``) the RL rows, from ``data_dir`` or computed
-    there (at smoke the RL controllers are trained tiny when missing)."""
+    there (at smoke the RL controllers are trained tiny when missing). Everything is at ``cfg.precision``: the
+    calibration, the runs and the controllers (those trained at that precision)."""
     calibration = load_or_calibrate(CalibrationConfig(window_ms=cfg.window_ms, state_period_ms=cfg.state_period_ms,
-                                                      impl=cfg.impl), data_dir=data_dir)  # fmt: skip
+                                                      impl=cfg.impl, precision=cfg.precision),
+                                    data_dir=data_dir)  # fmt: skip
     reward = RewardConfig(xi_beta_mv2=calibration.xi_beta_mv2)
     thresholds = {"xi_e": reward.xi_e, "xi_beta_mv2": reward.xi_beta_mv2, "r_a": reward.r_a, "r_b": reward.r_b,
                   "r_c": reward.r_c, "calibration": calibration.summary()}
@@ -135,6 +137,7 @@ def sidecar(data: BiomarkerRuns, which: str, profile: str, t_s: np.ndarray,
     return {
         "citation": f"Gao et al., ICCPS 2022, {BIOMARKERS[which]['figure']}",
         "profile": profile,
+        "precision": data.cfg.precision,
         "biomarker": which,
         "config": to_dict(data.cfg),
         "thresholds": data.thresholds,

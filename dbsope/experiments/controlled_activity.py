@@ -10,16 +10,17 @@ warm-up window without DBS and ``duration_ms`` of closed-loop control, window by
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from dbsope import cache
 from dbsope.agents import training as tr
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.calibration import resolved_reward
-from dbsope.envs.core import make_simulator
+from dbsope.envs.core import PRECISIONS, make_simulator
 from dbsope.envs.rewards import window_means
 from dbsope.envs.state import StateTracker
 from dbsope.policy import Policy
@@ -52,8 +53,13 @@ class ControlledActivityConfig:
     gpi_cell: int = 0
     trace_decimation: int = 100
     """Sidecar traces keep every 100th sample (1 ms)."""
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic of the brain shown and of the training run whose controllers are loaded
+    (``TrainingConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if self.training_profile not in tr.PROFILES:
             raise ValueError(f"training_profile must be one of {sorted(tr.PROFILES)}, got {self.training_profile!r}")
         for name in ("th_cell", "gpi_cell"):
@@ -69,6 +75,11 @@ PROFILES = {
 }
 
 
+def training_config(cfg: ControlledActivityConfig) -> tr.TrainingConfig:
+    """The training run whose controllers Fig. 7 shows: ``cfg.training_profile`` at ``cfg.precision``."""
+    return tr.training_config(cfg.training_profile, precision=cfg.precision)
+
+
 def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
                      ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
     """The controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows, and for
@@ -76,10 +87,12 @@ def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
     ``data/`` keeps the rows it has."""
     out: dict[str, dict[str, Any]] = {}
     missing: dict[str, str] = {}
+    training = training_config(cfg)
     for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
         try:
             agent, art = tr.resolve_controller(problem, name, cfg.training_profile, cfg.train_seed, cfg.episode,
-                                               data_dir=data_dir, train_if_missing=cfg.train_if_missing)  # fmt: skip
+                                               training=training, data_dir=data_dir,
+                                               train_if_missing=cfg.train_if_missing)  # fmt: skip
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
             missing[problem] = (f"not stored ({type(e).__name__}); train with "
                                 f"`{tr.train_command(problem, cfg.training_profile)}`")
@@ -94,8 +107,7 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
                         data_dir: str | Path | None) -> dict[str, Any]:
     """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows); the
     reward in force is recorded with ξ_β from the calibration in ``data_dir``."""
-    training = tr.training_config(cfg.training_profile)
-    env_cfg = tr.env_config(problem, training)
+    env_cfg = tr.env_config(problem, training_config(cfg))
     control = control_problem(problem)
     window_ms = env_cfg.window_ms
     n_windows = int(np.ceil(cfg.duration_ms / window_ms))

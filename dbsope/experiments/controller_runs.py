@@ -42,14 +42,15 @@ def controller_series(fig: OpenLoopFigConfig, problem: str, config_name: str | N
                       data_dir: str | Path | None = None, train_if_missing: bool = False,
                       fresh: bool = False) -> tuple[WindowSeries, dict[str, Any]]:
     """The biomarker windows of one trained controller on the figure's PD brains, and what identifies it
-    (config name, episode, checkpoint key, mean pulse rate in Hz, thresholds in force).
+    (config name, episode, checkpoint key, mean pulse rate in Hz, thresholds in force). The controller is the one
+    trained at ``fig.precision`` (a float32 figure draws the float32 training run's controllers).
 
     Raises ``dbsope.cache.CacheMiss`` when the controller is not stored and ``train_if_missing`` is False.
     """
-    agent, art = tr.resolve_controller(problem, config_name, training_profile, train_seed, episode,
+    training = tr.training_config(training_profile, precision=fig.precision)
+    agent, art = tr.resolve_controller(problem, config_name, training_profile, train_seed, episode, training=training,
                                        data_dir=data_dir, train_if_missing=train_if_missing)  # fmt: skip
     name = art.config["config_name"]
-    training = tr.training_config(training_profile)
     env_cfg = dataclasses.replace(tr.env_config(problem, training), horizon=fig.n_windows, window_ms=fig.window_ms,
                                   state_period_ms=fig.state_period_ms, impl=fig.impl,
                                   precision=fig.precision)  # fmt: skip
@@ -113,24 +114,31 @@ CURVE_FIELDS: tuple[str, ...] = ("return_discounted", "return_undiscounted", "fr
 
 
 def training_summaries(training_profile: str, *, train_seed: int = 0, data_dir: str | Path | None = None,
-                       train_if_missing: bool = False) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+                       train_if_missing: bool = False, precision: str = "float64"
+                       ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
     """Per problem that is stored: the learning curves of its four configs (``CURVE_FIELDS`` per training
     episode) and the held-out evaluation of the final controllers next to the baselines
-    (``training.evaluate_controllers``); and, per problem that is not, why."""
+    (``training.evaluate_controllers``); and, per problem that is not, why. ``precision``: that of the training
+    run (``TrainingConfig.precision``; "float32" reads the float32 replicate's controllers)."""
+    training = tr.training_config(training_profile, precision=precision)
     out: dict[str, dict[str, Any]] = {}
     missing: dict[str, str] = {}
     for problem, _ in RL_ROWS:
         try:
             if train_if_missing and not tr.controllers_stored(problem, training_profile, train_seed,
-                                                              data_dir=data_dir):  # fmt: skip
-                tr.train_controllers(problem, None, training_profile, train_seed, data_dir=data_dir)
+                                                              training=training, data_dir=data_dir):  # fmt: skip
+                tr.train_controllers(problem, None, training_profile, train_seed, training=training,
+                                     data_dir=data_dir)
             curves = {}
             for name in tr.config_names(problem):
-                curve = tr.learning_curve(problem, name, None, training_profile, train_seed, data_dir=data_dir)
+                curve = tr.learning_curve(problem, name, None, training_profile, train_seed, training=training,
+                                          data_dir=data_dir)
                 curves[name] = {f: np.asarray(curve[f], dtype=np.float64).tolist() for f in CURVE_FIELDS if f in curve}
-            evaluation = tr.evaluate_controllers(problem, training_profile, train_seed, data_dir=data_dir)
+            evaluation = tr.evaluate_controllers(problem, training_profile, train_seed, training=training,
+                                                 data_dir=data_dir)
             out[problem] = {"curves": curves, "evaluation": evaluation["rows"],
-                            "best": tr.best_controller(problem, training_profile, train_seed, data_dir=data_dir)}
+                            "best": tr.best_controller(problem, training_profile, train_seed, training=training,
+                                                       data_dir=data_dir)}
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
             missing[problem] = _not_stored(problem, training_profile, e)
     return out, missing

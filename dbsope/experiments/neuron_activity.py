@@ -8,13 +8,15 @@ unrecorded, then ``duration_ms`` with full-rate voltages of the displayed cells.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 
 from dbsope.bgm import BrainBatch
 from dbsope.bgm.biomarkers import beta_power, error_index
+from dbsope.config import KEY_NEUTRAL
+from dbsope.envs.core import PRECISIONS
 
 PANELS: tuple[tuple[str, str, float], ...] = (
     ("healthy", "healthy", 0.0),
@@ -35,6 +37,12 @@ class NeuronActivityConfig:
     gpi_cell: int = 0
     trace_decimation: int = 20
     """Sidecar traces keep every 20th sample (0.2 ms); the figure draws every sample."""
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``BrainBatch(precision=...)``; float32 is the opt-in fast kernel)."""
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
 
 
 PROFILES = {
@@ -57,7 +65,7 @@ def simulate_neuron_activity(cfg: NeuronActivityConfig) -> dict[str, Any]:
     for key, label, hz in PANELS:
         hz = cfg.dbs_hz if hz < 0 else hz
         condition = "healthy" if key == "healthy" else "pd"
-        sim = BrainBatch.from_seed(condition, seed=cfg.seed, n_brains=1)
+        sim = BrainBatch.from_seed(condition, seed=cfg.seed, n_brains=1, precision=cfg.precision)
         warm = sim.run(cfg.warmup_ms, dbs_hz=hz)
         rec = sim.run(cfg.duration_ms, dbs_hz=hz, record_voltages=cells)
         th_t, th_c = rec.spike_times("th", 0)

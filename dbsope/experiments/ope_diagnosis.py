@@ -18,14 +18,16 @@ recording per evaluation on the held-out episodes (z = μ_φ(s), standardised un
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from dbsope import cache, paths, versions
+from dbsope.config import KEY_NEUTRAL
+from dbsope.envs.core import PRECISIONS
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
@@ -46,19 +48,24 @@ class DiagnosisTask:
     episodes_per_behaviour: int = 15
     n_steps: int = 4000
     eval_every: int = 100
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The simulator precision of the Experiment 5.1 run whose behaviour data are diagnosed (``with_precision``)."""
 
     def __post_init__(self) -> None:
         control_problem(self.problem)
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if min(self.n_steps, self.eval_every, self.episodes_per_behaviour) < 1 or self.repetition < 0:
             raise ValueError("n_steps, eval_every, episodes_per_behaviour must be >= 1 and repetition >= 0")
 
 
 def estimate_task(problem: str, repetition: int, episodes_per_behaviour: int, family: str,
-                  data_dir: str | Path | None = None) -> est.EstimateTask:
-    """The paper-profile Experiment 5.1 estimate task of that cell and family (its data keys, seed, horizon)."""
+                  data_dir: str | Path | None = None, precision: str = "float64") -> est.EstimateTask:
+    """The paper-profile Experiment 5.1 estimate task of that cell and family (its data keys, seed, horizon), of
+    the run at simulator ``precision`` (``ope_benchmark.with_precision``)."""
     root = str(paths.data_dir(data_dir))
     store = cache.Cache(root)
-    cfg = ob.benchmark_config(problem, "paper")
+    cfg = ob.with_precision(ob.benchmark_config(problem, "paper"), precision)
     targets, behaviours = ob.policy_specs(cfg, root)
     data_tasks = ob.behaviour_data_tasks(cfg, behaviours, root)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
@@ -77,7 +84,7 @@ def produce_diagnosis(task: DiagnosisTask, out: Path, *, data_dir: str | None = 
     """Train and record (module docstring); writes ``diagnosis.json``."""
     from dbsope.ope import dlmdp as dl
 
-    cell = estimate_task(task.problem, task.repetition, task.episodes_per_behaviour, "dlmdp", data_dir)
+    cell = estimate_task(task.problem, task.repetition, task.episodes_per_behaviour, "dlmdp", data_dir, task.precision)
     traj = est.task_data(cell, data_dir)
     cfg = dl.DLMDPConfig(action=est.action_encoding(cell.env), n_steps=task.n_steps, eval_every=task.eval_every,
                          batch_size=cell.params["dlmdp_batch_size"], seed=cell.seed)
@@ -120,10 +127,11 @@ def load_diagnosis(task: DiagnosisTask, data_dir: str | Path | None = None) -> d
 
 
 def plus_history(problem: str, repetition: int, episodes_per_behaviour: int,
-                 data_dir: str | Path | None = None) -> dict[str, Any]:
-    """The DL-MDP+ diagnostics (histories included) of that cell's stored ``ope_estimates`` artifact."""
+                 data_dir: str | Path | None = None, precision: str = "float64") -> dict[str, Any]:
+    """The DL-MDP+ diagnostics (histories included) of that cell's stored ``ope_estimates`` artifact (of the run
+    at simulator ``precision``)."""
     root = str(paths.data_dir(data_dir))
-    task = estimate_task(problem, repetition, episodes_per_behaviour, "dlmdp_plus", root)
+    task = estimate_task(problem, repetition, episodes_per_behaviour, "dlmdp_plus", root, precision)
     store = cache.Cache(root)
     art = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
         "dlmdp_plus")))  # fmt: skip
@@ -136,28 +144,29 @@ def active_units(kl_dims: np.ndarray | list[float], threshold: float = 0.01) -> 
 
 
 def _cell_inputs(problem: str, repetition: int, episodes_per_behaviour: int, family: str,
-                 data_dir: str | Path | None) -> tuple[est.EstimateTask, Any, list[Any]]:
+                 data_dir: str | Path | None, precision: str = "float64") -> tuple[est.EstimateTask, Any, list[Any]]:
     root = str(paths.data_dir(data_dir))
-    task = estimate_task(problem, repetition, episodes_per_behaviour, family, root)
+    task = estimate_task(problem, repetition, episodes_per_behaviour, family, root, precision)
     return task, est.task_data(task, root), [tg.build_policy(s, root) for s in task.targets]
 
 
 def deis_weight_table(problem: str = "pattern", data_dir: str | Path | None = None,
-                      roles: tuple[str, ...] = ("target",)) -> list[dict[str, Any]]:
+                      roles: tuple[str, ...] = ("target",), precision: str = "float64") -> list[dict[str, Any]]:
     """Per (repetition, data size, target of ``roles``): the stored DEIS estimate and where the self-normalised
     weights q_i ∝ γ^{t_i} β_i of eq. 48 put their mass with w ≡ 1 (the per-step ratios β = π/μ alone): Kish ESS
     (Σq)²/Σq² out of the n transitions, the largest share, the reward of that transition, the largest and median
     log β, and Z_T · r_top, the value a single transition carrying all the mass gives (Z_T = (1 − γ^T)/(1 − γ)).
-    Cheap (log-propensities only, no fit); ``dbsope.ope.deis.weight_diagnosis`` adds the fitted w(s) for one cell."""
+    Cheap (log-propensities only, no fit); ``dbsope.ope.deis.weight_diagnosis`` adds the fitted w(s) for one cell.
+    ``precision``: that of the Experiment 5.1 run read (``ope_benchmark.with_precision``)."""
     from dbsope.ope.importance import target_logp
 
     root = str(paths.data_dir(data_dir))
-    cfg = ob.benchmark_config(problem, "paper")
+    cfg = ob.with_precision(ob.benchmark_config(problem, "paper"), precision)
     store = cache.Cache(root)
     rows: list[dict[str, Any]] = []
     for r in range(cfg.n_repetitions):
         for k in cfg.data_sizes:
-            task, traj, policies = _cell_inputs(problem, r, k, "deis", root)
+            task, traj, policies = _cell_inputs(problem, r, k, "deis", root, precision)
             stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
                 "deis"))).json(est.ESTIMATES_FILE)["values"]["deis"]  # fmt: skip
             n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)

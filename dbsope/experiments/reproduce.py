@@ -25,8 +25,10 @@ rate. ``--fresh`` recomputes everything into a new, empty data directory (defaul
 the shipped artifacts in ``data/``. ``--precision float32`` runs every stage's simulator on the opt-in float32
 kernel (``EnvConfig.precision``; docs/reproduction.md §Fast reproduction): training, behaviour data, ground truth,
 Algorithm 1 and their ξ_β calibrations. Its artifacts carry their own keys and code versions, so they never mix
-with the float64 ones, and the stored paper data (float64) is not used by such a run. The figure notebooks draw the
-float64 artifacts, so a float32 run runs the stages only.
+with the float64 ones, and the stored paper data (float64) is not used by such a run. The notebooks then run with
+``-p precision float32``, so every figure is drawn from the float32 artifacts (its verdict says "float32
+replicate"), into the ``float32/`` folder of the figures directory (``figures/float32/`` at the paper profile,
+``dbsope.paths.precision_figures_dir``; ``--figures-dir`` overrides it), never over the float64 figures.
 """
 
 from __future__ import annotations
@@ -175,7 +177,8 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
               scheduler: str | None = None, workers: int | None = None, figures_dir: str | None = None,
               out: Any = sys.stdout, precision: str = "float64") -> int:  # fmt: skip
     """Run the planned stages on one executor, then the notebooks; returns an exit code (0: all ok).
-    ``precision``: the simulator arithmetic of every stage ("float64", or the opt-in "float32")."""
+    ``precision``: the simulator arithmetic of every stage and figure ("float64", or the opt-in "float32", whose
+    figures go to ``paths.precision_figures_dir``)."""
     from dbsope.config import quiet
     from dbsope.notebooks import NotebookError, run_notebook
 
@@ -191,16 +194,14 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
         data_dir = str(root)
     data = str(paths.data_dir(data_dir))
     stages, notebooks = plan(only)
-    if precision != "float64":
-        print(f"dbsope reproduce: precision {precision}: the stages only; the figure notebooks draw the float64 "
-              "artifacts (they take no precision), so none is run", file=out, flush=True)  # fmt: skip
-        notebooks = []
+    figures = paths.precision_figures_dir(precision, figures_dir, profile)
+    notebook_figures = figures_dir if precision == "float64" else str(figures)
     backend = "dask" if scheduler else ("processes" if workers and workers > 1 else "inprocess")
     planned = {s.name: s.cost_brain_s(profile) for s in stages}
     total = sum(planned.values())
     print(f"dbsope reproduce: profile {profile}, precision {precision}, data {data}, backend {backend}; stages "
           f"{[s.name for s in stages]} ({total:,.0f} simulated brain-seconds planned at most; cached artifacts are "
-          f"loaded, not recomputed), then {len(notebooks)} notebooks", file=out, flush=True)  # fmt: skip
+          f"loaded, not recomputed), then {len(notebooks)} notebooks into {figures}", file=out, flush=True)  # fmt: skip
     done_brain_s, t_start = 0.0, time.perf_counter()
     from tqdm.auto import tqdm
 
@@ -222,7 +223,8 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     failures = []
     for nb in notebooks:
         try:
-            run = run_notebook(nb, profile=profile, figures_dir=figures_dir, data_dir=data)
+            run = run_notebook(nb, profile=profile, parameters={"precision": precision}, figures_dir=notebook_figures,
+                               data_dir=data)
             print(f"  {nb.stem}: ok in {run.wall_s:.1f} s", file=out, flush=True)
         except NotebookError as e:
             failures.append(nb.stem)
