@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dbsope import cache, cli, versions
+from dbsope import cache, cli, paths, versions
 from dbsope.agents import training as tr
 from dbsope.bgm import kernel
 from dbsope.config import config_hash, from_dict, to_dict
@@ -178,7 +178,7 @@ class _Captured(Exception):
 
 def test_reproduce_flag_reaches_every_simulating_stage(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """The stage entry points are replaced by recorders; each stage's environment (and so its ξ_β calibration) is
-    float32; the notebooks, which draw the float64 artifacts, are not run."""
+    float32; every notebook runs with ``precision="float32"`` into ``<figures>/float32/``."""
     seen: dict[str, Any] = {}
     from dbsope import notebooks
     from dbsope.experiments import ope_rl
@@ -200,8 +200,19 @@ def test_reproduce_flag_reaches_every_simulating_stage(monkeypatch: pytest.Monke
     monkeypatch.setattr(tr, "evaluate_controllers", evaluate)
     monkeypatch.setattr(ob, "run_benchmark", benchmark)
     monkeypatch.setattr(ope_rl, "run_experiment", experiment)
-    monkeypatch.setattr(notebooks, "run_notebook", lambda *a, **k: (_ for _ in ()).throw(_Captured()))
+    ran: list[dict[str, Any]] = []
+
+    def run_notebook(nb: Path, **kw: Any) -> Any:
+        ran.append(kw)
+        return type("Run", (), {"wall_s": 0.0})()
+
+    monkeypatch.setattr(notebooks, "run_notebook", run_notebook)
+    monkeypatch.delenv("DBSOPE_FIGURES_DIR", raising=False)
     assert cli.main(["reproduce", "--profile", "smoke", "--precision", "float32", "--data-dir", str(tmp_path)]) == 0
+    assert len(ran) == len(notebooks.list_notebooks())
+    for kw in ran:
+        assert kw["parameters"] == {"precision": "float32"}
+        assert Path(kw["figures_dir"]) == paths.figures_dir(None, "smoke") / "float32"
     stages = [f"{stage}_{p}" for stage in ("train", "evaluate", "ope", "gt") for p in ("pattern", "frequency")]
     stages.append("ope_rl")
     assert sorted(seen) == sorted(stages)
