@@ -11,7 +11,11 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
        profile: str = "smoke"  # "smoke" (CI sizes) or "paper" (the paper's sizes)
        figures_dir: str = ""  # default: dbsope.paths.figures_dir()
        data_dir: str = ""  # default: dbsope.paths.data_dir()
+       precision: str = "float64"  # simulator arithmetic: "float64" or the opt-in "float32" kernel
        n_brains: Optional[int] = None  # optional per-field override; None means from the profile
+
+   ``precision`` goes into every config that simulates or looks up simulated artifacts (docs/notebooks.md);
+   ``dbsope reproduce --precision float32`` passes it, with ``figures_dir`` = ``paths.precision_figures_dir``.
 
 3. The notebook then builds its config with ``dbsope.config.resolve(Cfg, PROFILES, profile, overrides={...})``
    (mistyped values fail loudly), gets its artifacts from ``dbsope.cache`` and writes each figure with

@@ -94,7 +94,7 @@ def precision_figures_dir(precision: str, override: str | os.PathLike[str] | Non
                           profile: str | None = None) -> Path:
     """Where a run at simulator ``precision`` writes its figures: ``override`` if given, else
     ``figures_dir(None, profile)`` for "float64" and its ``float32/`` subfolder for "float32"."""
-    from dbsope.envs.core import PRECISIONS
+    from dbsope.versions import PRECISIONS
 
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")

@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from dbsope.envs.core import PRECISIONS
+from dbsope.versions import PRECISIONS
 
 HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED = "holds", "partly", "does not hold", "undetermined"
 STATUSES: tuple[str, ...] = (HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED)
