@@ -158,7 +158,8 @@ def instrumented(meter: Meter) -> Iterator[None]:
     """Patch the simulator factory, the environment and every policy/agent class for the duration."""
     from dbsope.agents import actor_critic, dqn, mixture, open_loop
     from dbsope.bgm import kernel as kernel_module
-    from dbsope.envs import core, open_loop
+    from dbsope.envs import core
+    from dbsope.envs import open_loop as env_open_loop
     from dbsope.experiments import ope_targets, pattern_search
 
     real_make = core.make_simulator
@@ -180,7 +181,7 @@ def instrumented(meter: Meter) -> Iterator[None]:
     def make(*args: Any, **kwargs: Any) -> TimedSim:
         return TimedSim(real_make(*args, **kwargs), meter)
 
-    patched = [(core, "make_simulator"), (open_loop, "make_simulator"), (pattern_search, "make_simulator")]
+    patched = [(core, "make_simulator"), (env_open_loop, "make_simulator"), (pattern_search, "make_simulator")]
     for mod, name in patched:
         setattr(mod, name, make)
     undo = [_wrap_method(core.DBSEnv, "reset", meter, "env"), _wrap_method(core.DBSEnv, "step", meter, "env")]
@@ -229,7 +230,7 @@ def _stored_data() -> str:
 
 def _xi_beta(problem: str) -> float:
     from dbsope.agents import training as tr
-    from dbsope.envs.core import resolved_reward
+    from dbsope.envs.calibration import resolved_reward
 
     env = tr.env_config(problem, tr.training_config("paper"))
     return resolved_reward(env, _stored_data()).xi_beta_mv2
