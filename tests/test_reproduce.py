@@ -40,3 +40,25 @@ def test_reproduce_fig02_and_fresh_guard(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not empty"):
         reproduce("smoke", only=["fig02"], fresh=True, data_dir=str(tmp_path / "full"))
     assert main(["reproduce", "--workers", "0"]) == 2
+
+
+def test_in_process_stages_run_with_one_torch_thread(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """In-process (no --workers), every stage runs with one torch thread, as each worker process does; the caller's
+    setting is restored afterwards (docs/performance.md §1: default threads cost up to a third of a stage's CPU)."""
+    import dataclasses
+
+    import torch
+
+    from dbsope.experiments import reproduce as rp
+
+    seen: list[int] = []
+    stage = dataclasses.replace(rp.STAGES[0], run=lambda *a: seen.append(torch.get_num_threads()),
+                                cost_brain_s=lambda profile: 0.0)
+    monkeypatch.setattr(rp, "plan", lambda only: ([stage], []))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        assert reproduce("smoke", data_dir=str(tmp_path / "d"), figures_dir=str(tmp_path / "f"), out=io.StringIO()) == 0
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

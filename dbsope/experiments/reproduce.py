@@ -34,6 +34,7 @@ replicate"), into the ``float32/`` folder of the figures directory (``figures/fl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -44,6 +45,7 @@ from typing import Any
 from dbsope import parallel, paths
 from dbsope.config import PROFILE_NAMES
 from dbsope.envs.core import PRECISIONS
+from dbsope.experiments.ope_targets import task_threads
 from dbsope.problems import PROBLEM_NAMES
 
 WINDOW_S = 2.0
@@ -206,8 +208,11 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     from tqdm.auto import tqdm
 
     bar = tqdm(total=total or None, unit="brain-s", desc="stages", disable=quiet(), file=out)
+    # In-process, torch's default threads on the tiny policy/agent networks cost up to a third of a stage's CPU
+    # (docs/performance.md §1); one torch thread matches what every worker process gets (dbsope.parallel).
+    torch_threads = task_threads(1) if backend == "inprocess" else contextlib.nullcontext()
     with parallel.make_executor(backend, workers=workers if backend != "inprocess" else None,
-                                scheduler=scheduler) as executor:  # fmt: skip
+                                scheduler=scheduler) as executor, torch_threads:  # fmt: skip
         for stage in stages:
             t0 = time.perf_counter()
             bar.set_postfix_str(stage.name)
