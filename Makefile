@@ -11,7 +11,7 @@ ONLY ?=
 TIMEOUT_S ?=
 PYTEST_ARGS ?=
 
-.PHONY: help env figures test check-notebooks verify-cache mutation
+.PHONY: help env figures test check-notebooks verify-cache mutation lint
 
 help:
 	@echo "make env              create/update $(VENV) from environment.lock (no-op when up to date)"
@@ -21,6 +21,7 @@ help:
 	@echo "make check-notebooks  source-notebook hygiene (no outputs, one parameters cell)"
 	@echo "make verify-cache     re-hash every artifact in data/ against meta.json and MANIFEST.json"
 	@echo "make mutation         mutmut on the core modules, each against its own tests (MUTATION_ARGS='--sample 40')"
+	@echo "make lint             ruff format --check and ruff check of dbsope/, tests/ and benchmarks/"
 
 env:
 	@if [ -x "$(BIN)/python" ] && [ "$$(cat '$(STAMP)' 2>/dev/null)" = "$(ENV_KEY)" ]; then \
@@ -51,3 +52,8 @@ verify-cache: env
 MUTATION_ARGS ?=
 mutation: env
 	nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$(BIN)/python" tests/mutation/run.py $(MUTATION_ARGS)
+
+# One formatter and linter (ruff, pinned in the dev extra); run by .ci/run.
+lint: env
+	"$(BIN)/ruff" format --check dbsope tests benchmarks
+	"$(BIN)/ruff" check dbsope tests benchmarks

@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 import torch
+from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from dbsope.agents import training as tr
 from dbsope.envs import core
-from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def loop_costs(problem: str, horizon: int, brains: int, n_threads: int | None, xi_beta: float) -> dict[str, float]:
@@ -44,9 +44,16 @@ def loop_costs(problem: str, horizon: int, brains: int, n_threads: int | None, x
         core.make_simulator = real
     curve = next(iter(runs.values())).curve
     n_win = horizon + cfg.warmup_windows
-    return {"total_s": total, "episode_wall_s": float(curve["wall_s"][0]), "sim_s": sims[-1].seconds,
-            "env_s": float(curve["env_s"][0]), "agent_s": float(curve["agent_s"][0]), "n_windows": n_win,
-            "n_steps": horizon, "n_brains": 4 * brains}  # fmt: skip
+    return {
+        "total_s": total,
+        "episode_wall_s": float(curve["wall_s"][0]),
+        "sim_s": sims[-1].seconds,
+        "env_s": float(curve["env_s"][0]),
+        "agent_s": float(curve["agent_s"][0]),
+        "n_windows": n_win,
+        "n_steps": horizon,
+        "n_brains": 4 * brains,
+    }
 
 
 def update_cost(problem: str, n_reps: int) -> float:
@@ -72,12 +79,13 @@ def main() -> None:
     ap.add_argument("--brains-per-controller", type=int, default=1)
     ap.add_argument("--n-threads", type=int, default=1, help="simulator threads")
     ap.add_argument("--torch-threads", type=int, default=1)
-    ap.add_argument("--xi-beta", type=float, default=10.0,
-                    help="ξ_β (mV²) for the run; the cost does not depend on it")
+    ap.add_argument("--xi-beta", type=float, default=10.0, help="ξ_β (mV²) for the run; the cost does not depend on it")
     args = ap.parse_args()
     torch.set_num_threads(args.torch_threads)
-    print(f"agent overhead: 4 configs share one batch, {args.brains_per_controller} brain(s) each, "
-          f"{args.horizon} steps + warm-up, simulator threads {args.n_threads}, torch threads {args.torch_threads}")
+    print(
+        f"agent overhead: 4 configs share one batch, {args.brains_per_controller} brain(s) each, "
+        f"{args.horizon} steps + warm-up, simulator threads {args.n_threads}, torch threads {args.torch_threads}"
+    )
     for problem in tr.PROBLEMS:
         loop = loop_costs(problem, args.horizon, args.brains_per_controller, args.n_threads, args.xi_beta)
         upd = update_cost(problem, 50)
@@ -97,8 +105,10 @@ def main() -> None:
         print(f"  share of wall time outside the simulator: {outside:.1%}")
         n_win_paper = 50 * 201
         wall_paper = n_win_paper * total_step * (4 / B)
-        print(f"  paper profile (4 configs x 50 ep x 200 steps, + warm-up): {4 * n_win_paper * 2:,} brain-seconds, "
-              f"estimated {wall_paper / 3600:.2f} h on one core at this speed (B = 4 per call)")
+        print(
+            f"  paper profile (4 configs x 50 ep x 200 steps, + warm-up): {4 * n_win_paper * 2:,} brain-seconds, "
+            f"estimated {wall_paper / 3600:.2f} h on one core at this speed (B = 4 per call)"
+        )
 
 
 if __name__ == "__main__":

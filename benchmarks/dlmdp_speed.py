@@ -194,8 +194,14 @@ def worker(args: argparse.Namespace) -> None:
         mdp, traj = paper_data()
         n = args.steps
         if args.model == "dlmdp_plus":
-            cfg = DLMDPPlusConfig(action=mdp.action_encoding, n_steps=n, eval_every=n, patience=None,
-                                  selection_horizon=15, gamma=traj.gamma)  # fmt: skip
+            cfg = DLMDPPlusConfig(
+                action=mdp.action_encoding,
+                n_steps=n,
+                eval_every=n,
+                patience=None,
+                selection_horizon=15,
+                gamma=traj.gamma,
+            )
             fit_dlmdp_plus(traj, dataclasses.replace(cfg, n_steps=10, eval_every=10))
 
             def fit_once() -> torch.nn.Module:
@@ -256,8 +262,14 @@ def params_digest(model: torch.nn.Module) -> str:
 def run_worker(src: str, argv: list[str]) -> dict:
     """``worker`` in a fresh 1-thread process importing ``dbsope`` from ``src``."""
     env = {**os.environ, "PYTHONPATH": src, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "DBSOPE_QUIET": "1"}
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), *argv], env=env, cwd=src,
-                          capture_output=True, text=True, check=False)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), *argv],
+        env=env,
+        cwd=src,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     if proc.returncode or not lines:
         raise RuntimeError(f"worker {argv} under {src} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}")

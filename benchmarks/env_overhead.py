@@ -13,11 +13,10 @@ import argparse
 import time
 
 import numpy as np
+from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from dbsope.agents import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
-from dbsope.envs import core
-from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, rollout
-from _timing import TimedSim  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from dbsope.envs import FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, RewardConfig, core, rollout
 
 
 def measure(env, policy, n_brains: int, n_windows: int) -> dict[str, float]:
@@ -59,12 +58,17 @@ def main() -> None:
     reward = RewardConfig(xi_beta_mv2=9.9)
     horizon = args.n_windows
     cases = [
-        ("frequency (180 Hz)", FrequencyEnv(FrequencyEnvConfig(horizon=horizon, reward=reward, n_threads=args.n_threads)),
-         PeriodicFrequency(180.0)),
-        ("pattern (90 pulses, sigma 0.1)", PatternEnv(PatternEnvConfig(horizon=horizon, reward=reward,
-                                                                      n_threads=args.n_threads)),
-         FixedPattern(evenly_spaced_pattern(), sigma=0.1)),
-    ]  # fmt: skip
+        (
+            "frequency (180 Hz)",
+            FrequencyEnv(FrequencyEnvConfig(horizon=horizon, reward=reward, n_threads=args.n_threads)),
+            PeriodicFrequency(180.0),
+        ),
+        (
+            "pattern (90 pulses, sigma 0.1)",
+            PatternEnv(PatternEnvConfig(horizon=horizon, reward=reward, n_threads=args.n_threads)),
+            FixedPattern(evenly_spaced_pattern(), sigma=0.1),
+        ),
+    ]
     print(f"B = {args.n_brains} brains, {args.n_windows} windows of 2 s, {args.n_threads} simulator thread(s)")
     print("| MDP | simulator s/window | env.step s/window | step overhead | rollout overhead |")
     print("|---|---|---|---|---|")

@@ -32,13 +32,30 @@ from dbsope.problems import PROBLEM_NAMES
 
 def micro_config(problem: str, steps: int) -> ob.OPEBenchmarkConfig:
     return ob.benchmark_config(
-        problem, "smoke", training={"n_episodes": 2, "horizon": 3, "simulator": "bgm"}, behaviour_episode=1,
-        n_repetitions=1, n_behaviour_episodes=2, behaviour_horizon=5, data_sizes=(2,), n_gt_episodes=2,
-        gt_tolerance=0.05, n_bootstrap=20,
-        estimators={"dlmdp_steps": steps, "dlmdp_batch_size": 256, "dlmdp_eval_every": steps, "model_rollouts": 50,
-                    "deis_steps": max(1, steps // 4), "deis_batch_size": 256, "fqe_iterations": 2,
-                    "fqe_steps_per_iteration": max(1, steps // 8), "fqe_batch_size": 256, "fqe_action_samples": 8},
-    )  # fmt: skip
+        problem,
+        "smoke",
+        training={"n_episodes": 2, "horizon": 3, "simulator": "bgm"},
+        behaviour_episode=1,
+        n_repetitions=1,
+        n_behaviour_episodes=2,
+        behaviour_horizon=5,
+        data_sizes=(2,),
+        n_gt_episodes=2,
+        gt_tolerance=0.05,
+        n_bootstrap=20,
+        estimators={
+            "dlmdp_steps": steps,
+            "dlmdp_batch_size": 256,
+            "dlmdp_eval_every": steps,
+            "model_rollouts": 50,
+            "deis_steps": max(1, steps // 4),
+            "deis_batch_size": 256,
+            "fqe_iterations": 2,
+            "fqe_steps_per_iteration": max(1, steps // 8),
+            "fqe_batch_size": 256,
+            "fqe_action_samples": 8,
+        },
+    )
 
 
 def kind_bytes(data: Path, kind: str) -> tuple[int, int]:
@@ -77,8 +94,10 @@ def main() -> None:
             total, cpu = time.perf_counter() - t0, time.process_time() - c0
             c = res.costs
             load = cpu / total
-            print(f"\n== {problem}: micro run on the BGM, {total:.1f} s wall, {cpu:.1f} s CPU in all: the core share "
-                  f"this process got ({load:.2f}) converts the wall times below to CPU time (cpu-h column)")
+            print(
+                f"\n== {problem}: micro run on the BGM, {total:.1f} s wall, {cpu:.1f} s CPU in all: the core share "
+                f"this process got ({load:.2f}) converts the wall times below to CPU time (cpu-h column)"
+            )
             print(f"{'stage':16s} {'brain-s':>9s} {'wall s':>8s} {'s/brain-s':>10s}")
             rates = {}
             for stage in ("training", "behaviour_data", "ground_truth"):
@@ -109,8 +128,10 @@ def main() -> None:
             print(f"-- extrapolated to the paper profile ({problem}; one core per task):")
             pbs = paper_brain_seconds(problem)
             for stage, bs in pbs.items():
-                print(f"{stage:16s} {bs:9.0f} brain-s  ~{bs * rates[stage] / 3600:6.2f} h wall here, "
-                      f"~{bs * rates[stage] * load / 3600:6.2f} cpu-h")
+                print(
+                    f"{stage:16s} {bs:9.0f} brain-s  ~{bs * rates[stage] / 3600:6.2f} h wall here, "
+                    f"~{bs * rates[stage] * load / 3600:6.2f} cpu-h"
+                )
             ext = {
                 "dlmdp": n_tasks * (pe.dlmdp_steps * fam_rate["dlmdp"] + per_task_fixed["dlmdp"]),
                 "feedforward": n_tasks * (pe.dlmdp_steps * fam_rate["feedforward"] + per_task_fixed["feedforward"]),
@@ -118,9 +139,11 @@ def main() -> None:
                 "fqe": n_tasks * 20 * pe.fqe_iterations * pe.fqe_steps_per_iteration * fam_rate["fqe"],
                 "is": sum(fam_rate["is"] * 4 * k * paper.behaviour_horizon for k in paper.data_sizes)
                 * paper.n_repetitions,
-            }  # fmt: skip
+            }
             for fam, s in ext.items():
-                print(f"estimates {fam:12s} ~{s / 3600:6.2f} h wall here, ~{s * load / 3600:6.2f} cpu-h ({n_tasks} tasks)")
+                print(
+                    f"estimates {fam:12s} ~{s / 3600:6.2f} h wall here, ~{s * load / 3600:6.2f} cpu-h ({n_tasks} tasks)"
+                )
             print("-- artifact bytes at this micro size (kind: artifacts, bytes):")
             for kind in (tg.BEHAVIOUR_DATA_KIND, tg.GROUND_TRUTH_KIND, est.ESTIMATES_KIND, ob.METRICS_KIND):
                 n, b = kind_bytes(data, kind)
@@ -128,8 +151,10 @@ def main() -> None:
             n, b = kind_bytes(data, tg.BEHAVIOUR_DATA_KIND)
             tuples = cfg.n_repetitions * 4 * cfg.n_behaviour_episodes * cfg.behaviour_horizon
             paper_tuples = paper.n_repetitions * 4 * paper.n_behaviour_episodes * paper.behaviour_horizon
-            print(f"  behaviour data ~{b / tuples:.0f} B/tuple -> paper {b / tuples * paper_tuples / 1e6:.1f} MB "
-                  f"({paper_tuples} tuples)")  # fmt: skip
+            print(
+                f"  behaviour data ~{b / tuples:.0f} B/tuple -> paper {b / tuples * paper_tuples / 1e6:.1f} MB "
+                f"({paper_tuples} tuples)"
+            )
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ T = 200), states of 40 numbers (shape (2, 20)), 20 targets (4 base policies + 16
 ``discrete``: 13 actions (frequency control), ε-greedy-like softmax behaviours. ``scores``: 200-slot Gaussian score
 vectors (σ = 0.1, top-90 executed; pattern control), DEIS with log_ratio_clip = 5 (score-vector log ratios exceed the
 float32 range otherwise). The data are synthetic (a linear-Gaussian system), since only shapes and sizes matter here.
-Prints wall and CPU seconds (CPU time is robust to other load on the machine) for all targets per estimator and the ratio to PDWIS over the same targets, measured in this run,
+Prints wall and CPU seconds (CPU time is robust to other load on the machine) for all targets per estimator and the
+ratio to PDWIS over the same targets, measured in this run,
 then RMSE / Spearman / regret@1 against on-policy Monte-Carlo ground truth (``--truth-episodes`` per target).
 """
 
@@ -36,7 +37,7 @@ class LinearSoftmax:
 
     W: np.ndarray
     temperature: float
-    base: "LinearSoftmax | None" = None
+    base: LinearSoftmax | None = None
     c: float = 1.0
     kind: str = "discrete"
     n_actions: int = N_ACTIONS
@@ -62,7 +63,7 @@ class GaussianScores:
 
     W: np.ndarray
     sigma: float = 0.1
-    base: "GaussianScores | None" = None
+    base: GaussianScores | None = None
     c: float = 1.0
     kind: str = "scores"
 
@@ -103,8 +104,9 @@ def make_policies(kind: str, rng: np.random.Generator) -> tuple[list, list, np.n
     return behaviors, targets, rng.normal(size=(n_act, D)) * 0.3
 
 
-def rollout(kind: str, policies: list, pid: np.ndarray, horizon: int, effect: np.ndarray,
-            rng: np.random.Generator) -> Trajectories:
+def rollout(
+    kind: str, policies: list, pid: np.ndarray, horizon: int, effect: np.ndarray, rng: np.random.Generator
+) -> Trajectories:
     """Episodes of s' = 0.9 s + 0.1 tanh(u E) + 0.1 ε, r = −mean(s'²); episode i follows policies[pid[i]]."""
     D, n = int(np.prod(STATE_SHAPE)), len(pid)
     n_act = effect.shape[0]
@@ -123,9 +125,16 @@ def rollout(kind: str, policies: list, pid: np.ndarray, horizon: int, effect: np
         s[:, t + 1] = 0.9 * s[:, t] + 0.1 * np.tanh(u @ effect) + 0.1 * rng.normal(size=(n, D))
     states = s.reshape(n, horizon + 1, *STATE_SHAPE).astype(np.float32)
     return Trajectories(
-        states=states[:, :horizon], actions=acts, rewards=-np.mean(s[:, 1:] ** 2, axis=2),
-        next_states=states[:, 1:], behavior_logp=logp, policy_ids=pid.astype(np.int64), seeds=np.arange(n),
-        gamma=0.5, kind=kind, env_actions=env,
+        states=states[:, :horizon],
+        actions=acts,
+        rewards=-np.mean(s[:, 1:] ** 2, axis=2),
+        next_states=states[:, 1:],
+        behavior_logp=logp,
+        policy_ids=pid.astype(np.int64),
+        seeds=np.arange(n),
+        gamma=0.5,
+        kind=kind,
+        env_actions=env,
     )
 
 
@@ -142,12 +151,16 @@ def main() -> None:
     targets = targets[: args.targets]
     traj = rollout(args.kind, behaviors, np.repeat(np.arange(N_BEHAVIORS), EPISODES), T, effect, rng)
     # ground truth: on-policy Monte Carlo, truncated at T_gt = 20 (γ^20 · max|r| / (1 − γ) < 1e-4 here)
-    truth = np.array([
-        rollout(args.kind, [pi], np.zeros(args.truth_episodes, np.int64), 20, effect, rng).episode_returns().mean()
-        for pi in targets
-    ])
-    print(f"data: {traj.n_transitions} transitions, state {traj.state_shape}, kind {traj.kind}, "
-          f"{len(targets)} targets, torch threads {args.threads}")
+    truth = np.array(
+        [
+            rollout(args.kind, [pi], np.zeros(args.truth_episodes, np.int64), 20, effect, rng).episode_returns().mean()
+            for pi in targets
+        ]
+    )
+    print(
+        f"data: {traj.n_transitions} transitions, state {traj.state_shape}, kind {traj.kind}, "
+        f"{len(targets)} targets, torch threads {args.threads}"
+    )
     deis_cfg = DEISConfig(log_ratio_clip=5.0) if args.kind == "scores" else DEISConfig()
     times: dict[str, float] = {}
     cpu: dict[str, float] = {}
@@ -161,23 +174,39 @@ def main() -> None:
 
     tlps = run("target log-probs", lambda k, pi: imp.target_logp(traj, pi))
     for m in imp.IS_METHODS:
-        values[m] = run(m, lambda k, pi, m=m: imp.importance_sampling(
-            traj.rewards, traj.behavior_logp, tlps[k], traj.gamma, m, log_density=traj.kind == "scores").value)
+        values[m] = run(
+            m,
+            lambda k, pi, m=m: (
+                imp.importance_sampling(
+                    traj.rewards, traj.behavior_logp, tlps[k], traj.gamma, m, log_density=traj.kind == "scores"
+                ).value
+            ),
+        )
     fits = run("fqe", lambda k, pi: fqe(traj, pi, FQEConfig(), seed=k))
     values["fqe"] = [f.value for f in fits]
     values["dr (given fqe)"] = [r.value for r in run("dr (given fqe)", lambda k, pi: dr(traj, pi, fqe_result=fits[k]))]
-    values["wdr (given fqe)"] = [r.value for r in run("wdr (given fqe)", lambda k, pi: wdr(traj, pi, fqe_result=fits[k]))]
+    values["wdr (given fqe)"] = [
+        r.value for r in run("wdr (given fqe)", lambda k, pi: wdr(traj, pi, fqe_result=fits[k]))
+    ]
     values["deis"] = [r.value for r in run("deis", lambda k, pi: deis(traj, pi, deis_cfg, seed=k))]
     base = times["pdwis"]
     print(f"{'estimator':<18}{'wall s (all targets)':>21}{'CPU s':>10}{'wall/target':>13}{'ratio to pdwis':>16}")
     for name, sec in times.items():
         print(f"{name:<18}{sec:>21.3f}{cpu[name]:>10.3f}{sec / len(targets):>13.3f}{sec / base:>16.0f}")
-    ess = [imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma,
-                                   log_density=traj.kind == "scores").ess_per_step for lp in tlps]
-    print(f"IS diagnostics: mean ESS over targets at t = 0, 1, 5: {np.mean([e[[0, 1, 5]] for e in ess], 0).round(1)}"
-          f" of {traj.n_episodes} episodes (synthetic data: accuracy numbers below are a sanity check only)")
-    print(f"ground truth ({args.truth_episodes} on-policy episodes each): mean {truth.mean():+.4f}, "
-          f"range [{truth.min():+.4f}, {truth.max():+.4f}]")
+    ess = [
+        imp.importance_sampling(
+            traj.rewards, traj.behavior_logp, lp, traj.gamma, log_density=traj.kind == "scores"
+        ).ess_per_step
+        for lp in tlps
+    ]
+    print(
+        f"IS diagnostics: mean ESS over targets at t = 0, 1, 5: {np.mean([e[[0, 1, 5]] for e in ess], 0).round(1)}"
+        f" of {traj.n_episodes} episodes (synthetic data: accuracy numbers below are a sanity check only)"
+    )
+    print(
+        f"ground truth ({args.truth_episodes} on-policy episodes each): mean {truth.mean():+.4f}, "
+        f"range [{truth.min():+.4f}, {truth.max():+.4f}]"
+    )
     print(f"{'estimator':<18}{'RMSE':>10}{'Spearman':>10}{'regret@1':>10}")
     for name, v in values.items():
         t = metric_table(np.array(v), truth)

@@ -123,9 +123,11 @@ def main() -> None:
     brain_s = sum(c.brain_seconds for c in chunks)
     out: dict[str, object] = {
         "stage": f"{args.episodes} episodes x (1 warm-up + {args.steps}) windows of 2 s, {len(chunks)} chunk tasks",
-        "brain_seconds": brain_s, "cores_available": len(os.sched_getaffinity(0)),
-        "load_avg_before": [round(x, 2) for x in os.getloadavg()], "sched_autogroup_enabled": _autogroup(),
-    }  # fmt: skip
+        "brain_seconds": brain_s,
+        "cores_available": len(os.sched_getaffinity(0)),
+        "load_avg_before": [round(x, 2) for x in os.getloadavg()],
+        "sched_autogroup_enabled": _autogroup(),
+    }
 
     out["machine_2core_ceiling"] = round(core_ceiling(), 2)
 
@@ -157,14 +159,18 @@ def main() -> None:
             out[f"{backend}_{workers}w_utilisation"] = round(cpu / (wall * workers), 2)
             out[f"{backend}_{workers}w_workers_used"] = used
         out[f"{backend}_speedup_2w_over_1w"] = round(best[1][0] / best[2][0], 2)
-        out[f"{backend}_speedup_over_machine_ceiling"] = round(best[1][0] / best[2][0] / out["machine_2core_ceiling"], 2)  # type: ignore[operator]
+        out[f"{backend}_speedup_over_machine_ceiling"] = round(
+            best[1][0] / best[2][0] / out["machine_2core_ceiling"], 2
+        )  # type: ignore[operator]
         out[f"{backend}_1w_over_inprocess"] = round(best[1][0] / out["inprocess_wall_s"], 2)  # type: ignore[operator]
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
     starved = sorted(k for k, v in out.items() if k.endswith("_utilisation") and float(v) < 0.9)  # type: ignore
     if starved:
-        out["note"] = (f"utilisation < 0.9 in {starved}: workers waited for a core (other sessions on the machine; "
-                       "with autogroup they split this session's share); these speed-ups understate idle-machine "
-                       "scaling")  # fmt: skip
+        out["note"] = (
+            f"utilisation < 0.9 in {starved}: workers waited for a core (other sessions on the machine; "
+            "with autogroup they split this session's share); these speed-ups understate idle-machine "
+            "scaling"
+        )
     out["bit_identical"] = True
     if args.json:
         print(json.dumps(out))

@@ -624,9 +624,9 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
 
     from dbsope import paths
     from dbsope.envs import calibration as cal
-    from dbsope.experiments import open_loop_runs as ol
     from dbsope.experiments import ope_benchmark as ob
     from dbsope.experiments import ope_targets as tg
+    from dbsope.experiments import open_loop_runs as ol
 
     os.environ["DBSOPE_THREADS"] = "1"
     stored = str(paths.data_dir(None))

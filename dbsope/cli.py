@@ -42,8 +42,12 @@ def parse_assignment(text: str) -> tuple[str, Any]:
 
 def _add_run_options(p: argparse.ArgumentParser, default_timeout_s: float | None) -> None:
     p.add_argument("--profile", choices=PROFILE_NAMES, default="smoke", help="run profile (default: smoke)")
-    p.add_argument("--timeout-s", type=float, default=default_timeout_s,
-                   help="per-cell execution timeout in seconds (default: no limit)")
+    p.add_argument(
+        "--timeout-s",
+        type=float,
+        default=default_timeout_s,
+        help="per-cell execution timeout in seconds (default: no limit)",
+    )
     p.add_argument("--figures-dir", default=None, help="where figures and executed notebooks go (default: figures/)")
     p.add_argument("--data-dir", default=None, help="the artifact cache (default: data/)")
     p.add_argument("--log-output", action="store_true", help="stream each cell's output while it runs")
@@ -74,8 +78,10 @@ def _cmd_figures(args: argparse.Namespace) -> int:
                 unknown.append(wanted)
             chosen.extend(m for m in matches if m not in chosen)
         if unknown:
-            print(f"dbsope figures: no notebook matches {unknown}; notebooks: {[nb.stem for nb in notebooks]}",
-                  file=sys.stderr)
+            print(
+                f"dbsope figures: no notebook matches {unknown}; notebooks: {[nb.stem for nb in notebooks]}",
+                file=sys.stderr,
+            )
             return 2
         notebooks = chosen
     if not notebooks:
@@ -85,8 +91,15 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     for nb in notebooks:
         print(f"[{args.profile}] {nb.stem} ...", flush=True)
         try:
-            run = run_notebook(nb, profile=args.profile, figures_dir=args.figures_dir, data_dir=args.data_dir,
-                               timeout_s=args.timeout_s, log_output=log_output, cached_only=args.cached_only)
+            run = run_notebook(
+                nb,
+                profile=args.profile,
+                figures_dir=args.figures_dir,
+                data_dir=args.data_dir,
+                timeout_s=args.timeout_s,
+                log_output=log_output,
+                cached_only=args.cached_only,
+            )
         except NotebookSkipped as e:
             skipped.append(nb.stem)
             print(f"[{args.profile}] {nb.stem} SKIPPED (cached-only): {e}", flush=True)
@@ -95,11 +108,14 @@ def _cmd_figures(args: argparse.Namespace) -> int:
             failures.append(nb.stem)
             print(f"[{args.profile}] {nb.stem} FAILED: {e}", flush=True)
             continue
-        print(f"[{args.profile}] {nb.stem} ok in {run.wall_s:.1f} s: {', '.join(p.name for p in run.figures)}",
-              flush=True)
-    print(f"{len(notebooks) - len(failures) - len(skipped)}/{len(notebooks)} notebooks ok" +
-          (f"; failed: {failures}" if failures else "") +
-          (f"; skipped, their {args.profile}-profile artifacts are not in data/ yet: {skipped}" if skipped else ""))
+        print(
+            f"[{args.profile}] {nb.stem} ok in {run.wall_s:.1f} s: {', '.join(p.name for p in run.figures)}", flush=True
+        )
+    print(
+        f"{len(notebooks) - len(failures) - len(skipped)}/{len(notebooks)} notebooks ok"
+        + (f"; failed: {failures}" if failures else "")
+        + (f"; skipped, their {args.profile}-profile artifacts are not in data/ yet: {skipped}" if skipped else "")
+    )
     return 1 if failures else 0
 
 
@@ -107,17 +123,26 @@ def _cmd_notebook(args: argparse.Namespace) -> int:
     from dbsope.notebooks import NotebookError, run_notebook
 
     try:
-        run = run_notebook(args.name, profile=args.profile, parameters=dict(args.parameter),
-                           figures_dir=args.figures_dir, data_dir=args.data_dir, output_dir=args.output_dir,
-                           timeout_s=args.timeout_s, log_output=_stream_cell_output(args.log_output))
+        run = run_notebook(
+            args.name,
+            profile=args.profile,
+            parameters=dict(args.parameter),
+            figures_dir=args.figures_dir,
+            data_dir=args.data_dir,
+            output_dir=args.output_dir,
+            timeout_s=args.timeout_s,
+            log_output=_stream_cell_output(args.log_output),
+        )
     except (FileNotFoundError, ValueError) as e:
         print(f"dbsope notebook: {e}", file=sys.stderr)
         return 2
     except NotebookError as e:
         print(f"dbsope notebook: {e}", file=sys.stderr)
         return 1
-    print(f"{run.name} ok in {run.wall_s:.1f} s: executed notebook {run.executed}; "
-          f"figures {', '.join(str(p) for p in run.figures)}")
+    print(
+        f"{run.name} ok in {run.wall_s:.1f} s: executed notebook {run.executed}; "
+        f"figures {', '.join(str(p) for p in run.figures)}"
+    )
     return 0
 
 
@@ -199,21 +224,33 @@ def _report_import_error(error: Exception) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dbsope", description="Reproduce Gao et al. (ICCPS 2022): figures, "
-                                     "notebooks and the basal-ganglia simulator.")
+    parser = argparse.ArgumentParser(
+        prog="dbsope",
+        description="Reproduce Gao et al. (ICCPS 2022): figures, notebooks and the basal-ganglia simulator.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("figures", help="run every notebooks/fig*.ipynb (or --only some) with papermill")
     _add_run_options(p, default_timeout_s=None)
     p.add_argument("--only", nargs="+", metavar="FIG", default=[], help="notebook names or prefixes, e.g. fig02")
-    p.add_argument("--cached-only", action="store_true",
-                   help="never compute a missing cached artifact: skip that notebook instead (make figures uses it)")
+    p.add_argument(
+        "--cached-only",
+        action="store_true",
+        help="never compute a missing cached artifact: skip that notebook instead (make figures uses it)",
+    )
     p.set_defaults(func=_cmd_figures)
 
     p = sub.add_parser("notebook", help="run one notebook with parameters")
     p.add_argument("name", help="a notebook name (fig02_neuron_activity) or path")
-    p.add_argument("-p", "--parameter", action="append", type=parse_assignment, default=[], metavar="KEY=VALUE",
-                   help="a notebook parameter (repeatable); values are Python literals or strings")
+    p.add_argument(
+        "-p",
+        "--parameter",
+        action="append",
+        type=parse_assignment,
+        default=[],
+        metavar="KEY=VALUE",
+        help="a notebook parameter (repeatable); values are Python literals or strings",
+    )
     _add_run_options(p, default_timeout_s=None)
     p.add_argument("--output-dir", default=None, help="where the executed notebook goes (default: figures dir)")
     p.set_defaults(func=_cmd_notebook)

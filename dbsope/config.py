@@ -114,8 +114,10 @@ def canonical(obj: Any) -> Any:
         return canonical(obj.item())
     if isinstance(obj, (int, float)):
         return obj
-    raise TypeError(f"cannot put a {type(obj).__name__} into a config (allowed: dataclass, mapping, list, tuple, "
-                    "str, int, float, bool, None)")
+    raise TypeError(
+        f"cannot put a {type(obj).__name__} into a config (allowed: dataclass, mapping, list, tuple, "
+        "str, int, float, bool, None)"
+    )
 
 
 def canonical_json(obj: Any) -> str:
@@ -169,12 +171,15 @@ def _has_no_default(f: dataclasses.Field[Any]) -> bool:
 
 def _check_names(cls: type, values: Mapping[str, Any], source: str) -> None:
     if not isinstance(values, Mapping):
-        raise TypeError(f"{cls.__name__} {source} must be a mapping of field names to values, got {type(values).__name__}")
+        raise TypeError(
+            f"{cls.__name__} {source} must be a mapping of field names to values, got {type(values).__name__}"
+        )
     allowed = [f.name for f in _init_fields(cls)]
     unknown = [k for k in values if k not in allowed]
     if unknown:
-        raise ValueError(f"{cls.__name__} has no parameter {', '.join(map(repr, unknown))} (in {source}); "
-                         f"allowed: {allowed}")
+        raise ValueError(
+            f"{cls.__name__} has no parameter {', '.join(map(repr, unknown))} (in {source}); allowed: {allowed}"
+        )
 
 
 def _type_name(tp: Any) -> str:
@@ -241,8 +246,10 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         if isinstance(value, str):
             return value
         raise TypeError(f"{where} must be str, got {type(value).__name__} {value!r}")
-    raise TypeError(f"{where} has an annotation dbsope.config does not check: {_type_name(tp)} (use bool, int, float, "
-                    "str, Literal, X | None, tuple[...] or a nested dataclass)")
+    raise TypeError(
+        f"{where} has an annotation dbsope.config does not check: {_type_name(tp)} (use bool, int, float, "
+        "str, Literal, X | None, tuple[...] or a nested dataclass)"
+    )
 
 
 @contextlib.contextmanager

@@ -99,14 +99,14 @@ class Trajectories:
         """The action the environment executed: ``env_actions`` if logged, else ``actions``."""
         return self.actions if self.env_actions is None else self.env_actions
 
-    def select(self, episodes: np.ndarray | list[int] | slice) -> "Trajectories":
+    def select(self, episodes: np.ndarray | list[int] | slice) -> Trajectories:
         """A new Trajectories holding the chosen episodes (index array, list or slice), in that order."""
         idx = np.arange(self.n_episodes)[episodes]
         arrays = {name: getattr(self, name)[idx] for name in _ARRAY_FIELDS}
         env = None if self.env_actions is None else self.env_actions[idx]
         return dataclasses.replace(self, **arrays, env_actions=env)
 
-    def first_k_per_policy(self, k: int) -> "Trajectories":
+    def first_k_per_policy(self, k: int) -> Trajectories:
         """The first ``k`` episodes (in logged order) of each behaviour policy — the data-size axis of mdp.md §6."""
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
@@ -124,13 +124,18 @@ class Trajectories:
         return self.rewards @ (g ** np.arange(self.horizon))
 
     @staticmethod
-    def concatenate(parts: list["Trajectories"]) -> "Trajectories":
+    def concatenate(parts: list[Trajectories]) -> Trajectories:
         """Episodes of several Trajectories with equal T, gamma and kind, in order."""
         if not parts:
             raise ValueError("parts must hold at least one Trajectories")
         first = parts[0]
         for p in parts[1:]:
-            if (p.horizon, p.gamma, p.kind, p.state_shape) != (first.horizon, first.gamma, first.kind, first.state_shape):
+            if (p.horizon, p.gamma, p.kind, p.state_shape) != (
+                first.horizon,
+                first.gamma,
+                first.kind,
+                first.state_shape,
+            ):
                 raise ValueError("all parts must share horizon, gamma, kind and state shape")
             if (p.env_actions is None) != (first.env_actions is None):
                 raise ValueError("either every part logs env_actions or none does")
@@ -167,7 +172,7 @@ class Trajectories:
         return path
 
     @staticmethod
-    def load(path: str | Path) -> "Trajectories":
+    def load(path: str | Path) -> Trajectories:
         """Load and verify a dataset written by ``save`` (raises ``ChecksumError`` on a sha256 mismatch)."""
         path = Path(path)
         sidecar = json.loads(sidecar_path(path).read_text())

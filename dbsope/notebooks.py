@@ -20,7 +20,8 @@ Notebook convention (every ``notebooks/figNN_topic.ipynb``):
 3. The notebook then builds its config with ``dbsope.config.resolve(Cfg, PROFILES, profile, overrides={...})``
    (mistyped values fail loudly), gets its artifacts from ``dbsope.cache`` and writes each figure with
    ``dbsope.plotting.save_figure(fig, name, sidecar, figures_dir)``.
-4. The figures it writes are declared in the notebook metadata, ``{"dbsope": {"figures": ["fig02_neuron_activity", ...]}}``;
+4. The figures it writes are declared in the notebook metadata, ``{"dbsope": {"figures": ["fig02_neuron_activity",
+...]}}``;
    without that entry a notebook declares one figure named after itself. The runner checks that each declared
    figure's ``.png``, ``.pdf`` and ``.json`` exist after the run.
 5. Source notebooks keep no outputs or execution counts (``strip_outputs``; ``check_source_notebook``).
@@ -86,7 +87,8 @@ def list_notebooks(notebooks_dir: str | os.PathLike[str] | None = None) -> list[
 
 
 def find_notebook(name_or_path: str | os.PathLike[str], notebooks_dir: str | os.PathLike[str] | None = None) -> Path:
-    """A notebook path from a path, a file name or a bare name (``fig02_neuron_activity``) looked up in ``notebooks_dir``."""
+    """A notebook path from a path, a file name or a bare name (``fig02_neuron_activity``) looked up in
+    ``notebooks_dir``."""
     candidate = Path(name_or_path)
     if candidate.is_file():
         return candidate.resolve()
@@ -96,8 +98,9 @@ def find_notebook(name_or_path: str | os.PathLike[str], notebooks_dir: str | os.
         if in_dir.is_file():
             return in_dir.resolve()
     known = [p.stem for p in list_notebooks(notebooks_dir)]
-    raise FileNotFoundError(f"no notebook {str(name_or_path)!r}; notebooks in {paths.notebooks_dir(notebooks_dir)}: "
-                            f"{known}")
+    raise FileNotFoundError(
+        f"no notebook {str(name_or_path)!r}; notebooks in {paths.notebooks_dir(notebooks_dir)}: {known}"
+    )
 
 
 def check_is_notebook(path: str | os.PathLike[str]) -> None:
@@ -157,8 +160,10 @@ def notebook_parameters(path: str | os.PathLike[str]) -> dict[str, dict[str, Any
                 assigned.extend(t.id for t in targets if isinstance(t, ast.Name))
     unparsed = [name for name in assigned if name not in found]
     if unparsed:
-        raise ValueError(f"{Path(path).name}: papermill cannot parse the parameters {unparsed}; write one "
-                         "'name: Type = literal  # help' per line, no '=' in the comment, Optional[X] not X | None")
+        raise ValueError(
+            f"{Path(path).name}: papermill cannot parse the parameters {unparsed}; write one "
+            "'name: Type = literal  # help' per line, no '=' in the comment, Optional[X] not X | None"
+        )
     return found
 
 
@@ -177,21 +182,29 @@ def figure_files(path: str | os.PathLike[str], figures_dir: str | os.PathLike[st
     return [out / f"{name}{suffix}" for name in declared_figures(path) for suffix in FIGURE_SUFFIXES]
 
 
-def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
-                 parameters: Mapping[str, Any] | None = None, figures_dir: str | os.PathLike[str] | None = None,
-                 data_dir: str | os.PathLike[str] | None = None, output_dir: str | os.PathLike[str] | None = None,
-                 timeout_s: float | None = None, kernel_name: str = KERNEL_NAME,
-                 log_output: bool = False, cached_only: bool = False) -> NotebookRun:
+def run_notebook(
+    name_or_path: str | os.PathLike[str],
+    profile: str = "smoke",
+    parameters: Mapping[str, Any] | None = None,
+    figures_dir: str | os.PathLike[str] | None = None,
+    data_dir: str | os.PathLike[str] | None = None,
+    output_dir: str | os.PathLike[str] | None = None,
+    timeout_s: float | None = None,
+    kernel_name: str = KERNEL_NAME,
+    log_output: bool = False,
+    cached_only: bool = False,
+) -> NotebookRun:
     """Execute a notebook with papermill and check its declared figures (see the module docstring).
 
     ``parameters`` may set any declared parameter except ``profile``/``figures_dir``/``data_dir`` (own arguments).
     ``timeout_s`` limits each cell (papermill ``execution_timeout``; None = no limit). ``cached_only`` forbids the
     notebook to compute missing artifacts (``DBSOPE_CACHED_ONLY``): it raises ``NotebookSkipped`` instead.
     """
-    from dbsope.cache import CACHED_ONLY_ENV
     import papermill
     from nbclient.exceptions import CellTimeoutError, DeadKernelError
     from papermill.exceptions import PapermillExecutionError
+
+    from dbsope.cache import CACHED_ONLY_ENV
 
     source = find_notebook(name_or_path)
     check_is_notebook(source)
@@ -203,16 +216,19 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     declared = notebook_parameters(source)
     missing = [p for p in REQUIRED_PARAMETERS if p not in declared]
     if missing:
-        raise ValueError(f"{source.name}: its parameters cell must declare {list(REQUIRED_PARAMETERS)}; "
-                         f"missing {missing}")
+        raise ValueError(
+            f"{source.name}: its parameters cell must declare {list(REQUIRED_PARAMETERS)}; missing {missing}"
+        )
     own = [k for k in parameters if k in REQUIRED_PARAMETERS]
     if own:
         raise ValueError(f"pass {own} as run_notebook arguments, not in parameters")
     unknown = sorted(k for k in parameters if k not in declared)
     if unknown:
         allowed = sorted(k for k in declared if k not in REQUIRED_PARAMETERS)
-        raise ValueError(f"{source.name} has no parameter {', '.join(map(repr, unknown))}; "
-                         f"allowed: {allowed} (and the run_notebook arguments {list(REQUIRED_PARAMETERS)})")
+        raise ValueError(
+            f"{source.name} has no parameter {', '.join(map(repr, unknown))}; "
+            f"allowed: {allowed} (and the run_notebook arguments {list(REQUIRED_PARAMETERS)})"
+        )
 
     figs = paths.figures_dir(figures_dir, profile)
     data = paths.data_dir(data_dir, profile)
@@ -222,34 +238,53 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
     failed = out_dir / f"{source.stem}.failed.ipynb"
     running = out_dir / f".{source.stem}.{os.getpid()}.running.ipynb"
     remove_stale_running(out_dir)
-    all_parameters = {**parameters, "profile": profile, "figures_dir": _shown(figures_dir, figs),
-                      "data_dir": _shown(data_dir, data)}
+    all_parameters = {
+        **parameters,
+        "profile": profile,
+        "figures_dir": _shown(figures_dir, figs),
+        "data_dir": _shown(data_dir, data),
+    }
     expected = figure_files(source, figs)
     before = {p: _identity(p) for p in expected}
     t0 = time.perf_counter()
     try:
-        env = {paths.FIGURES_DIR_ENV: str(figs), paths.DATA_DIR_ENV: str(data),
-               CACHED_ONLY_ENV: "1" if cached_only else "0",
-               "MPLBACKEND": INLINE_BACKEND}  # figures shown in the executed copy even under MPLBACKEND=Agg
+        env = {
+            paths.FIGURES_DIR_ENV: str(figs),
+            paths.DATA_DIR_ENV: str(data),
+            CACHED_ONLY_ENV: "1" if cached_only else "0",
+            "MPLBACKEND": INLINE_BACKEND,
+        }  # figures shown in the executed copy even under MPLBACKEND=Agg
         with environ(env):
             papermill.execute_notebook(
-                str(source), str(running), parameters=all_parameters, kernel_name=kernel_name,
-                progress_bar=False, log_output=log_output, cwd=str(source.parent), execution_timeout=timeout_s,
+                str(source),
+                str(running),
+                parameters=all_parameters,
+                kernel_name=kernel_name,
+                progress_bar=False,
+                log_output=log_output,
+                cwd=str(source.parent),
+                execution_timeout=timeout_s,
             )
     except BaseException as e:
         if running.exists():
             os.replace(running, failed)
-        if isinstance(e, PapermillExecutionError) and (e.ename == "ArtifactMissing" or
-                                                       (cached_only and e.ename == "CacheMiss")):
+        if isinstance(e, PapermillExecutionError) and (
+            e.ename == "ArtifactMissing" or (cached_only and e.ename == "CacheMiss")
+        ):
             with contextlib.suppress(FileNotFoundError):
                 failed.unlink()  # nothing failed: the figure was not asked to be computed
             raise NotebookSkipped(f"{source.name}: {e.evalue}") from e
         if isinstance(e, PapermillExecutionError):
-            raise NotebookError(f"{source.name} failed in cell index {e.cell_index} of the executed notebook with {e.ename}: {e.evalue}; "
-                                f"executed notebook: {failed}", failed) from e
+            raise NotebookError(
+                f"{source.name} failed in cell index {e.cell_index} of the executed notebook with {e.ename}: "
+                f"{e.evalue}; "
+                f"executed notebook: {failed}",
+                failed,
+            ) from e
         if isinstance(e, CellTimeoutError):
-            raise NotebookError(f"{source.name}: a cell ran past timeout_s={timeout_s}; executed notebook: {failed}",
-                                failed) from e
+            raise NotebookError(
+                f"{source.name}: a cell ran past timeout_s={timeout_s}; executed notebook: {failed}", failed
+            ) from e
         if isinstance(e, DeadKernelError):
             raise NotebookError(f"{source.name}: the kernel died ({e}); executed notebook: {failed}", failed) from e
         raise
@@ -260,8 +295,9 @@ def run_notebook(name_or_path: str | os.PathLike[str], profile: str = "smoke",
         failed.unlink()
     stale = [p.name for p in expected if _identity(p) is None or _identity(p) == before[p]]
     if stale:
-        raise NotebookError(f"{source.name} ran but did not (re)write its declared figure files {stale} in {figs}",
-                            final)
+        raise NotebookError(
+            f"{source.name} ran but did not (re)write its declared figure files {stale} in {figs}", final
+        )
     return NotebookRun(source.stem, source, final, tuple(expected), wall_s)
 
 
@@ -317,8 +353,8 @@ _VOLATILE = ("start_time", "end_time", "duration")
 
 
 def _drop_timings(path: Path, final: Path) -> None:
-    """Remove papermill's timestamps, durations and random cell id from an executed notebook, so a re-run that computes the same
-    outputs writes the same file (readers find the run time in ``dbsope figures``' report instead)."""
+    """Remove papermill's timestamps, durations and random cell id from an executed notebook, so a re-run that
+    computes the same outputs writes the same file (readers find the run time in ``dbsope figures``' report instead)."""
     nb = nbformat.read(str(path), as_version=4)
     for meta in [nb.metadata, *(c.metadata for c in nb.cells)]:
         for key in _VOLATILE:
@@ -354,4 +390,3 @@ def _identity(path: Path) -> tuple[int, int, int] | None:
     except FileNotFoundError:
         return None
     return (st.st_ino, st.st_mtime_ns, st.st_size)
-

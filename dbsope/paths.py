@@ -80,8 +80,9 @@ def figures_dir(override: str | os.PathLike[str] | None = None, profile: str | N
     return _choose(override, FIGURES_DIR_ENV, "figures", profile)
 
 
-def profile_dirs(profile: str, figures: str | os.PathLike[str] | None = None,
-                 data: str | os.PathLike[str] | None = None) -> tuple[str, str]:
+def profile_dirs(
+    profile: str, figures: str | os.PathLike[str] | None = None, data: str | os.PathLike[str] | None = None
+) -> tuple[str, str]:
     """A notebook's ``(figures_dir, data_dir)`` parameters resolved for ``profile`` (``figures_dir``, ``data_dir``)."""
     return str(figures_dir(figures, profile)), str(data_dir(data, profile))
 
@@ -90,8 +91,9 @@ FLOAT32_FIGURES = "float32"
 """The subfolder of the figures directory that holds the float32 replicate's figures."""
 
 
-def precision_figures_dir(precision: str, override: str | os.PathLike[str] | None = None,
-                          profile: str | None = None) -> Path:
+def precision_figures_dir(
+    precision: str, override: str | os.PathLike[str] | None = None, profile: str | None = None
+) -> Path:
     """Where a run at simulator ``precision`` writes its figures: ``override`` if given, else
     ``figures_dir(None, profile)`` for "float64" and its ``float32/`` subfolder for "float32"."""
     from dbsope.versions import PRECISIONS

@@ -77,12 +77,24 @@ def mark_profile(fig: Figure, profile: str) -> None:
     """Stamp "<profile> profile" across the figure (once), so a smoke figure is never mistaken for a paper one."""
     if any(t.get_gid() == PROFILE_MARK_GID for t in fig.texts):
         return
-    fig.text(0.5, 0.5, f"{profile} profile — not the paper's numbers", gid=PROFILE_MARK_GID, ha="center",
-             va="center", rotation=20, fontsize=28, color="red", alpha=0.25, zorder=100)
+    fig.text(
+        0.5,
+        0.5,
+        f"{profile} profile — not the paper's numbers",
+        gid=PROFILE_MARK_GID,
+        ha="center",
+        va="center",
+        rotation=20,
+        fontsize=28,
+        color="red",
+        alpha=0.25,
+        zorder=100,
+    )
 
 
-def save_figure(fig: Figure, name: str, sidecar: Mapping[str, Any],
-                figures_dir: str | os.PathLike[str] | None = None) -> dict[str, Path]:
+def save_figure(
+    fig: Figure, name: str, sidecar: Mapping[str, Any], figures_dir: str | os.PathLike[str] | None = None
+) -> dict[str, Path]:
     """Write ``<figures_dir>/<name>.{png,pdf,json}`` atomically; returns ``{"png": ..., "pdf": ..., "json": ...}``.
 
     ``sidecar`` holds the plotted numbers (arrays allowed) and whatever a reader needs to check them; non-finite

@@ -30,7 +30,8 @@ class Policy(Protocol):
     kind: ActionKind
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Sample actions for ``states`` of shape (B, ...): returns ``(actions, log_probs)``, log_probs of shape (B,)."""
+        """Sample actions for ``states`` of shape (B, ...): returns ``(actions, log_probs)``, log_probs of shape
+        (B,)."""
         ...
 
     def log_prob(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:

@@ -71,8 +71,10 @@ def precision_note(precision: str) -> str:
         raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
     if precision == "float64":
         return ""
-    return (" Float32 replicate: every simulated artifact comes from the opt-in float32 kernel, a statistical "
-            "replicate of the float64 run, not its numbers.")
+    return (
+        " Float32 replicate: every simulated artifact comes from the opt-in float32 kernel, a statistical "
+        "replicate of the float64 run, not its numbers."
+    )
 
 
 class VerdictTable:
@@ -85,11 +87,14 @@ class VerdictTable:
         self.figure, self.rows, self.profile, self.precision = figure, tuple(rows), profile, precision
 
     def caption(self) -> str:
-        text = (f"{self.figure}: the paper's claims checked on this run ({self.profile} profile)."
-                + precision_note(self.precision))
+        text = f"{self.figure}: the paper's claims checked on this run ({self.profile} profile)." + precision_note(
+            self.precision
+        )
         if self.profile != "paper":
-            text += (" Smoke-profile sizes exercise the code only: these statuses say nothing about the paper; "
-                     "the paper profile answers them.")
+            text += (
+                " Smoke-profile sizes exercise the code only: these statuses say nothing about the paper; "
+                "the paper profile answers them."
+            )
         return text
 
     def to_sidecar(self) -> list[dict[str, str]]:
@@ -102,17 +107,24 @@ class VerdictTable:
             f"<td style='text-align:left'>{html.escape(r.this_run)}"
             + (f"<br><small>{html.escape(r.criterion)}</small>" if r.criterion else "")
             + f"</td><td style='text-align:left;color:{_COLOURS[r.status]};font-weight:bold'>{r.status}</td></tr>"
-            for r in self.rows)
-        return (f"<table class='{TABLE_CLASS}'><caption style='text-align:left'>{html.escape(self.caption())}"
-                f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            for r in self.rows
+        )
+        return (
+            f"<table class='{TABLE_CLASS}'><caption style='text-align:left'>{html.escape(self.caption())}"
+            f"</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        )
 
     def _repr_markdown_(self) -> str:
         def cell(text: str) -> str:
             return text.replace("|", "\\|").replace("\n", " ")
 
         lines = [f"**{cell(self.caption())}**", "", "| paper's claim | this run | verdict |", "|---|---|---|"]
-        lines += [f"| {cell(r.claim)} | {cell(r.this_run)}" + (f" ({cell(r.criterion)})" if r.criterion else "")
-                  + f" | **{r.status}** |" for r in self.rows]
+        lines += [
+            f"| {cell(r.claim)} | {cell(r.this_run)}"
+            + (f" ({cell(r.criterion)})" if r.criterion else "")
+            + f" | **{r.status}** |"
+            for r in self.rows
+        ]
         return "\n".join(lines)
 
     def __repr__(self) -> str:
@@ -127,20 +139,33 @@ def fig02(sidecar: Mapping[str, Any]) -> list[Verdict]:
     xi_e = 0.1
     hz = dbs["dbs_hz"]
     return [
-        Verdict("PD without DBS: erroneous TH relay of the SMC pulses (EI far above healthy)",
-                f"EI {pd['ei']:.2f} (PD) vs {h['ei']:.2f} (healthy)",
-                HOLDS if pd["ei"] > xi_e >= h["ei"] else DOES_NOT_HOLD, "holds when PD > ξ_e = 0.1 ≥ healthy"),
-        Verdict("PD without DBS: GPi beta power exaggerated",
-                f"β {pd['beta_mv2']:.2f} mV² (PD) vs {h['beta_mv2']:.2f} mV² (healthy)",
-                HOLDS if pd["beta_mv2"] > 2 * h["beta_mv2"] else PARTLY if pd["beta_mv2"] > h["beta_mv2"]
-                else DOES_NOT_HOLD, "holds above twice healthy, partly above healthy"),
-        Verdict(f"periodic DBS at {hz:g} Hz corrects the erroneous TH activations",
-                f"EI {dbs['ei']:.2f} with DBS vs {pd['ei']:.2f} without",
-                HOLDS if dbs["ei"] <= xi_e else PARTLY if dbs["ei"] < pd["ei"] else DOES_NOT_HOLD,
-                "holds at EI ≤ ξ_e = 0.1, partly when only lower than without DBS"),
-        Verdict(f"GPi fires faster under {hz:g} Hz DBS than in a healthy brain",
-                f"GPi {dbs['rates_hz']['gpi']:.0f} Hz with DBS vs {h['rates_hz']['gpi']:.0f} Hz healthy",
-                HOLDS if dbs["rates_hz"]["gpi"] > h["rates_hz"]["gpi"] else DOES_NOT_HOLD),
+        Verdict(
+            "PD without DBS: erroneous TH relay of the SMC pulses (EI far above healthy)",
+            f"EI {pd['ei']:.2f} (PD) vs {h['ei']:.2f} (healthy)",
+            HOLDS if pd["ei"] > xi_e >= h["ei"] else DOES_NOT_HOLD,
+            "holds when PD > ξ_e = 0.1 ≥ healthy",
+        ),
+        Verdict(
+            "PD without DBS: GPi beta power exaggerated",
+            f"β {pd['beta_mv2']:.2f} mV² (PD) vs {h['beta_mv2']:.2f} mV² (healthy)",
+            HOLDS
+            if pd["beta_mv2"] > 2 * h["beta_mv2"]
+            else PARTLY
+            if pd["beta_mv2"] > h["beta_mv2"]
+            else DOES_NOT_HOLD,
+            "holds above twice healthy, partly above healthy",
+        ),
+        Verdict(
+            f"periodic DBS at {hz:g} Hz corrects the erroneous TH activations",
+            f"EI {dbs['ei']:.2f} with DBS vs {pd['ei']:.2f} without",
+            HOLDS if dbs["ei"] <= xi_e else PARTLY if dbs["ei"] < pd["ei"] else DOES_NOT_HOLD,
+            "holds at EI ≤ ξ_e = 0.1, partly when only lower than without DBS",
+        ),
+        Verdict(
+            f"GPi fires faster under {hz:g} Hz DBS than in a healthy brain",
+            f"GPi {dbs['rates_hz']['gpi']:.0f} Hz with DBS vs {h['rates_hz']['gpi']:.0f} Hz healthy",
+            HOLDS if dbs["rates_hz"]["gpi"] > h["rates_hz"]["gpi"] else DOES_NOT_HOLD,
+        ),
     ]
 
 
@@ -157,21 +182,34 @@ def fig07(sidecar: Mapping[str, Any]) -> list[Verdict]:
         hz[key] = _mean(r["window_pulse_hz"])
         ok[key] = e <= xi_e and b <= xi_b
         n = (e <= xi_e) + (b <= xi_b)
-        out.append(Verdict(f"the RL {key} controller corrects most erroneous activity (§3, Fig. 7)",
-                           f"ē {e:.3f} (ξ_e {xi_e:g}), β̄ {b:.2f} mV² (ξ_β {xi_b:.2f}) at {hz[key]:.0f} Hz "
-                           "mean, "
-                           f"one PD brain, {len(r['window_e_bar'])} windows", from_count(n, 2),
-                           "holds when both window means are under their thresholds, partly when one is"))
+        out.append(
+            Verdict(
+                f"the RL {key} controller corrects most erroneous activity (§3, Fig. 7)",
+                f"ē {e:.3f} (ξ_e {xi_e:g}), β̄ {b:.2f} mV² (ξ_β {xi_b:.2f}) at {hz[key]:.0f} Hz "
+                "mean, "
+                f"one PD brain, {len(r['window_e_bar'])} windows",
+                from_count(n, 2),
+                "holds when both window means are under their thresholds, partly when one is",
+            )
+        )
     if "frequency" in rows:
-        out.append(Verdict("the frequency controller stimulates well below 180 Hz (75 Hz in the paper's example)",
-                           f"{hz['frequency']:.0f} Hz mean over the {len(rows['frequency']['window_e_bar'])} "
-                           "windows shown", HOLDS if hz["frequency"] < 180 else DOES_NOT_HOLD))
+        out.append(
+            Verdict(
+                "the frequency controller stimulates well below 180 Hz (75 Hz in the paper's example)",
+                f"{hz['frequency']:.0f} Hz mean over the {len(rows['frequency']['window_e_bar'])} windows shown",
+                HOLDS if hz["frequency"] < 180 else DOES_NOT_HOLD,
+            )
+        )
     if {"pattern", "frequency"} <= set(rows):
         better = ok["pattern"] and hz["pattern"] < hz["frequency"]
-        out.append(Verdict("pattern control reaches acceptable EI and β at a lower pulse rate than frequency control",
-                           f"pattern {'meets' if ok['pattern'] else 'misses'} the thresholds at {hz['pattern']:.0f} "
-                           f"Hz; frequency {'meets' if ok['frequency'] else 'misses'} them at {hz['frequency']:.0f} Hz",
-                           HOLDS if better else DOES_NOT_HOLD))
+        out.append(
+            Verdict(
+                "pattern control reaches acceptable EI and β at a lower pulse rate than frequency control",
+                f"pattern {'meets' if ok['pattern'] else 'misses'} the thresholds at {hz['pattern']:.0f} "
+                f"Hz; frequency {'meets' if ok['frequency'] else 'misses'} them at {hz['frequency']:.0f} Hz",
+                HOLDS if better else DOES_NOT_HOLD,
+            )
+        )
     return out
 
 
@@ -184,18 +222,28 @@ def fig07_learning(sidecar: Mapping[str, Any]) -> list[Verdict]:
         names = list(s["curves"])
         best = ev[s["best"]]["return_discounted"]
         base = max(ev["no DBS"]["return_discounted"], ev["periodic 45 Hz"]["return_discounted"])
-        out.append(Verdict(f"{problem} control: the trained controllers beat no DBS and periodic 45 Hz (held out)",
-                           f"best final controller {best:.2f} vs {base:.2f} (better of the two baselines); "
-                           f"180 Hz {ev['periodic 180 Hz']['return_discounted']:.2f}",
-                           from_count(sum(ev[n]["return_discounted"] > base for n in names), len(names)),
-                           f"counted over the {len(names)} configs"))
-        gains = {n: _mean(s["curves"][n]["return_discounted"][-10:]) - _mean(s["curves"][n]["return_discounted"][:10])
-                 for n in names}
-        out.append(Verdict(f"{problem} control: training improves the controllers",
-                           "mean discounted return, last 10 minus first 10 episodes: "
-                           + ", ".join(f"{n} {g:+.2f}" for n, g in gains.items()),
-                           from_count(sum(g > 0 for g in gains.values()), len(gains)),
-                           f"counted over the {len(names)} configs"))
+        out.append(
+            Verdict(
+                f"{problem} control: the trained controllers beat no DBS and periodic 45 Hz (held out)",
+                f"best final controller {best:.2f} vs {base:.2f} (better of the two baselines); "
+                f"180 Hz {ev['periodic 180 Hz']['return_discounted']:.2f}",
+                from_count(sum(ev[n]["return_discounted"] > base for n in names), len(names)),
+                f"counted over the {len(names)} configs",
+            )
+        )
+        gains = {
+            n: _mean(s["curves"][n]["return_discounted"][-10:]) - _mean(s["curves"][n]["return_discounted"][:10])
+            for n in names
+        }
+        out.append(
+            Verdict(
+                f"{problem} control: training improves the controllers",
+                "mean discounted return, last 10 minus first 10 episodes: "
+                + ", ".join(f"{n} {g:+.2f}" for n, g in gains.items()),
+                from_count(sum(g > 0 for g in gains.values()), len(gains)),
+                f"counted over the {len(names)} configs",
+            )
+        )
     return out
 
 
@@ -205,19 +253,34 @@ def fig11(sidecar: Mapping[str, Any]) -> list[Verdict]:
     if not c:
         raise ValueError("Fig. 11's verdict needs the claim check of both methods (ope and random)")
     above = c["visits_above"]
-    status = (HOLDS if c["above_at_every_visit"] else
-              PARTLY if c["paired_mean_diff"] > 0 and c["paired_p_two_sided"] < 0.05 else DOES_NOT_HOLD)
-    out = [Verdict(f"the OPE-guided return is above the random-candidate baseline at every visit from episode "
-                   f"{c['from_episode']} on (§5.2)",
-                   f"{above} of {c['n_visits']} visits above; paired over {len(c['seeds'])} seeds "
-                   f"{c['paired_mean_diff']:+.2f} ± {c['paired_std_diff']:.2f}, p = {c['paired_p_two_sided']:.2g}",
-                   status, "holds at every visit; partly when the paired mean difference is > 0 at p < 0.05")]
+    status = (
+        HOLDS
+        if c["above_at_every_visit"]
+        else PARTLY
+        if c["paired_mean_diff"] > 0 and c["paired_p_two_sided"] < 0.05
+        else DOES_NOT_HOLD
+    )
+    out = [
+        Verdict(
+            f"the OPE-guided return is above the random-candidate baseline at every visit from episode "
+            f"{c['from_episode']} on (§5.2)",
+            f"{above} of {c['n_visits']} visits above; paired over {len(c['seeds'])} seeds "
+            f"{c['paired_mean_diff']:+.2f} ± {c['paired_std_diff']:.2f}, p = {c['paired_p_two_sided']:.2g}",
+            status,
+            "holds at every visit; partly when the paired mean difference is > 0 at p < 0.05",
+        )
+    ]
     for method, g in sidecar.get("regret", {}).items():
         chosen = _mean([_mean(seed) for seed in g["per_seed"]])
         uniform = _mean([_mean(seed) for seed in g["uniform_per_seed"]])
-        out.append(Verdict("(beyond the paper) the OPE selection beats a uniform pick among the same candidates",
-                           f"{method}: mean regret {chosen:.2f} vs {uniform:.2f} uniform; truly best chosen in "
-                           f"{g['chosen_best_fraction']:.0%}", HOLDS if chosen < uniform else DOES_NOT_HOLD))
+        out.append(
+            Verdict(
+                "(beyond the paper) the OPE selection beats a uniform pick among the same candidates",
+                f"{method}: mean regret {chosen:.2f} vs {uniform:.2f} uniform; truly best chosen in "
+                f"{g['chosen_best_fraction']:.0%}",
+                HOLDS if chosen < uniform else DOES_NOT_HOLD,
+            )
+        )
     return out
 
 

@@ -14,7 +14,7 @@ or the new digest is recorded as output-neutral.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 BASE = "0.1.0"
 """Prefix of every stored code version, and the version of the stages without one of their own (controllers,
@@ -32,14 +32,25 @@ STATE_SOURCES: tuple[str, ...] = ("bgm/biomarkers.py", "envs/state.py", "envs/re
 """Sources (under ``dbsope/``) behind every simulated artifact, whatever the simulator."""
 
 SIMULATOR_SOURCES_DIGEST: dict[str, dict[str, tuple[str, ...]]] = {
-    "bgm": {"2298872a98424e16": ("5a768ef4dd1e9f8305db85565f2ebb08adf47dafbce9861cb1a48e3bee33998b",
-                                 "7beedc8e470b704a4f3407163cc18c18d0d75f07498e8dd48bfc0ee39fcd62e8",  # input validation (issue 18)
-                                 "aaa003b768e1800c42c384b79c1fa46c245034b7019b8d2edbec92a0eacf37ee",  # docs/ reference in kernel.c
-                                 # brains as SIMD lanes, opt-in float32 (issue 21): float64 bit-identical, pinned by
-                                 # tests/test_bgm_kernel_identity.py
-                                 "23cac6746352af2a20e4ae4c104f97f80952282bbde42e3cfc8ed3c890d3d08c")},
-    "synthetic": {"bbe93afb1209e358": ("36ea6aaf36466b565733c93575848acc338338b3dc74b8309df488dfd18a39cc",
-                                       "2ba41541da0cebdf500b23a4b859be85f8ec6c67b48bfa064df2da11588b04a6")},  # reward-config validation
+    "bgm": {
+        "2298872a98424e16": (
+            "5a768ef4dd1e9f8305db85565f2ebb08adf47dafbce9861cb1a48e3bee33998b",
+            "7beedc8e470b704a4f3407163cc18c18d0d75f07498e8dd48bfc0ee39fcd62e8",  # input validation (issue 18)
+            "aaa003b768e1800c42c384b79c1fa46c245034b7019b8d2edbec92a0eacf37ee",  # docs/ reference in kernel.c
+            # brains as SIMD lanes, opt-in float32 (issue 21): float64 bit-identical, pinned by
+            # tests/test_bgm_kernel_identity.py
+            "23cac6746352af2a20e4ae4c104f97f80952282bbde42e3cfc8ed3c890d3d08c",
+            # ruff format of the Python sources and two renamed locals (issue 17): no code change
+            "fdc1479bec8b378efc8de4374c5c13c09e23d98a949423c6f988f8a757458c84",
+        )
+    },
+    "synthetic": {
+        "bbe93afb1209e358": (
+            "36ea6aaf36466b565733c93575848acc338338b3dc74b8309df488dfd18a39cc",
+            "2ba41541da0cebdf500b23a4b859be85f8ec6c67b48bfa064df2da11588b04a6",
+            "b6b0059c610fa15c153191a1bc3e7c71bea3e8952db6ab4c45a3a08d5d328957",  # ruff format (issue 17)
+        )
+    },  # reward-config validation
 }
 """simulator → version → the source digests (``dbsope.envs.fingerprint.simulator_sources_digest``) known to give
 that version's outputs. Add a digest here only for an edit that provably changes no simulated number."""
@@ -135,9 +146,13 @@ depends on: nothing (``base``), the simulator ("bgm", "synthetic") and its preci
 
 _SIMULATED_ARGUMENTS = tuple((s, p) for s in SIMULATOR for p in PRECISIONS)
 VERSION_ARGUMENTS: dict[Callable[..., str], tuple[tuple[str, ...], ...]] = {
-    base: ((),), dlmdp_diagnosis: ((),), simulated: _SIMULATED_ARGUMENTS, ope_simulation: _SIMULATED_ARGUMENTS,
-    algorithm1: _SIMULATED_ARGUMENTS, estimator: tuple((f,) for f in ESTIMATORS),
-}  # fmt: skip
+    base: ((),),
+    dlmdp_diagnosis: ((),),
+    simulated: _SIMULATED_ARGUMENTS,
+    ope_simulation: _SIMULATED_ARGUMENTS,
+    algorithm1: _SIMULATED_ARGUMENTS,
+    estimator: tuple((f,) for f in ESTIMATORS),
+}
 """The arguments each version function takes, for the versions the code can produce."""
 
 

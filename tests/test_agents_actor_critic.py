@@ -34,8 +34,18 @@ def test_named_configs_are_the_papers_four_pairs() -> None:
         ac.get_config("nope")
 
 
-@pytest.mark.parametrize("field,value", [("alpha_u", 0.0), ("alpha_c", -1.0), ("sigma", -0.1), ("gamma", 1.0),
-                                         ("n_pulses", 201), ("batch_size", 0), ("hidden", ())])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("alpha_u", 0.0),
+        ("alpha_c", -1.0),
+        ("sigma", -0.1),
+        ("gamma", 1.0),
+        ("n_pulses", 201),
+        ("batch_size", 0),
+        ("hidden", ()),
+    ],
+)
 def test_config_rejects_bad_values_naming_the_parameter(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):
         ac.ActorCriticConfig(**{field: value})
@@ -77,8 +87,15 @@ def test_exploration_noise_has_sigma_point_one() -> None:
 def test_updates_follow_eqs_9_to_11_on_a_bandit() -> None:
     """γ = 0, r = mean(a[:90]) − mean(a[90:]): the critic learns r and the actor (ascending Q) raises the first 90
     scores above the rest; 400 updates at α = 1e-3, seed 0."""
-    cfg = dataclasses.replace(ac.ActorCriticConfig(), alpha_u=1e-3, alpha_c=1e-3, gamma=0.0, batch_size=32,
-                              learning_starts=32, hidden=(64, 64))
+    cfg = dataclasses.replace(
+        ac.ActorCriticConfig(),
+        alpha_u=1e-3,
+        alpha_c=1e-3,
+        gamma=0.0,
+        batch_size=32,
+        learning_starts=32,
+        hidden=(64, 64),
+    )
     agent = make(cfg)
     rng = np.random.default_rng(0)
     s = states(512, 1)
@@ -128,8 +145,12 @@ def test_same_seed_same_agent_and_state_dict_round_trip() -> None:
 def test_replay_buffer_ring_order() -> None:
     buf = ac.ReplayBuffer(5, 2, (), np.int64)
     for k in range(3):
-        buf.add(np.full((3, 2), k, np.float32), np.arange(3) + 10 * k, np.full(3, k, np.float32),
-                np.zeros((3, 2), np.float32))
+        buf.add(
+            np.full((3, 2), k, np.float32),
+            np.arange(3) + 10 * k,
+            np.full(3, k, np.float32),
+            np.zeros((3, 2), np.float32),
+        )
     assert buf.size == 5 and buf.pos == 4
     assert sorted(buf.actions.tolist()) == [11, 12, 20, 21, 22]
     assert math.isclose(float(buf.rewards.sum()), 1 * 2 + 2 * 3)

@@ -56,8 +56,10 @@ def test_all_four_configs_share_one_batch_and_checkpoint_every_episode(problem: 
     else:
         assert ep["env_actions"].shape == (1, 4)
     # every controller saw the same brains (common random numbers), with its own exploration
-    seeds = [store.load_key(tr.ARTIFACT_KIND, r.checkpoint_keys[0]).arrays("episode.npz")["brain_seeds"]
-             for r in runs.values()]
+    seeds = [
+        store.load_key(tr.ARTIFACT_KIND, r.checkpoint_keys[0]).arrays("episode.npz")["brain_seeds"]
+        for r in runs.values()
+    ]
     assert all(np.array_equal(s, seeds[0]) for s in seeds)
 
 
@@ -136,8 +138,9 @@ def test_controller_policy_loads_behaviour_and_target_forms(tmp_path: Path) -> N
     tr.train_controllers("frequency", ["dqn_aq1e-4"], seed=2, training=SYNTH, data_dir=tmp_path)
     tr.train_controllers("pattern", ["ac_au1e-5_ac1e-4"], seed=2, training=SYNTH, data_dir=tmp_path)
     s = np.zeros((3, 2, 20), dtype=np.float32)
-    mu = tr.controller_policy("frequency", "dqn_aq1e-4", episode=1, seed=2, form="behaviour", training=SYNTH,
-                              data_dir=tmp_path)
+    mu = tr.controller_policy(
+        "frequency", "dqn_aq1e-4", episode=1, seed=2, form="behaviour", training=SYNTH, data_dir=tmp_path
+    )
     pi = tr.controller_policy("frequency", "dqn_aq1e-4", seed=2, training=SYNTH, data_dir=tmp_path)
     assert isinstance(mu, DiscretePolicy) and mu.epsilon == 0.1 and pi.epsilon == 0.0
     np.testing.assert_allclose(mu.probs(s).sum(axis=1), 1.0)
@@ -147,8 +150,9 @@ def test_controller_policy_loads_behaviour_and_target_forms(tmp_path: Path) -> N
     assert curve["episode"].tolist() == [1.0, 2.0]
     with pytest.raises(cache.CacheMiss, match="train_controllers"):
         tr.controller_policy("frequency", "dqn_aq1e-4", episode=3, seed=2, training=SYNTH, data_dir=tmp_path)
-    trained = tr.controller_policy("frequency", "dqn_aq1e-3", seed=2, training=SYNTH, data_dir=tmp_path,
-                                   train_if_missing=True)
+    trained = tr.controller_policy(
+        "frequency", "dqn_aq1e-3", seed=2, training=SYNTH, data_dir=tmp_path, train_if_missing=True
+    )
     assert trained.kind == "discrete" and len(list((tmp_path / "rl_checkpoint").iterdir())) == 6
 
 

@@ -90,9 +90,14 @@ CLI: list[Probe] = [
     Probe("simulate --threads 100000", "traceback", "--threads", (*SIM, "--threads", "100000")),
     Probe("DBSOPE_THREADS=abc simulate", "traceback", "DBSOPE_THREADS", SIM, env={"DBSOPE_THREADS": "abc"}),
     Probe("DBSOPE_THREADS=-3 simulate", "traceback", "DBSOPE_THREADS", SIM, env={"DBSOPE_THREADS": "-3"}),
-    Probe("reproduce --scheduler unreachable", "traceback", "scheduler",
-          ("dbsope.cli", "reproduce", "--profile", "smoke", "--data-dir", "{tmp}", "--scheduler", "tcp://127.0.0.1:9"),
-          rc=1, env=FAST_DASK),
+    Probe(
+        "reproduce --scheduler unreachable",
+        "traceback",
+        "scheduler",
+        ("dbsope.cli", "reproduce", "--profile", "smoke", "--data-dir", "{tmp}", "--scheduler", "tcp://127.0.0.1:9"),
+        rc=1,
+        env=FAST_DASK,
+    ),
     Probe("ope_benchmark --workers 0", "traceback", "workers", (*BENCH, "--backend", "processes", "--workers", "0")),
     Probe("ope_benchmark --workers 2 in-process", "traceback", "workers", (*BENCH, "--workers", "2")),
     Probe("ope_benchmark --n-threads 0", "traceback", "n_threads", (*BENCH, "--n-threads", "0")),
@@ -100,35 +105,97 @@ CLI: list[Probe] = [
     Probe("ope_benchmark -p nosuch=1", "traceback", "nosuch", (*BENCH, "-p", "nosuch=1")),
     Probe("ope_benchmark -p gt_tolerance=-1", "traceback", "gt_tolerance", (*BENCH, "-p", "gt_tolerance=-1")),
     Probe("ope_benchmark -p data_sizes=[0]", "traceback", "data_sizes", (*BENCH, "-p", "data_sizes=[0]")),
-    Probe("ope_benchmark --scheduler unreachable", "traceback", "scheduler",
-          (*BENCH, "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"), rc=1, env=FAST_DASK),
-    Probe("notebook fig02 -p warmup_ms=0", "traceback", "warmup_ms",
-          ("dbsope.cli", "notebook", "fig02_neuron_activity", "-p", "warmup_ms=0.0", "--data-dir", "{tmp}/data",
-           "--figures-dir", "{tmp}/figs"), rc=1),
+    Probe(
+        "ope_benchmark --scheduler unreachable",
+        "traceback",
+        "scheduler",
+        (*BENCH, "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"),
+        rc=1,
+        env=FAST_DASK,
+    ),
+    Probe(
+        "notebook fig02 -p warmup_ms=0",
+        "traceback",
+        "warmup_ms",
+        (
+            "dbsope.cli",
+            "notebook",
+            "fig02_neuron_activity",
+            "-p",
+            "warmup_ms=0.0",
+            "--data-dir",
+            "{tmp}/data",
+            "--figures-dir",
+            "{tmp}/figs",
+        ),
+        rc=1,
+    ),
     # integrity and no echo
-    Probe("notebook PATH of a text file", "integrity", "secret.txt", ("dbsope.cli", "notebook", "{tmp}/secret.txt"),
-          files={"secret.txt": f"{SECRET}\nline 2\n"}, absent=SECRET),
-    Probe("notebook PATH of JSON that is no notebook", "integrity", "bad.ipynb",
-          ("dbsope.cli", "notebook", "{tmp}/bad.ipynb"), files={"bad.ipynb": json.dumps({"key": SECRET})},
-          absent=SECRET),
-    Probe("cache verify, MANIFEST []", "integrity", "MANIFEST.json",
-          ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}"), rc=1, files={"MANIFEST.json": "[]"}),
-    Probe("cache verify, MANIFEST invalid JSON", "integrity", "MANIFEST.json",
-          ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}"), rc=1, files={"MANIFEST.json": "{\"art"}),
-    Probe("cache verify, no data dir", "integrity", "nope", ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}/nope"),
-          rc=1),
-    Probe("cache verify, data dir is a file", "integrity", "afile",
-          ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}/afile"), rc=1, files={"afile": "x"}),
+    Probe(
+        "notebook PATH of a text file",
+        "integrity",
+        "secret.txt",
+        ("dbsope.cli", "notebook", "{tmp}/secret.txt"),
+        files={"secret.txt": f"{SECRET}\nline 2\n"},
+        absent=SECRET,
+    ),
+    Probe(
+        "notebook PATH of JSON that is no notebook",
+        "integrity",
+        "bad.ipynb",
+        ("dbsope.cli", "notebook", "{tmp}/bad.ipynb"),
+        files={"bad.ipynb": json.dumps({"key": SECRET})},
+        absent=SECRET,
+    ),
+    Probe(
+        "cache verify, MANIFEST []",
+        "integrity",
+        "MANIFEST.json",
+        ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}"),
+        rc=1,
+        files={"MANIFEST.json": "[]"},
+    ),
+    Probe(
+        "cache verify, MANIFEST invalid JSON",
+        "integrity",
+        "MANIFEST.json",
+        ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}"),
+        rc=1,
+        files={"MANIFEST.json": '{"art'},
+    ),
+    Probe(
+        "cache verify, no data dir",
+        "integrity",
+        "nope",
+        ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}/nope"),
+        rc=1,
+    ),
+    Probe(
+        "cache verify, data dir is a file",
+        "integrity",
+        "afile",
+        ("dbsope.cli", "cache", "verify", "--data-dir", "{tmp}/afile"),
+        rc=1,
+        files={"afile": "x"},
+    ),
     # already clear
     Probe("simulate --duration-ms nan", "control", "--duration-ms", (*SIM, "--duration-ms", "nan")),
     Probe("simulate --brains 0", "control", "--brains", (*SIM, "--brains", "0")),
     Probe("simulate --brains 1.5", "control", "--brains", (*SIM, "--brains", "1.5")),
     Probe("simulate --dbs-hz 1200", "control", "--dbs-hz", (*SIM, "--dbs-hz", "1200")),
-    Probe("simulate --condition x", "control", "--condition", ("dbsope.cli", "simulate", "--condition", "x",
-                                                               "--duration-ms", "10")),
+    Probe(
+        "simulate --condition x",
+        "control",
+        "--condition",
+        ("dbsope.cli", "simulate", "--condition", "x", "--duration-ms", "10"),
+    ),
     Probe("figures --only nosuch", "control", "nosuch", ("dbsope.cli", "figures", "--only", "nosuch")),
-    Probe("notebook -p nosuch=1", "control", "nosuch", ("dbsope.cli", "notebook", "fig02_neuron_activity",
-                                                        "-p", "nosuch=1")),
+    Probe(
+        "notebook -p nosuch=1",
+        "control",
+        "nosuch",
+        ("dbsope.cli", "notebook", "fig02_neuron_activity", "-p", "nosuch=1"),
+    ),
     Probe("notebook nosuch", "control", "nosuch", ("dbsope.cli", "notebook", "nosuch")),
     Probe("ope_benchmark --problem x", "control", "--problem", ("dbsope.experiments.ope_benchmark", "--problem", "x")),
 ]
@@ -147,22 +214,46 @@ API: list[Probe] = [
     Probe("gym reset brain_seed=1.5", "silent", "brain_seed", code='gym("pattern", options={"brain_seed": 1.5})'),
     Probe("from_seed(seed=None)", "silent", "seed", code='BrainBatch.from_seed("pd", seed=None, n_brains=1)'),
     Probe("BrainBatch(brain_seeds=[1.5])", "silent", "brain_seeds", code='BrainBatch("pd", [1.5])'),
-    Probe("FrequencyEnvConfig(cost_per_hz=nan)", "silent", "cost_per_hz",
-          code="FrequencyEnvConfig(cost_per_hz=nan, reward=REWARD)"),
-    Probe("FrequencyEnvConfig(cost_per_hz=-1)", "silent", "cost_per_hz",
-          code="FrequencyEnvConfig(cost_per_hz=-1.0, reward=REWARD)"),
+    Probe(
+        "FrequencyEnvConfig(cost_per_hz=nan)",
+        "silent",
+        "cost_per_hz",
+        code="FrequencyEnvConfig(cost_per_hz=nan, reward=REWARD)",
+    ),
+    Probe(
+        "FrequencyEnvConfig(cost_per_hz=-1)",
+        "silent",
+        "cost_per_hz",
+        code="FrequencyEnvConfig(cost_per_hz=-1.0, reward=REWARD)",
+    ),
     Probe("RewardConfig(xi_e=nan)", "silent", "xi_e", code="RewardConfig(xi_e=nan)"),
     Probe("RewardConfig(xi_beta_mv2=inf)", "silent", "xi_beta_mv2", code="RewardConfig(xi_beta_mv2=inf)"),
     Probe("RewardConfig(xi_beta_mv2=-1)", "silent", "xi_beta_mv2", code="RewardConfig(xi_beta_mv2=-1.0)"),
     Probe("RewardConfig(r_a=inf)", "silent", "r_a", code="RewardConfig(r_a=inf)"),
-    Probe("env.reset([1.7, 2.2])", "silent", "seeds",
-          code='FrequencyEnv(FrequencyEnvConfig(simulator="synthetic", reward=REWARD)).reset([1.7, 2.2])'),
-    Probe("env.reset([-1])", "silent", "seeds",
-          code='FrequencyEnv(FrequencyEnvConfig(simulator="synthetic", reward=REWARD)).reset([-1])'),
-    Probe("duplicate pulse onsets", "silent", "pulse_onsets_ms",
-          code=f"{ONE}.run(10.0, pulse_onsets_ms=[np.array([1.0, 1.0])])"),
-    Probe("pulse onsets within one step", "silent", "pulse_onsets_ms",
-          code=f"{ONE}.run(10.0, pulse_onsets_ms=[np.array([1.0, 1.004])])"),
+    Probe(
+        "env.reset([1.7, 2.2])",
+        "silent",
+        "seeds",
+        code='FrequencyEnv(FrequencyEnvConfig(simulator="synthetic", reward=REWARD)).reset([1.7, 2.2])',
+    ),
+    Probe(
+        "env.reset([-1])",
+        "silent",
+        "seeds",
+        code='FrequencyEnv(FrequencyEnvConfig(simulator="synthetic", reward=REWARD)).reset([-1])',
+    ),
+    Probe(
+        "duplicate pulse onsets",
+        "silent",
+        "pulse_onsets_ms",
+        code=f"{ONE}.run(10.0, pulse_onsets_ms=[np.array([1.0, 1.0])])",
+    ),
+    Probe(
+        "pulse onsets within one step",
+        "silent",
+        "pulse_onsets_ms",
+        code=f"{ONE}.run(10.0, pulse_onsets_ms=[np.array([1.0, 1.004])])",
+    ),
     Probe("pdis(target_logp > 0)", "silent", "target_logp", code="imp.pdis(R, LP, np.full((2, 3), 2.0), 0.5)"),
     Probe("tis(target_logp 400)", "silent", "target_logp", code="imp.tis(R, LP, np.full((2, 3), 400.0), 0.5)"),
     Probe("pdwis(behavior_logp > 0)", "silent", "behavior_logp", code="imp.pdwis(R, LP + 1.0, LP, 0.5)"),
@@ -178,36 +269,68 @@ API: list[Probe] = [
     Probe("run(0.001)", "traceback", "duration_ms", code=f"{ONE}.run(0.001)"),
     Probe("from_seed(seed=-1)", "traceback", "seed", code='BrainBatch.from_seed("pd", seed=-1, n_brains=1)'),
     Probe("from_seed(seed=1.5)", "traceback", "seed", code='BrainBatch.from_seed("pd", seed=1.5, n_brains=1)'),
-    Probe("DBSOPE_THREADS=abc run", "traceback", "DBSOPE_THREADS",
-          code=f'with environ({{"DBSOPE_THREADS": "abc"}}):\n    {ONE}.run(10.0)'),
+    Probe(
+        "DBSOPE_THREADS=abc run",
+        "traceback",
+        "DBSOPE_THREADS",
+        code=f'with environ({{"DBSOPE_THREADS": "abc"}}):\n    {ONE}.run(10.0)',
+    ),
     Probe("PatternEnvConfig(window_ms=nan)", "traceback", "window_ms", code="PatternEnvConfig(window_ms=nan)"),
     Probe("pdis(gamma='abc')", "traceback", "gamma", code='imp.pdis(R, LP, LP, "abc")'),
-    Probe("fig02 warmup_ms=0", "traceback", "warmup_ms",
-          code="from dbsope.experiments.neuron_activity import NeuronActivityConfig, simulate_neuron_activity\n"
-               "simulate_neuron_activity(NeuronActivityConfig(duration_ms=50.0, warmup_ms=0.0))"),
-    Probe("metric_tables, wrong shape", "traceback", "pdwis",
-          code="from dbsope.experiments.ope_benchmark import metric_tables\n"
-               "metric_tables(np.arange(4.0), {'pdwis': np.zeros((2, 1, 3))}, [10], 10, np.random.default_rng(0))"),
-    Probe("get_or_compute, MANIFEST []", "integrity", "MANIFEST.json", raises=("CacheError",),
-          code='import tempfile\nd = Path(tempfile.mkdtemp())\n(d / "MANIFEST.json").write_text("[]")\n'
-               'cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)'),
-    Probe("load, MANIFEST entry dropped", "integrity", "MANIFEST", raises=("CacheError",),
-          code='import tempfile\nd = Path(tempfile.mkdtemp())\n'
-               'cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)\n'
-               '(d / "MANIFEST.json").write_text(\'{"format": 1, "artifacts": {}}\')\ncache.load("k", {"a": 1}, data_dir=d)'),
-    Probe("map_cached, corrupted artifact", "integrity", "f.txt", raises=("ChecksumError",),
-          code='import tempfile\nd = Path(tempfile.mkdtemp())\n'
-               'art = cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)\n'
-               '(art.path / "f.txt").write_text("y")\n'
-               'with parallel.make_executor("inprocess") as ex:\n'
-               '    parallel.map_cached(ex, "k", print, [{"a": 1}], data_dir=d)'),
+    Probe(
+        "fig02 warmup_ms=0",
+        "traceback",
+        "warmup_ms",
+        code="from dbsope.experiments.neuron_activity import NeuronActivityConfig, simulate_neuron_activity\n"
+        "simulate_neuron_activity(NeuronActivityConfig(duration_ms=50.0, warmup_ms=0.0))",
+    ),
+    Probe(
+        "metric_tables, wrong shape",
+        "traceback",
+        "pdwis",
+        code="from dbsope.experiments.ope_benchmark import metric_tables\n"
+        "metric_tables(np.arange(4.0), {'pdwis': np.zeros((2, 1, 3))}, [10], 10, np.random.default_rng(0))",
+    ),
+    Probe(
+        "get_or_compute, MANIFEST []",
+        "integrity",
+        "MANIFEST.json",
+        raises=("CacheError",),
+        code='import tempfile\nd = Path(tempfile.mkdtemp())\n(d / "MANIFEST.json").write_text("[]")\n'
+        'cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)',
+    ),
+    Probe(
+        "load, MANIFEST entry dropped",
+        "integrity",
+        "MANIFEST",
+        raises=("CacheError",),
+        code="import tempfile\nd = Path(tempfile.mkdtemp())\n"
+        'cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)\n'
+        '(d / "MANIFEST.json").write_text(\'{"format": 1, "artifacts": {}}\')\ncache.load("k", {"a": 1}, data_dir=d)',
+    ),
+    Probe(
+        "map_cached, corrupted artifact",
+        "integrity",
+        "f.txt",
+        raises=("ChecksumError",),
+        code="import tempfile\nd = Path(tempfile.mkdtemp())\n"
+        'art = cache.get_or_compute("k", {"a": 1}, lambda out: (out / "f.txt").write_text("x") and None, data_dir=d)\n'
+        '(art.path / "f.txt").write_text("y")\n'
+        'with parallel.make_executor("inprocess") as ex:\n'
+        '    parallel.map_cached(ex, "k", print, [{"a": 1}], data_dir=d)',
+    ),
     # already clear
     Probe("from_seed(n_brains=0)", "control", "n_brains", code='BrainBatch.from_seed("pd", seed=0, n_brains=0)'),
     Probe("run(dbs_hz=1000)", "control", "dbs_hz", code=f"{ONE}.run(10.0, dbs_hz=1000.0)"),
     Probe("FrequencyEnvConfig(horizon=0)", "control", "horizon", code="FrequencyEnvConfig(horizon=0)"),
     Probe("FrequencyGymEnv.step(13)", "control", "action", code='gym("frequency", 13)'),
-    Probe("DaskExecutor(unreachable scheduler)", "control", "scheduler", raises=("ConnectionError",),
-          code='parallel.DaskExecutor(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)'),
+    Probe(
+        "DaskExecutor(unreachable scheduler)",
+        "control",
+        "scheduler",
+        raises=("ConnectionError",),
+        code='parallel.DaskExecutor(scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)',
+    ),
     Probe("pdis(target_logp nan)", "control", "target_logp", code="imp.pdis(R, LP, np.full((2, 3), nan), 0.5)"),
     Probe("make_executor(workers=0)", "control", "workers", code='parallel.make_executor("processes", workers=0)'),
 ]
@@ -222,16 +345,30 @@ def _materialise(probe: Probe, tmp: Path) -> list[str]:
 
 
 def _env(probe: Probe, tmp: Path) -> dict[str, str]:
-    return {**os.environ, "DBSOPE_DATA_DIR": str(tmp / "data"), "DBSOPE_FIGURES_DIR": str(tmp / "figs"),
-            "DBSOPE_QUIET": "1", "TQDM_DISABLE": "1", "MPLBACKEND": "Agg", **probe.env}  # fmt: skip
+    return {
+        **os.environ,
+        "DBSOPE_DATA_DIR": str(tmp / "data"),
+        "DBSOPE_FIGURES_DIR": str(tmp / "figs"),
+        "DBSOPE_QUIET": "1",
+        "TQDM_DISABLE": "1",
+        "MPLBACKEND": "Agg",
+        **probe.env,
+    }
 
 
 def run_cli(probe: Probe, tmp: Path, timeout_s: float = 90.0) -> tuple[str, str]:
     """(outcome, output) of a CLI probe: outcome is clear, unclear, traceback, hang or silent."""
     argv = _materialise(probe, tmp)
     try:
-        res = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, cwd=ROOT,
-                             env=_env(probe, tmp), timeout=timeout_s, preexec_fn=_limit_memory)  # fmt: skip
+        res = subprocess.run(
+            [sys.executable, "-m", *argv],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            env=_env(probe, tmp),
+            timeout=timeout_s,
+            preexec_fn=_limit_memory,
+        )
     except subprocess.TimeoutExpired:
         return "hang", f"no answer within {timeout_s} s"
     out = res.stdout + res.stderr
@@ -287,9 +424,16 @@ def classify_api(raised: list[str] | None, message: str, probe: Probe) -> str:
 def run_api_isolated(probe: Probe, timeout_s: float = 60.0) -> tuple[str, str]:
     """(outcome, message) of an API probe run in its own interpreter (time and memory limited)."""
     try:
-        res = subprocess.run([sys.executable, "-c", API_DRIVER], input=PRELUDE + "\n" + probe.code, capture_output=True,
-                             text=True, cwd=ROOT, env=_env(probe, Path(tempfile.mkdtemp())), timeout=timeout_s,
-                             preexec_fn=_limit_memory)  # fmt: skip
+        res = subprocess.run(
+            [sys.executable, "-c", API_DRIVER],
+            input=PRELUDE + "\n" + probe.code,
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            env=_env(probe, Path(tempfile.mkdtemp())),
+            timeout=timeout_s,
+            preexec_fn=_limit_memory,
+        )
     except subprocess.TimeoutExpired:
         return "hang", f"no answer within {timeout_s} s"
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
@@ -353,11 +497,16 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             outcome, detail = run_cli(probe, Path(tmp)) if probe.argv else run_api_isolated(probe)
         rows.append((probe, outcome))
-        print(f"{outcome:9s} {'cli' if probe.argv else 'api'} {probe.category:9s} {probe.id}: "
-              f"{' '.join(detail.split())[:160]}", flush=True)  # fmt: skip
+        print(
+            f"{outcome:9s} {'cli' if probe.argv else 'api'} {probe.category:9s} {probe.id}: "
+            f"{' '.join(detail.split())[:160]}",
+            flush=True,
+        )
     total = Counter(o for _, o in rows)
-    print(f"\n{len(rows)} inputs: " + ", ".join(f"{total[o]} {o}" for o in ("clear", "unclear", "traceback", "hang",
-                                                                           "silent")))  # fmt: skip
+    print(
+        f"\n{len(rows)} inputs: "
+        + ", ".join(f"{total[o]} {o}" for o in ("clear", "unclear", "traceback", "hang", "silent"))
+    )
     for cat in ("hang", "silent", "traceback", "integrity", "control"):
         c = Counter(o for p, o in rows if p.category == cat)
         print(f"  {cat:9s} {sum(c.values()):3d}: " + ", ".join(f"{c[o]} {o}" for o in sorted(c)))

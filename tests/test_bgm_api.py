@@ -39,11 +39,26 @@ def test_different_seeds_give_different_brains() -> None:
         (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1, impl="numba"), "impl must be one of"),
         (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(0.0), "duration_ms must be > 0"),
         (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(-5.0), "duration_ms must be > 0"),
-        (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, dbs_hz=1000.0), r"dbs_hz must be in \[0, 1000\)"),
-        (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, dbs_hz=-1.0), r"dbs_hz must be in \[0, 1000\)"),
-        (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, pulse_onsets_ms=[np.array([10.0])]), r"pulse_onsets_ms\[0\]"),
-        (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, pulse_onsets_ms=[np.array([-1.0])]), r"pulse_onsets_ms\[0\]"),
-        (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=2).run(10.0, pulse_onsets_ms=[np.array([1.0])]), "one array per brain"),
+        (
+            lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, dbs_hz=1000.0),
+            r"dbs_hz must be in \[0, 1000\)",
+        ),
+        (
+            lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, dbs_hz=-1.0),
+            r"dbs_hz must be in \[0, 1000\)",
+        ),
+        (
+            lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, pulse_onsets_ms=[np.array([10.0])]),
+            r"pulse_onsets_ms\[0\]",
+        ),
+        (
+            lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, pulse_onsets_ms=[np.array([-1.0])]),
+            r"pulse_onsets_ms\[0\]",
+        ),
+        (
+            lambda: BrainBatch.from_seed("pd", seed=0, n_brains=2).run(10.0, pulse_onsets_ms=[np.array([1.0])]),
+            "one array per brain",
+        ),
         (lambda: BrainBatch.from_seed("pd", seed=0, n_brains=1).run(10.0, record_voltages=["gpx1"]), "record_voltages"),
     ],
 )

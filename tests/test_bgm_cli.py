@@ -10,8 +10,25 @@ from dbsope.cli import main
 
 
 def test_simulate_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["simulate", "--condition", "pd", "--dbs-hz", "180", "--duration-ms", "600", "--brains", "2",
-                 "--seed", "4", "--json"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "simulate",
+                "--condition",
+                "pd",
+                "--dbs-hz",
+                "180",
+                "--duration-ms",
+                "600",
+                "--brains",
+                "2",
+                "--seed",
+                "4",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["implementation"] == "kernel" and out["brains"] == 2 and len(out["ei"]) == 2
     assert set(out["rates_hz"]) == {"th", "stn", "gpe", "gpi"}

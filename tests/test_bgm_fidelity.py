@@ -8,7 +8,7 @@ Beta power, which the original code does not compute, is checked for its orderin
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import pytest
 
@@ -18,7 +18,7 @@ from dbsope.bgm.fidelity import reference, simulate_condition
 CONDITIONS = reference()
 
 
-@lru_cache(maxsize=None)
+@cache
 def simulate(name: str) -> dict[str, float]:
     return simulate_condition(name, seed=2026, n_brains=8, duration_ms=1000.0)
 

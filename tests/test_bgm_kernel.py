@@ -60,7 +60,10 @@ def test_window_splitting_is_invisible(stim: str) -> None:
         onsets_ms = np.arange(0.0, 200.0, 7.3)
         rw = whole.run(200.0, pulse_onsets_ms=[onsets_ms, onsets_ms + 1.0])
         rp = [
-            parts.run(50.0, pulse_onsets_ms=[o[(o >= 50 * i) & (o < 50 * (i + 1))] - 50 * i for o in (onsets_ms, onsets_ms + 1.0)])
+            parts.run(
+                50.0,
+                pulse_onsets_ms=[o[(o >= 50 * i) & (o < 50 * (i + 1))] - 50 * i for o in (onsets_ms, onsets_ms + 1.0)],
+            )
             for i in range(4)
         ]
     else:

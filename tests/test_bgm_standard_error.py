@@ -14,7 +14,7 @@ of â‰ˆ 0.7 Hz (checked by planting it). Cost: 128 brain-seconds on the kernel, â
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +33,16 @@ NUCLEI = ("th", "stn", "gpe", "gpi")
 N_CELLS = 10
 
 
-@lru_cache(maxsize=None)
+@cache
 def per_brain(condition: str) -> dict[str, np.ndarray]:
     """EI and per-nucleus rates (Hz) of each of N_BRAINS brains, computed here from the raw recording."""
     sim = BrainBatch.from_seed(condition, seed=SEED, n_brains=N_BRAINS, impl="kernel")
     rec = sim.run(DURATION_MS)
-    out = {"ei": np.array([error_index(*rec.spike_times("th", b), rec.smc_onsets_ms[b], DURATION_MS)
-                           for b in range(N_BRAINS)])}  # fmt: skip
+    out = {
+        "ei": np.array(
+            [error_index(*rec.spike_times("th", b), rec.smc_onsets_ms[b], DURATION_MS) for b in range(N_BRAINS)]
+        )
+    }
     span_s = (DURATION_MS - FROM_MS) / 1000.0
     for nuc in NUCLEI:
         out[f"rate_{nuc}_hz"] = np.array(

@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Literal
 
 import numpy as np
 import pytest
 
-from dbsope.config import (KEY_NEUTRAL, PROFILE_NAMES, canonical_json, config_hash, from_dict, progress, quiet,
-                           resolve, to_dict)
+from dbsope.config import (
+    KEY_NEUTRAL,
+    PROFILE_NAMES,
+    canonical_json,
+    config_hash,
+    from_dict,
+    progress,
+    quiet,
+    resolve,
+    to_dict,
+)
 
 
 @dataclass(frozen=True)
@@ -26,7 +35,7 @@ class Fig02Config:
     mode: Literal["pattern", "frequency"] = "pattern"
     freqs_hz: tuple[float, ...] = (15.0, 30.0)
     pair: tuple[int, str] = (1, "a")
-    limit: Optional[int] = None
+    limit: int | None = None
     verbose: bool = False
     inner: Inner = Inner()
 
@@ -50,9 +59,20 @@ def test_overrides_win_and_none_means_from_profile() -> None:
 
 
 def test_safe_coercions() -> None:
-    cfg = resolve(Fig02Config, PROFILES, "smoke", overrides={
-        "n_brains": np.int64(4), "duration_ms": np.float32(2.5), "freqs_hz": [15, 45.0], "pair": [2, "b"],
-        "inner": {"k": 5}, "limit": 7, "verbose": np.bool_(True)})
+    cfg = resolve(
+        Fig02Config,
+        PROFILES,
+        "smoke",
+        overrides={
+            "n_brains": np.int64(4),
+            "duration_ms": np.float32(2.5),
+            "freqs_hz": [15, 45.0],
+            "pair": [2, "b"],
+            "inner": {"k": 5},
+            "limit": 7,
+            "verbose": np.bool_(True),
+        },
+    )
     assert type(cfg.n_brains) is int and cfg.n_brains == 4
     assert type(cfg.duration_ms) is float
     assert cfg.freqs_hz == (15.0, 45.0) and all(type(f) is float for f in cfg.freqs_hz)
@@ -114,8 +134,17 @@ def test_unsupported_annotation_is_reported() -> None:
 def test_to_dict_round_trip_and_canonical_json() -> None:
     cfg = resolve(Fig02Config, PROFILES, "smoke", overrides={"seed": 5})
     d = to_dict(cfg)
-    assert d == {"duration_ms": 300.0, "n_brains": 1, "seed": 5, "mode": "pattern", "freqs_hz": [15.0, 30.0],
-                 "pair": [1, "a"], "limit": None, "verbose": False, "inner": {"width_ms": 10.0, "k": 2}}
+    assert d == {
+        "duration_ms": 300.0,
+        "n_brains": 1,
+        "seed": 5,
+        "mode": "pattern",
+        "freqs_hz": [15.0, 30.0],
+        "pair": [1, "a"],
+        "limit": None,
+        "verbose": False,
+        "inner": {"width_ms": 10.0, "k": 2},
+    }
     assert from_dict(Fig02Config, d) == cfg
     assert list(d) == sorted(d)  # canonical: sorted keys
     assert canonical_json(cfg) == canonical_json(d) == canonical_json(dict(reversed(list(d.items()))))

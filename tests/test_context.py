@@ -51,13 +51,25 @@ def test_benchmark_command_line_calibrates_into_its_data_dir(dirs: tuple[Path, P
     """``--data-dir`` of the Experiment 5.1 command line (smoke: controllers trained, data, ground truth, two
     estimator families, metrics) reaches the calibration; nothing is written elsewhere."""
     given, other = dirs
-    ob.main(["--problem", "frequency", "--profile", "smoke", "--train-if-missing", "--data-dir", str(given),
-             "-p", 'families=["is", "tpdis"]'])  # fmt: skip
+    ob.main(
+        [
+            "--problem",
+            "frequency",
+            "--profile",
+            "smoke",
+            "--train-if-missing",
+            "--data-dir",
+            str(given),
+            "-p",
+            'families=["is", "tpdis"]',
+        ]
+    )
     assert len(calibrations(given)) == 1 and written(other) == []
 
 
-def test_default_data_dir_is_used_only_when_nothing_is_given(dirs: tuple[Path, Path], tmp_path: Path,
-                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+def test_default_data_dir_is_used_only_when_nothing_is_given(
+    dirs: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Without a data dir and without ``DBSOPE_DATA_DIR``, the calibration goes to the default root."""
     given, other = dirs
     monkeypatch.delenv(paths.DATA_DIR_ENV)
@@ -71,14 +83,23 @@ def test_default_data_dir_is_used_only_when_nothing_is_given(dirs: tuple[Path, P
 
 def test_algorithm1_calibrates_into_its_data_dir(dirs: tuple[Path, Path]) -> None:
     given, other = dirs
-    cfg = ope_rl.experiment_config("smoke", simulator="synthetic", xi_beta_mv2=math.nan, n_episodes=4, horizon=6,
-                                   f_patient=2, seeds=(0,), methods=("random",))  # fmt: skip
+    cfg = ope_rl.experiment_config(
+        "smoke",
+        simulator="synthetic",
+        xi_beta_mv2=math.nan,
+        n_episodes=4,
+        horizon=6,
+        f_patient=2,
+        seeds=(0,),
+        methods=("random",),
+    )
     ope_rl.run_experiment(cfg, data_dir=given)
     assert len(calibrations(given)) == 1 and written(other) == []
 
 
-def test_gym_make_calibrates_into_its_data_dir(dirs: tuple[Path, Path], capsys: pytest.CaptureFixture[str],
-                                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_gym_make_calibrates_into_its_data_dir(
+    dirs: tuple[Path, Path], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The first ``gym.make`` calibrates, says so on stderr naming the directory, and writes only there."""
     import dbsope.envs  # noqa: F401  (registers the ids)
 
@@ -109,9 +130,15 @@ def test_environment_never_calibrates_by_itself(dirs: tuple[Path, Path]) -> None
     assert written(given) == [] and written(other) == []
 
 
-CALIBRATING_CALLS = {"resolved_reward": 2, "calibrated_xi_beta": 2, "load_or_calibrate": 2, "reward_in_force": 2,
-                     "run_key_config": 4,
-                     "keyed_env": 2, "run_reward": 2}  # fmt: skip
+CALIBRATING_CALLS = {
+    "resolved_reward": 2,
+    "calibrated_xi_beta": 2,
+    "load_or_calibrate": 2,
+    "reward_in_force": 2,
+    "run_key_config": 4,
+    "keyed_env": 2,
+    "run_reward": 2,
+}
 """Functions that may calibrate, and the position of their data-dir argument (1-based)."""
 
 
@@ -130,8 +157,11 @@ def test_notebooks_pass_their_data_dir_to_the_calibration(notebook: Path) -> Non
             name = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
             if name in CALIBRATING_CALLS:
                 pos = CALIBRATING_CALLS[name]
-                arg = node.args[pos - 1] if len(node.args) >= pos else next(
-                    (k.value for k in node.keywords if k.arg == "data_dir"), None)  # fmt: skip
+                arg = (
+                    node.args[pos - 1]
+                    if len(node.args) >= pos
+                    else next((k.value for k in node.keywords if k.arg == "data_dir"), None)
+                )
                 assert arg is not None and "data_dir" in ast.unparse(arg), f"{notebook.name}: {ast.unparse(node)}"
 
 

@@ -51,8 +51,9 @@ def test_fig07_draws_the_rows_it_has(tmp_path: Path) -> None:
     from dbsope.agents import training as tr
 
     tr.train_controllers("frequency", "dqn_aq1e-4", "smoke", data_dir=tmp_path)
-    cfg = ca.ControlledActivityConfig(training_profile="smoke", train_if_missing=False, duration_ms=2000.0,
-                                      frequency_config="dqn_aq1e-4")
+    cfg = ca.ControlledActivityConfig(
+        training_profile="smoke", train_if_missing=False, duration_ms=2000.0, frequency_config="dqn_aq1e-4"
+    )
     rows, missing = ca.simulate_controlled_activity(cfg, data_dir=str(tmp_path))
     assert set(rows) == {"frequency"} and set(missing) == {"pattern"}
     assert rows["frequency"]["config_name"] == "dqn_aq1e-4" and len(rows["frequency"]["window_e_bar"]) == 1

@@ -19,9 +19,17 @@ def _traj(n: int = 6, T: int = 4, kind: str = "discrete", seed: int = 0) -> Traj
     actions = rng.integers(0, 5, (n, T)) if kind == "discrete" else rng.normal(size=(n, T, 8)).astype(np.float32)
     env = None if kind == "discrete" else (rng.random((n, T, 8)) < 0.5).astype(np.int8)
     return Trajectories(
-        states=s[:, :-1], actions=actions, rewards=rng.normal(size=(n, T)), next_states=s[:, 1:],
-        behavior_logp=np.log(rng.uniform(0.1, 1, (n, T))), policy_ids=np.arange(n) % 2,
-        seeds=np.arange(100, 100 + n), gamma=0.5, kind=kind, env_actions=env, meta={"note": "test"},
+        states=s[:, :-1],
+        actions=actions,
+        rewards=rng.normal(size=(n, T)),
+        next_states=s[:, 1:],
+        behavior_logp=np.log(rng.uniform(0.1, 1, (n, T))),
+        policy_ids=np.arange(n) % 2,
+        seeds=np.arange(100, 100 + n),
+        gamma=0.5,
+        kind=kind,
+        env_actions=env,
+        meta={"note": "test"},
     )
 
 

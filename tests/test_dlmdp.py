@@ -38,18 +38,30 @@ TRUTH_EPISODES = 4000  # Monte-Carlo episodes per target for the true values (st
 # ------------------------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
 def discrete_problem() -> dict:
-    """Frequency-like synthetic MDP: 3 behaviour policies × 160 episodes × T = 20 (9 600 tuples; paper: 12 000), 10 targets."""
+    """Frequency-like synthetic MDP: 3 behaviour policies × 160 episodes × T = 20 (9 600 tuples; paper: 12 000), 10
+    targets."""
     mdp = lg.LinearGaussianMDP(lg.LinearGaussianConfig(kind="discrete"))
     behaviour = [lg.frequency_policy(mdp, o, g, width=0.4) for o, g in [(0.2, 0.5), (0.5, 0.5), (0.8, 1.0)]]
-    targets = [lg.frequency_policy(mdp, o, g) for o, g in
-               [(0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (0.9, 0.0), (1.0, 0.0), (0.5, 1.0), (0.7, 1.5), (0.4, 2.0)]]
+    targets = [
+        lg.frequency_policy(mdp, o, g)
+        for o, g in [(0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (0.9, 0.0), (1.0, 0.0), (0.5, 1.0), (0.7, 1.5), (0.4, 2.0)]
+    ]
     targets += [lg.MixturePolicy(targets[3], behaviour[0], 0.5), lg.MixturePolicy(targets[0], behaviour[2], 0.6)]
     truth, truth_se, horizon = lg.monte_carlo_values(mdp, targets, TRUTH_EPISODES, seed=11)
     traj = lg.sample(mdp, behaviour, 160, 20, seed=12)
     cfg = DLMDPConfig(action=mdp.action_encoding, n_steps=1000, batch_size=256, eval_every=100, seed=3)
     fit = fit_dlmdp(traj, cfg, progress=False)
-    return dict(mdp=mdp, behaviour=behaviour, targets=targets, truth=truth, truth_se=truth_se, horizon=horizon,
-                traj=traj, cfg=cfg, fit=fit)
+    return dict(
+        mdp=mdp,
+        behaviour=behaviour,
+        targets=targets,
+        truth=truth,
+        truth_se=truth_se,
+        horizon=horizon,
+        traj=traj,
+        cfg=cfg,
+        fit=fit,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -179,13 +191,19 @@ def test_dlmdp_estimates_target_values(discrete_problem: dict) -> None:
     The DL-MDP under-estimates the better targets (mean bias ≈ −0.1 to −0.25 across data seeds): their states lie
     at the edge of the behaviour data and the model regresses toward it."""
     p = discrete_problem
-    est = evaluate_policies(p["fit"].model, p["targets"], p["traj"],
-                            RolloutConfig(n_episodes=50, reward_bound=p["mdp"].reward_bound, seed=4))
+    est = evaluate_policies(
+        p["fit"].model,
+        p["targets"],
+        p["traj"],
+        RolloutConfig(n_episodes=50, reward_bound=p["mdp"].reward_bound, seed=4),
+    )
     values = np.array([e.value for e in est])
     rmse = float(np.sqrt(np.mean((values - p["truth"]) ** 2)))
     rho = float(spearmanr(values, p["truth"])[0])
-    print(f"\nDL-MDP synthetic OPE: RMSE {rmse:.3f}, Spearman {rho:.3f}, true range "
-          f"[{p['truth'].min():.2f}, {p['truth'].max():.2f}], truth s.e. ≤ {p['truth_se'].max():.3f}")
+    print(
+        f"\nDL-MDP synthetic OPE: RMSE {rmse:.3f}, Spearman {rho:.3f}, true range "
+        f"[{p['truth'].min():.2f}, {p['truth'].max():.2f}], truth s.e. ≤ {p['truth_se'].max():.3f}"
+    )
     assert all(e.horizon == p["horizon"] == 15 for e in est)
     assert all(0 < e.stderr < 0.3 and e.returns.shape == (50,) for e in est)
     assert rho >= 0.9, f"Spearman {rho:.3f} < 0.9 (values {values.round(3)}, truth {p['truth'].round(3)})"
@@ -229,8 +247,11 @@ def test_seeded_training_and_rollouts_reproduce_exactly(discrete_problem: dict) 
     H = truncation_horizon(0.5, float(a.model.reward_bound))
     assert r1.states.shape == (3, 8, H + 1, 2, 4) and r1.actions.shape == (3, 8, H)
     logged = r1.to_trajectories(2)  # a target's model rollouts as logged data, propensities exact
-    np.testing.assert_allclose(targets[2].log_prob(logged.states.reshape(-1, 2, 4), logged.actions.ravel()),
-                               logged.behavior_logp.ravel(), rtol=1e-6)
+    np.testing.assert_allclose(
+        targets[2].log_prob(logged.states.reshape(-1, 2, 4), logged.actions.ravel()),
+        logged.behavior_logp.ravel(),
+        rtol=1e-6,
+    )
     np.testing.assert_array_equal(logged.episode_returns(), r1.returns[2])
 
 
@@ -281,8 +302,10 @@ def test_checkpoint_roundtrip_is_exact(discrete_problem: dict, tmp_path) -> None
     np.testing.assert_array_equal(loaded.history.heldout_elbo, fit.history.heldout_elbo)
     traj, targets = discrete_problem["traj"], discrete_problem["targets"][:2]
     ro = RolloutConfig(n_episodes=5, horizon=4)
-    np.testing.assert_array_equal(rollout(fit.model, targets, traj.states[:, 0], 0.5, ro).rewards,
-                                  rollout(loaded.model, targets, traj.states[:, 0], 0.5, ro).rewards)
+    np.testing.assert_array_equal(
+        rollout(fit.model, targets, traj.states[:, 0], 0.5, ro).rewards,
+        rollout(loaded.model, targets, traj.states[:, 0], 0.5, ro).rewards,
+    )
     torch.save({"format": "something else"}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="format"):
         load_checkpoint(tmp_path / "bad.pt")

@@ -20,8 +20,16 @@ from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
 from dbsope.ope import linear_gaussian as lg
 from dbsope.ope.dlmdp import ActionEncoding
-from dbsope.ope.dlmdp_plus import (DLMDPPlus, DLMDPPlusConfig, EnsembleLinear, KStepData, evaluate_policies_plus,
-                                   fit_dlmdp_plus, kstep_error, stratified_split)
+from dbsope.ope.dlmdp_plus import (
+    DLMDPPlus,
+    DLMDPPlusConfig,
+    EnsembleLinear,
+    KStepData,
+    evaluate_policies_plus,
+    fit_dlmdp_plus,
+    kstep_error,
+    stratified_split,
+)
 
 torch.set_num_threads(1)
 REPO_DATA = paths.repo_root() / "data"
@@ -33,19 +41,33 @@ def synthetic() -> dict:
     true values come from 4 000 Monte-Carlo episodes (seed 11)."""
     mdp = lg.LinearGaussianMDP(lg.LinearGaussianConfig(kind="discrete"))
     behaviour = [lg.frequency_policy(mdp, o, g, width=0.4) for o, g in [(0.2, 0.5), (0.5, 0.5), (0.8, 1.0)]]
-    targets = [lg.frequency_policy(mdp, o, g) for o, g in
-               [(0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (0.9, 0.0), (1.0, 0.0), (0.5, 1.0), (0.7, 1.5), (0.4, 2.0)]]
+    targets = [
+        lg.frequency_policy(mdp, o, g)
+        for o, g in [(0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (0.9, 0.0), (1.0, 0.0), (0.5, 1.0), (0.7, 1.5), (0.4, 2.0)]
+    ]
     truth, _, horizon = lg.monte_carlo_values(mdp, targets, 4000, seed=11)
     traj = lg.sample(mdp, behaviour, 80, 20, seed=12)
-    cfg = DLMDPPlusConfig(action=mdp.action_encoding, n_steps=600, eval_every=50, selection_horizon=horizon,
-                          gamma=traj.gamma, seed=3)
-    return dict(mdp=mdp, targets=targets, truth=truth, horizon=horizon, traj=traj, cfg=cfg,
-                fit=fit_dlmdp_plus(traj, cfg))
+    cfg = DLMDPPlusConfig(
+        action=mdp.action_encoding, n_steps=600, eval_every=50, selection_horizon=horizon, gamma=traj.gamma, seed=3
+    )
+    return dict(
+        mdp=mdp, targets=targets, truth=truth, horizon=horizon, traj=traj, cfg=cfg, fit=fit_dlmdp_plus(traj, cfg)
+    )
 
 
-@pytest.mark.parametrize("field, value", [("ensemble_size", 0), ("min_std", 0.0), ("max_std", 0.01),
-                                          ("free_bits", -1.0), ("state_noise", 2.0), ("patience", 0),
-                                          ("selection_horizon", 0), ("gamma", 1.0)])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("ensemble_size", 0),
+        ("min_std", 0.0),
+        ("max_std", 0.01),
+        ("free_bits", -1.0),
+        ("state_noise", 2.0),
+        ("patience", 0),
+        ("selection_horizon", 0),
+        ("gamma", 1.0),
+    ],
+)
 def test_config_validation_names_the_parameter(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field.split("_")[0]):
         DLMDPPlusConfig(action=ActionEncoding.one_hot(3), **{field: value})
@@ -85,8 +107,9 @@ def test_selection_is_the_smallest_heldout_kstep_error(synthetic: dict) -> None:
     assert errors.min() < 0.75 * errors[0], "training must improve the held-out k-step error on this MDP"
     assert fit.kl_dims.shape == (len(errors), fit.model.latent_dim)
     assert fit.decoder_std.shape == (len(errors), 3)
-    windows = KStepData.from_trajectories(synthetic["traj"].select(fit.fit.heldout_episodes),
-                                          synthetic["cfg"].action, synthetic["horizon"], 5)
+    windows = KStepData.from_trajectories(
+        synthetic["traj"].select(fit.fit.heldout_episodes), synthetic["cfg"].action, synthetic["horizon"], 5
+    )
     noise = torch.zeros(windows.rewards.shape[1], len(windows.rewards), fit.model.noise_dim)
     assert kstep_error(fit.model, windows, synthetic["traj"].gamma, noise)["return_mse"] >= 0.0
 
@@ -95,8 +118,9 @@ def test_estimates_synthetic_target_values(synthetic: dict) -> None:
     """600 steps (seed 3), 200 rollouts: RMSE ≤ 0.3 and Spearman ≥ 0.9 over 8 targets whose true values (4 000 MC
     episodes) span ≈ 1.5 — the tolerance of the paper variant's own test (tests/test_dlmdp.py)."""
     p = synthetic
-    values = np.array([e.value for e in evaluate_policies_plus(p["fit"].model, p["targets"], p["traj"], 200,
-                                                               p["horizon"], seed=4)])
+    values = np.array(
+        [e.value for e in evaluate_policies_plus(p["fit"].model, p["targets"], p["traj"], 200, p["horizon"], seed=4)]
+    )
     rmse = float(np.sqrt(np.mean((values - p["truth"]) ** 2)))
     rho = float(spearmanr(values, p["truth"])[0])
     print(f"\nDL-MDP+ synthetic OPE: RMSE {rmse:.3f}, Spearman {rho:.3f}, best step {p['fit'].best_step}")
@@ -122,13 +146,18 @@ def test_fit_and_selection_run_without_any_ground_truth(tmp_path: Path, monkeypa
             pytest.skip(f"stored {kind} artifacts not in {REPO_DATA}")
         shutil.copytree(REPO_DATA / kind, tmp_path / kind)
     cache.Cache(tmp_path).rebuild_manifest()
-    cfg = ob.benchmark_config("pattern", "paper", families=("dlmdp_plus",), data_sizes=(3,),
-                              estimators={"plus_steps": 40, "plus_eval_every": 20, "plus_rollouts": 10})
+    cfg = ob.benchmark_config(
+        "pattern",
+        "paper",
+        families=("dlmdp_plus",),
+        data_sizes=(3,),
+        estimators={"plus_steps": 40, "plus_eval_every": 20, "plus_rollouts": 10},
+    )
     store = cache.Cache(tmp_path)
     targets, behaviours = ob.policy_specs(cfg, tmp_path)
     data_tasks = ob.behaviour_data_tasks(cfg, behaviours, tmp_path)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
-    task = ob.estimate_tasks(cfg, targets, [keys[4 * r:4 * r + 4] for r in range(cfg.n_repetitions)], tmp_path)[0]
+    task = ob.estimate_tasks(cfg, targets, [keys[4 * r : 4 * r + 4] for r in range(cfg.n_repetitions)], tmp_path)[0]
     original = cache.Cache.load_key
 
     def guarded(self: cache.Cache, kind: str, key: str) -> cache.Artifact:
@@ -149,8 +178,13 @@ def test_fit_and_selection_run_without_any_ground_truth(tmp_path: Path, monkeypa
 
 def test_claims_include_the_dlmdp_plus_row() -> None:
     """Known tables: DL-MDP+ beats FQE at 2 of 3 sizes (the rule: all but one) and ranks ≥ 0.9 at every size."""
-    rows = [("dlmdp", [1, 1, 1], [0, 0, 0]), ("dlmdp_plus", [0.1, 0.3, 0.1], [0.95, 0.92, 0.91]),
-            ("fqe", [0.2, 0.2, 0.2], [0.9, 0.9, 0.9]), ("pdwis", [2, 2, 2], [0, 0, 0]), ("deis", [2, 2, 2], [0, 0, 0])]
+    rows = [
+        ("dlmdp", [1, 1, 1], [0, 0, 0]),
+        ("dlmdp_plus", [0.1, 0.3, 0.1], [0.95, 0.92, 0.91]),
+        ("fqe", [0.2, 0.2, 0.2], [0.9, 0.9, 0.9]),
+        ("pdwis", [2, 2, 2], [0, 0, 0]),
+        ("deis", [2, 2, 2], [0, 0, 0]),
+    ]
     tables = {"methods": {m: {"rmse": {"mean": r}, "spearman": {"mean": s}} for m, r, s in rows}}
     claims = {c["claim"]: c["holds"] for c in ob.paper_claims(tables, (1, 2, 3), [10, 20, 30])}
     assert len(claims) == 10
@@ -189,8 +223,9 @@ def test_registry_reproduces_a_stored_experiment_estimate(tmp_path: Path) -> Non
 
     task = od.estimate_task("frequency", 0, 3, "dlmdp_plus", REPO_DATA)
     store = cache.Cache(REPO_DATA)
-    stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
-        "dlmdp_plus"))).json(est.ESTIMATES_FILE)["values"]["dlmdp_plus"]  # fmt: skip
+    stored = store.load_key(
+        est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version("dlmdp_plus"))
+    ).json(est.ESTIMATES_FILE)["values"]["dlmdp_plus"]
     est.produce_estimates(task, tmp_path, data_dir=str(REPO_DATA))
     again = json.loads((tmp_path / est.ESTIMATES_FILE).read_text())["values"]["dlmdp_plus"]
     assert len(stored) == 20 and again == stored

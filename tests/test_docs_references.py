@@ -117,8 +117,10 @@ def test_no_reference_points_outside_the_repository() -> None:
         ("(bgm.md §7.1, §8).", [("", "bgm", ("7.1", "8"))]),
         ("bgm.md §1–3), so", [("", "bgm", ("1", "2", "3"))]),
         ("(design `mdp.md` \u00a72): over", [("", "mdp", ("2",))]),
-        ("see [ope.md](docs/ope.md) §5 and docs/architecture.md §Versions", [
-            ("", "ope", ()), ("docs/", "ope", ("5",)), ("docs/", "architecture", ("Versions",))]),
+        (
+            "see [ope.md](docs/ope.md) §5 and docs/architecture.md §Versions",
+            [("", "ope", ()), ("docs/", "ope", ("5",)), ("docs/", "architecture", ("Versions",))],
+        ),
         ("None means 16 (ope.md section 2)", [("", "ope", ("2",))]),
         (f"protocol ../shared/{OUTSIDE}mdp.md §7.", [(f"../shared/{OUTSIDE}", "mdp", ("7",))]),
         ("the dlmdp.md file and scope.md are not design documents", []),

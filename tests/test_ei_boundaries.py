@@ -124,8 +124,11 @@ def _random_case(rng: np.random.Generator, i: int) -> tuple[list[list[float]], l
         tmax_steps = int(rng.integers(int(steps[-1]) // 2, int(steps[-1]) + 5000))
     spikes = []
     for _ in range(N_CELLS):
-        near = [int(s) + int(d) for s in steps for d in rng.choice([0, 2500, rng.integers(0, 2500),
-                                                                    rng.integers(2500, 6000)], size=rng.integers(0, 3))]
+        near = [
+            int(s) + int(d)
+            for s in steps
+            for d in rng.choice([0, 2500, rng.integers(0, 2500), rng.integers(2500, 6000)], size=rng.integers(0, 3))
+        ]
         spikes.append(sorted(k * 0.01 for k in set(near)))
     return spikes, [int(s) * 0.01 for s in steps], tmax_steps * 0.01
 

@@ -38,8 +38,8 @@ def pattern_env(**kw) -> PatternEnv:
     return PatternEnv(PatternEnvConfig(simulator="synthetic", horizon=4, reward=REWARD, **kw))
 
 
-def const_states(e_bar: float, beta_bar: float, B: int = 1, l: int = 20) -> np.ndarray:
-    s = np.empty((B, 2, l), dtype=np.float32)
+def const_states(e_bar: float, beta_bar: float, B: int = 1, n_samples: int = 20) -> np.ndarray:
+    s = np.empty((B, 2, n_samples), dtype=np.float32)
     s[:, 0], s[:, 1] = e_bar, beta_bar
     return s
 
@@ -66,14 +66,22 @@ class TestRewards:
 
     @pytest.mark.parametrize(
         "e_bar,beta_bar,freq_hz,expected",
-        [(0.05, 2.0, 180.0, 0.64), (0.05, 2.0, 0.0, 1.0), (0.2, 2.0, 45.0, 0.01), (0.05, 8.0, 15.0, 0.07),
-         (0.2, 8.0, 0.0, -1.0), (0.2, 8.0, 180.0, -1.36)],
-    )  # fmt: skip
+        [
+            (0.05, 2.0, 180.0, 0.64),
+            (0.05, 2.0, 0.0, 1.0),
+            (0.2, 2.0, 45.0, 0.01),
+            (0.05, 8.0, 15.0, 0.07),
+            (0.2, 8.0, 0.0, -1.0),
+            (0.2, 8.0, 180.0, -1.36),
+        ],
+    )
     def test_eq13_truth_table(self, e_bar: float, beta_bar: float, freq_hz: float, expected: float) -> None:
         got = frequency_reward(np.array([e_bar]), np.array([beta_bar]), np.array([freq_hz]), REWARD, 0.002)
         assert got[0] == pytest.approx(expected)
         env = freq_env()
-        assert env.reward(const_states(e_bar, beta_bar), np.array([env.action_of(freq_hz)]))[0] == pytest.approx(expected)
+        assert env.reward(const_states(e_bar, beta_bar), np.array([env.action_of(freq_hz)]))[0] == pytest.approx(
+            expected
+        )
 
     def test_window_means_use_all_samples(self) -> None:
         s = np.zeros((1, 2, 20))
@@ -198,7 +206,9 @@ class TestRollout:
         np.testing.assert_array_equal(data.env_actions[0, 0], evenly_spaced_pattern())
         np.testing.assert_allclose(data.states[:, 1:], data.next_states[:, :-1])
         s = data.states.reshape(-1, 2, 20)
-        np.testing.assert_allclose(data.behavior_logp.ravel(), pol.log_prob(s, data.actions.reshape(-1, 200)), rtol=1e-6)
+        np.testing.assert_allclose(
+            data.behavior_logp.ravel(), pol.log_prob(s, data.actions.reshape(-1, 200)), rtol=1e-6
+        )
         assert data.policy_ids.tolist() == [7, 7, 7]
         assert data.meta["reward_in_force"]["xi_beta_mv2"] == 5.0
 

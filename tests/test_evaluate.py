@@ -120,22 +120,46 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]
     sys.modules.pop("userpolicy", None)
     try:
         data_dir = root / "data"
-        yield {"root": root, "data_dir": data_dir,
-               "frequency": _smoke_data("frequency", root / "freq.npz", data_dir, "low_frequencies"),
-               "pattern": _smoke_data("pattern", root / "pattern.npz", data_dir, "")}  # fmt: skip
+        yield {
+            "root": root,
+            "data_dir": data_dir,
+            "frequency": _smoke_data("frequency", root / "freq.npz", data_dir, "low_frequencies"),
+            "pattern": _smoke_data("pattern", root / "pattern.npz", data_dir, ""),
+        }
     finally:
         sys.path.remove(str(root))
         sys.modules.pop("userpolicy", None)
 
 
-def test_every_estimator_through_the_command_on_smoke_data(smoke: dict[str, Path], tmp_path: Path,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_estimator_through_the_command_on_smoke_data(
+    smoke: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from dbsope.ope import registry
 
     data_dir, out = smoke["data_dir"], tmp_path / "out.json"
-    rc = main(["evaluate", "--problem", "frequency", "--policy", "userpolicy:make_policy", "--data",
-               str(smoke["frequency"]), "--profile", "smoke", "--estimators", "all", "--ground-truth", "3",
-               "--n-bootstrap", "50", "--json", str(out), "--data-dir", str(data_dir)])  # fmt: skip
+    rc = main(
+        [
+            "evaluate",
+            "--problem",
+            "frequency",
+            "--policy",
+            "userpolicy:make_policy",
+            "--data",
+            str(smoke["frequency"]),
+            "--profile",
+            "smoke",
+            "--estimators",
+            "all",
+            "--ground-truth",
+            "3",
+            "--n-bootstrap",
+            "50",
+            "--json",
+            str(out),
+            "--data-dir",
+            str(data_dir),
+        ]
+    )
     printed = capsys.readouterr().out
     assert rc == 0
     doc = json.loads(out.read_text())
@@ -158,8 +182,9 @@ def test_every_estimator_through_the_command_on_smoke_data(smoke: dict[str, Path
     assert len(doc["ground_truth"]["returns"]) == 3 and doc["ground_truth"]["simulator"] == "synthetic"
 
 
-def test_bad_input_is_one_clear_line_and_exit_2(smoke: dict[str, Path], tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_input_is_one_clear_line_and_exit_2(
+    smoke: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from dbsope.data import Trajectories
 
     data_dir, freq, pattern, user_module = smoke["data_dir"], smoke["frequency"], smoke["pattern"], "userpolicy"
@@ -177,8 +202,10 @@ def test_bad_input_is_one_clear_line_and_exit_2(smoke: dict[str, Path], tmp_path
         (["--problem", "frequency", "--policy", "periodic:130", "--data", str(freq)], "allowed frequencies"),
         (["--problem", "frequency", "--policy", "periodic:135", "--data", str(pattern)], "pattern problem"),
         (["--problem", "pattern", "--policy", "periodic", "--data", str(freq)], "frequency problem"),
-        (["--problem", "frequency", "--policy", "periodic:135", "--data", str(freq), "--estimators", "pdwis,nope"],
-         "allowed: all, dlmdp"),
+        (
+            ["--problem", "frequency", "--policy", "periodic:135", "--data", str(freq), "--estimators", "pdwis,nope"],
+            "allowed: all, dlmdp",
+        ),
         (["--problem", "frequency", "--policy", "periodic:135", "--data", str(nolog_path)], "behavior_logp"),
         (["--problem", "frequency", "--policy", "periodic:135", "--data", "paper:7"], "--profile paper"),
     ]
@@ -187,8 +214,28 @@ def test_bad_input_is_one_clear_line_and_exit_2(smoke: dict[str, Path], tmp_path
         err = capsys.readouterr().err
         assert err.startswith("dbsope evaluate: --") and needle in err and "Traceback" not in err, (args, err)
     # pattern: the score noise gives full support, and the command says so
-    assert main(["evaluate", "--problem", "pattern", "--policy", "periodic", "--data", str(pattern), "--profile",
-                 "smoke", "--data-dir", str(data_dir), "--estimators", "is", "--n-bootstrap", "0"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--problem",
+                "pattern",
+                "--policy",
+                "periodic",
+                "--data",
+                str(pattern),
+                "--profile",
+                "smoke",
+                "--data-dir",
+                str(data_dir),
+                "--estimators",
+                "is",
+                "--n-bootstrap",
+                "0",
+            ]
+        )
+        == 0
+    )
     assert "full support" in capsys.readouterr().out
 
 
@@ -197,8 +244,14 @@ def test_refit_intervals_and_same_seed_same_numbers(smoke: dict[str, Path]) -> N
     does not depend on which other families run."""
     import dbsope
 
-    kw = dict(problem="frequency", data=str(smoke["frequency"]), profile="smoke", data_dir=smoke["data_dir"],
-              n_bootstrap=30, seed=4)  # fmt: skip
+    kw = dict(
+        problem="frequency",
+        data=str(smoke["frequency"]),
+        profile="smoke",
+        data_dir=smoke["data_dir"],
+        n_bootstrap=30,
+        seed=4,
+    )
     a = dbsope.evaluate("userpolicy:make_policy", estimators="is,fqe", refit_bootstrap=3, **kw)
     fqe = a.set_index("method").loc["fqe"]
     assert fqe["ci_method"] == "refit bootstrap over episodes, B=3" and fqe["ci_low"] <= fqe["ci_high"]
@@ -213,11 +266,20 @@ def test_a_newly_registered_family_is_picked_up(smoke: dict[str, Path], monkeypa
     import dbsope
     from dbsope.ope import registry
 
-    extra = registry.Family("mean", (registry.Method("behaviour_mean", "behaviour mean", "reference", 99),), (),
-                            "userpolicy:behaviour_mean")  # fmt: skip
+    extra = registry.Family(
+        "mean", (registry.Method("behaviour_mean", "behaviour mean", "reference", 99),), (), "userpolicy:behaviour_mean"
+    )
     monkeypatch.setattr(registry, "FAMILIES", (*registry.FAMILIES, extra))
-    df = dbsope.evaluate("userpolicy:make_policy", "frequency", str(smoke["frequency"]), estimators="pdwis,mean",
-                         refit_bootstrap=4, profile="smoke", data_dir=smoke["data_dir"], n_bootstrap=20)  # fmt: skip
+    df = dbsope.evaluate(
+        "userpolicy:make_policy",
+        "frequency",
+        str(smoke["frequency"]),
+        estimators="pdwis,mean",
+        refit_bootstrap=4,
+        profile="smoke",
+        data_dir=smoke["data_dir"],
+        n_bootstrap=20,
+    )
     row = df.set_index("method").loc["behaviour_mean"]
     from dbsope.data import Trajectories
 
@@ -229,8 +291,10 @@ def test_a_newly_registered_family_is_picked_up(smoke: dict[str, Path], monkeypa
 def test_import_dbsope_stays_light() -> None:
     import subprocess
 
-    code = ("import sys, dbsope; dbsope.evaluate; import dbsope.evaluation.cli; "
-            "assert 'torch' not in sys.modules and 'pandas' not in sys.modules, sorted(sys.modules)")  # fmt: skip
+    code = (
+        "import sys, dbsope; dbsope.evaluate; import dbsope.evaluation.cli; "
+        "assert 'torch' not in sys.modules and 'pandas' not in sys.modules, sorted(sys.modules)"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -248,28 +312,32 @@ def _stored_target(problem: str, index: int, k: int, families: tuple[str, ...]) 
     data_tasks = ob.behaviour_data_tasks(cfg, behaviours, root)
     version = tg.simulation_code_version(data_tasks[0].env)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, version) for t in data_tasks]
-    tasks = ob.estimate_tasks(cfg, targets, [keys[r * 4:(r + 1) * 4] for r in range(cfg.n_repetitions)], root)
+    tasks = ob.estimate_tasks(cfg, targets, [keys[r * 4 : (r + 1) * 4] for r in range(cfg.n_repetitions)], root)
     stored: dict[str, float] = {}
     for t in tasks:
         if t.family in families and t.repetition == 0 and t.episodes_per_behaviour == k:
-            doc = store.load_key(oe.ESTIMATES_KIND, store.key(oe.ESTIMATES_KIND, t, oe.estimator_code_version(
-                t.family))).json(oe.ESTIMATES_FILE)  # fmt: skip
+            doc = store.load_key(
+                oe.ESTIMATES_KIND, store.key(oe.ESTIMATES_KIND, t, oe.estimator_code_version(t.family))
+            ).json(oe.ESTIMATES_FILE)
             assert doc["targets"][index] == targets[index].name
             stored.update({m: v[index] for m, v in doc["values"].items()})
     return targets[index], stored, ob.estimator_seed(cfg, 0)
 
 
 @pytest.mark.skipif(not (REPO_DATA / "ope_estimates").is_dir(), reason="the paper artifacts are not in data/")
-@pytest.mark.parametrize("problem,families", [("frequency", ("is", "tpdis", "fqe")), ("pattern", ("is", "tpdis", "fqe"))])
-def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, families: tuple[str, ...],
-                                                               tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    "problem,families", [("frequency", ("is", "tpdis", "fqe")), ("pattern", ("is", "tpdis", "fqe"))]
+)
+def test_command_reproduces_the_stored_experiment_5_1_estimates(
+    problem: str, families: tuple[str, ...], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Target 5 (π_1 mixed with μ_1 at c = 0.4, eq. 26) on paper:2400, repetition 0: every estimate equals the
     stored one bit for bit. DEIS/FQE fit target k of Exp. 5.1 with seed + k, so the command gets --seed seed + 5
     (the IS family does not depend on the seed)."""
-    from dbsope.experiments import ope_targets as tg
 
     spec, stored, seed = _stored_target(problem, 5, 3, families)
-    (tmp_path / f"stored_{problem}.py").write_text(textwrap.dedent(f"""
+    (tmp_path / f"stored_{problem}.py").write_text(
+        textwrap.dedent(f"""
         from dbsope.experiments import ope_benchmark as ob
         from dbsope.experiments import ope_targets as tg
 
@@ -277,12 +345,34 @@ def test_command_reproduces_the_stored_experiment_5_1_estimates(problem: str, fa
             targets, _ = ob.policy_specs(ob.benchmark_config({problem!r}, "paper"), {str(REPO_DATA)!r})
             assert targets[5].name == {spec.name!r}
             return tg.build_policy(targets[5], {str(REPO_DATA)!r})
-        """))
+        """)
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "out.json"
-    assert main(["evaluate", "--problem", problem, "--policy", f"stored_{problem}:make", "--data", "paper:2400",
-                 "--estimators", ",".join(stored), "--n-bootstrap", "0", "--seed", str(seed + 5),
-                 "--data-dir", str(REPO_DATA), "--json", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "evaluate",
+                "--problem",
+                problem,
+                "--policy",
+                f"stored_{problem}:make",
+                "--data",
+                "paper:2400",
+                "--estimators",
+                ",".join(stored),
+                "--n-bootstrap",
+                "0",
+                "--seed",
+                str(seed + 5),
+                "--data-dir",
+                str(REPO_DATA),
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     got = {r["method"]: r["estimate"] for r in json.loads(out.read_text())["estimates"]}
     assert got == stored
     assert any(v != 0 for v in got.values())
@@ -294,8 +384,19 @@ def test_checkpoint_policy_is_the_stored_target(tmp_path: Path, capsys: pytest.C
     family's estimates equal the stored ones; a path that is no artifact is a clear error."""
     spec, stored, _ = _stored_target("pattern", 0, 3, ("is",))
     out = tmp_path / "out.json"
-    args = ["evaluate", "--problem", "pattern", "--data", "paper:2400", "--estimators", "is", "--n-bootstrap", "0",
-            "--data-dir", str(REPO_DATA)]  # fmt: skip
+    args = [
+        "evaluate",
+        "--problem",
+        "pattern",
+        "--data",
+        "paper:2400",
+        "--estimators",
+        "is",
+        "--n-bootstrap",
+        "0",
+        "--data-dir",
+        str(REPO_DATA),
+    ]
     assert main(args + ["--policy", f"checkpoint:{REPO_DATA}/rl_checkpoint/{spec.target_key}", "--json", str(out)]) == 0
     got = {r["method"]: r["estimate"] for r in json.loads(out.read_text())["estimates"]}
     assert got == stored and any(v != 0 for v in got.values())

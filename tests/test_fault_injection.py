@@ -45,11 +45,13 @@ def produce_tables(cfg: dict, out: Path) -> None:
 
 def build(data: Path) -> dict[str, list[cache.Artifact]]:
     with parallel.make_executor("inprocess") as ex:
-        return {"fault_arrays": parallel.map_cached(ex, "fault_arrays", produce_arrays, CONFIGS, data_dir=data),
-                "fault_tables": parallel.map_cached(ex, "fault_tables", produce_tables, CONFIGS, data_dir=data)}
+        return {
+            "fault_arrays": parallel.map_cached(ex, "fault_arrays", produce_arrays, CONFIGS, data_dir=data),
+            "fault_tables": parallel.map_cached(ex, "fault_tables", produce_tables, CONFIGS, data_dir=data),
+        }
 
 
-NOTEBOOK_CODE = '''import matplotlib.pyplot as plt
+NOTEBOOK_CODE = """import matplotlib.pyplot as plt
 from pathlib import Path
 from dbsope import cache, parallel, plotting
 
@@ -67,17 +69,21 @@ total = sum(float(a.arrays("x.npz")["x"].sum()) for a in arrays) + sum(t.json("t
 fig, ax = plt.subplots(figsize=(1, 1))
 ax.bar([0], [total])
 plotting.save_figure(fig, "fig99_fault", {"total": total}, figures_dir)
-'''
+"""
 
 
 def write_notebook(directory: Path) -> None:
     nb = nbformat.v4.new_notebook()
     nb.metadata["dbsope"] = {"figures": ["fig99_fault"]}
     nb.metadata["kernelspec"] = {"display_name": "Python 3", "language": "python", "name": "python3"}
-    nb.cells = [nbformat.v4.new_markdown_cell("# Fault-injection fixture (Gao et al., ICCPS 2022 companion)"),
-                nbformat.v4.new_code_cell('profile: str = "smoke"  # profile\nfigures_dir: str = ""  # figures\n'
-                                          'data_dir: str = ""  # data', metadata={"tags": ["parameters"]}),
-                nbformat.v4.new_code_cell(NOTEBOOK_CODE)]
+    nb.cells = [
+        nbformat.v4.new_markdown_cell("# Fault-injection fixture (Gao et al., ICCPS 2022 companion)"),
+        nbformat.v4.new_code_cell(
+            'profile: str = "smoke"  # profile\nfigures_dir: str = ""  # figures\ndata_dir: str = ""  # data',
+            metadata={"tags": ["parameters"]},
+        ),
+        nbformat.v4.new_code_cell(NOTEBOOK_CODE),
+    ]
     directory.mkdir(parents=True, exist_ok=True)
     nbformat.write(nb, str(directory / "fig99_fault.ipynb"))
 
@@ -119,41 +125,78 @@ def _lose_one_file(manifest: dict, name: str) -> None:
 # (case, corrupt(data, keys) -> the text the error must contain)
 CORRUPTIONS: dict[str, Callable[[Path, dict[str, list[str]]], str]] = {
     "flipped byte": lambda d, k: (_flip(d / "fault_arrays" / k["fault_arrays"][0] / "x.npz"), "x.npz")[1],
-    "truncation": lambda d, k: (os.truncate(d / "fault_tables" / k["fault_tables"][1] / "table.json", 10),
-                                "table.json")[1],
-    "deleted file": lambda d, k: ((d / "fault_tables" / k["fault_tables"][0] / "sub" / "note.txt").unlink(),
-                                  "note.txt")[1],
+    "truncation": lambda d, k: (
+        os.truncate(d / "fault_tables" / k["fault_tables"][1] / "table.json", 10),
+        "table.json",
+    )[1],
+    "deleted file": lambda d, k: (
+        (d / "fault_tables" / k["fault_tables"][0] / "sub" / "note.txt").unlink(),
+        "note.txt",
+    )[1],
     "symlink": lambda d, k: (_symlink_to_copy(d / "fault_arrays" / k["fault_arrays"][1] / "x.npz"), "x.npz")[1],
-    "dropped MANIFEST entry": lambda d, k: (_edit_manifest(d, lambda m: m["artifacts"].pop(
-        f"fault_tables/{k['fault_tables'][1]}")), k["fault_tables"][1])[1],
-    "MANIFEST invalid JSON": lambda d, k: ((d / "MANIFEST.json").write_text('{"format": 1, "artif'), "MANIFEST.json")[1],
+    "dropped MANIFEST entry": lambda d, k: (
+        _edit_manifest(d, lambda m: m["artifacts"].pop(f"fault_tables/{k['fault_tables'][1]}")),
+        k["fault_tables"][1],
+    )[1],
+    "MANIFEST invalid JSON": lambda d, k: ((d / "MANIFEST.json").write_text('{"format": 1, "artif'), "MANIFEST.json")[
+        1
+    ],
     "MANIFEST []": lambda d, k: ((d / "MANIFEST.json").write_text("[]"), "MANIFEST.json")[1],
     "MANIFEST {}": lambda d, k: ((d / "MANIFEST.json").write_text("{}"), "MANIFEST.json")[1],
-    "MANIFEST entry without files": lambda d, k: (_edit_manifest(d, lambda m: m["artifacts"][
-        f"fault_arrays/{k['fault_arrays'][0]}"].pop("files")), "MANIFEST.json")[1],
-    "MANIFEST entry lost a file": lambda d, k: (_edit_manifest(d, lambda m: _lose_one_file(
-        m, f"fault_tables/{k['fault_tables'][0]}")), k["fault_tables"][0])[1],
-    "meta []": lambda d, k: ((d / "fault_arrays" / k["fault_arrays"][0] / "meta.json").write_text("[]"),
-                             f"{k['fault_arrays'][0]}/meta.json")[1],
+    "MANIFEST entry without files": lambda d, k: (
+        _edit_manifest(d, lambda m: m["artifacts"][f"fault_arrays/{k['fault_arrays'][0]}"].pop("files")),
+        "MANIFEST.json",
+    )[1],
+    "MANIFEST entry lost a file": lambda d, k: (
+        _edit_manifest(d, lambda m: _lose_one_file(m, f"fault_tables/{k['fault_tables'][0]}")),
+        k["fault_tables"][0],
+    )[1],
+    "meta []": lambda d, k: (
+        (d / "fault_arrays" / k["fault_arrays"][0] / "meta.json").write_text("[]"),
+        f"{k['fault_arrays'][0]}/meta.json",
+    )[1],
     "meta without config": lambda d, k: (
-        (d / "fault_tables" / k["fault_tables"][1] / "meta.json").write_text(json.dumps(
-            {kk: v for kk, v in json.loads((d / "fault_tables" / k["fault_tables"][1] / "meta.json").read_text()).items()
-             if kk != "config"})), f"{k['fault_tables'][1]}/meta.json")[1],
-    "meta invalid JSON": lambda d, k: ((d / "fault_arrays" / k["fault_arrays"][1] / "meta.json").write_text("{"),
-                                       f"{k['fault_arrays'][1]}/meta.json")[1],
+        (d / "fault_tables" / k["fault_tables"][1] / "meta.json").write_text(
+            json.dumps(
+                {
+                    kk: v
+                    for kk, v in json.loads(
+                        (d / "fault_tables" / k["fault_tables"][1] / "meta.json").read_text()
+                    ).items()
+                    if kk != "config"
+                }
+            )
+        ),
+        f"{k['fault_tables'][1]}/meta.json",
+    )[1],
+    "meta invalid JSON": lambda d, k: (
+        (d / "fault_arrays" / k["fault_arrays"][1] / "meta.json").write_text("{"),
+        f"{k['fault_arrays'][1]}/meta.json",
+    )[1],
 }
 VERIFY_ONLY: dict[str, Callable[[Path, dict[str, list[str]]], str]] = {
     "stray file in data/": lambda d, k: ((d / "notes.txt").write_text("?"), "notes.txt")[1],
     "stray file in a kind dir": lambda d, k: ((d / "fault_arrays" / "README").write_text("?"), "README")[1],
     "stray directory": lambda d, k: ((d / "fault_arrays" / "half-copied").mkdir(), "half-copied")[1],
-    "stray empty dir in an artifact": lambda d, k: ((d / "fault_tables" / k["fault_tables"][0] / "extra").mkdir(),
-                                                    "extra")[1],
+    "stray empty dir in an artifact": lambda d, k: (
+        (d / "fault_tables" / k["fault_tables"][0] / "extra").mkdir(),
+        "extra",
+    )[1],
     "symlinked artifact dir": lambda d, k: (
         shutil.move(d / "fault_arrays" / k["fault_arrays"][0], d / "moved"),
-        (d / "fault_arrays" / k["fault_arrays"][0]).symlink_to(d / "moved"), k["fault_arrays"][0])[2],
+        (d / "fault_arrays" / k["fault_arrays"][0]).symlink_to(d / "moved"),
+        k["fault_arrays"][0],
+    )[2],
 }
-FIGURE_CASES = ("flipped byte", "truncation", "deleted file", "symlink", "dropped MANIFEST entry",
-                "MANIFEST invalid JSON", "meta without config")
+FIGURE_CASES = (
+    "flipped byte",
+    "truncation",
+    "deleted file",
+    "symlink",
+    "dropped MANIFEST entry",
+    "MANIFEST invalid JSON",
+    "meta without config",
+)
 
 
 def _damaged(tmp_path: Path, pristine: tuple[Path, dict[str, list[str]]], case: str) -> tuple[Path, str]:
@@ -178,8 +221,13 @@ def test_cache_verify_fails_naming_the_file(case: str, tmp_path: Path, pristine,
 def test_cache_verify_in_a_subprocess_has_no_traceback(case: str, tmp_path: Path, pristine) -> None:  # type: ignore[no-untyped-def]
     """One subprocess per class of damage (the in-process test covers every case)."""
     data, named = _damaged(tmp_path, pristine, case)
-    res = subprocess.run([sys.executable, "-m", "dbsope.cli", "cache", "verify", "--data-dir", str(data)],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-m", "dbsope.cli", "cache", "verify", "--data-dir", str(data)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert res.returncode == 1 and named in res.stdout and "Traceback" not in res.stderr, (res.stdout, res.stderr)
 
 
@@ -193,8 +241,13 @@ def test_cache_verify_of_a_data_dir_that_is_not_a_directory(where: str, tmp_path
 
 
 @pytest.mark.parametrize("case", ["pristine", *FIGURE_CASES, "flipped byte, without --cached-only"])
-def test_figures_fail_naming_the_file(case: str, tmp_path: Path, pristine, capsys,  # type: ignore[no-untyped-def]
-                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_figures_fail_naming_the_file(
+    case: str,
+    tmp_path: Path,
+    pristine,
+    capsys,  # type: ignore[no-untyped-def]
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     write_notebook(tmp_path / "nbs")
     monkeypatch.setenv("DBSOPE_NOTEBOOKS_DIR", str(tmp_path / "nbs"))
     damage = case.split(",")[0]
@@ -221,6 +274,7 @@ def test_figures_fail_naming_the_file(case: str, tmp_path: Path, pristine, capsy
 # ---------------------------------------------------------------------------------------------------- healing
 def _install_and_die(data: str) -> None:
     """Compute an artifact and SIGKILL this process between its rename into place and its MANIFEST record."""
+
     def die(*_args: object) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
@@ -264,7 +318,8 @@ def test_rebuild_manifest_command_keeps_only_verified_artifacts(tmp_path: Path, 
     out = capsys.readouterr().out
     assert f"left out fault_arrays/{pristine[1]['fault_arrays'][1]}" in out and "3 verified artifacts recorded" in out
     assert sorted(cache.Cache(data).manifest()["artifacts"]) == sorted(
-        [f"fault_arrays/{pristine[1]['fault_arrays'][0]}", *(f"fault_tables/{k}" for k in pristine[1]["fault_tables"])])
+        [f"fault_arrays/{pristine[1]['fault_arrays'][0]}", *(f"fault_tables/{k}" for k in pristine[1]["fault_tables"])]
+    )
     shutil.rmtree(data / "fault_arrays" / pristine[1]["fault_arrays"][1])
     assert main(["cache", "rebuild-manifest", "--data-dir", str(data)]) == 0
     assert main(["cache", "verify", "--data-dir", str(data)]) == 0
@@ -286,7 +341,7 @@ def test_invalid_manifest_fails_before_computing_or_installing(tmp_path: Path) -
 
 
 # ---------------------------------------------------------------------------------------------------- leftovers
-def _hold_lock(data: str, name: str, ready: "mp.synchronize.Event", release: "mp.synchronize.Event") -> None:
+def _hold_lock(data: str, name: str, ready: mp.synchronize.Event, release: mp.synchronize.Event) -> None:
     with cache.Cache(data)._lock(name):
         ready.set()
         release.wait(30)

@@ -43,8 +43,24 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(REPO / name, src / name)
     shutil.copytree(REPO / "dbsope", src / "dbsope", ignore=shutil.ignore_patterns("__pycache__", "_build"))
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
-                           "-q", "-w", str(tmp / "dist"), str(src)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "-q",
+            "-w",
+            str(tmp / "dist"),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     (wheel,) = (tmp / "dist").glob("dbsope-*.whl")
     out = tmp / "site-packages"
@@ -87,15 +103,15 @@ def test_gym_make_without_importing_dbsope(route: str, site: Path, tmp_path: Pat
     """The env is made and stepped; the first make calibrates ξ_β into the user cache (not site-packages) and
     says where on stderr."""
     if route == "entry_point":
-        load = """
+        load = f"""
 import importlib.metadata as md
 from gymnasium.envs.registration import namespace
 eps = [e for e in md.entry_points(group="gymnasium.envs") if e.name == "dbsope"]
-assert len(eps) == 1 and eps[0].value == %r, eps
+assert len(eps) == 1 and eps[0].value == {ENTRY!r}, eps
 with namespace(eps[0].name):  # what gymnasium < 1.0 runs on import (load_plugin_envs)
     eps[0].load()()
 ENV_ID = "dbsope/Frequency-v0"
-""" % ENTRY
+"""
     else:
         load = 'ENV_ID = "dbsope.envs:dbsope/Pattern-v0"\n'
     before = _files(site)

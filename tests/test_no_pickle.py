@@ -75,10 +75,16 @@ def test_cache_artifact_refuses_object_npz() -> None:
 def test_trajectories_refuse_object_npz(tmp_path: Path) -> None:
     """A dataset whose payload needs pickle, with a sidecar recording its true sha256."""
     good = Trajectories(
-        states=np.zeros((1, 2, 2), np.float32), actions=np.zeros((1, 2), np.int64), rewards=np.zeros((1, 2)),
-        next_states=np.zeros((1, 2, 2), np.float32), behavior_logp=np.zeros((1, 2)), policy_ids=np.zeros(1, np.int64),
-        seeds=np.zeros(1, np.int64), gamma=0.9, kind="discrete",
-    )  # fmt: skip
+        states=np.zeros((1, 2, 2), np.float32),
+        actions=np.zeros((1, 2), np.int64),
+        rewards=np.zeros((1, 2)),
+        next_states=np.zeros((1, 2, 2), np.float32),
+        behavior_logp=np.zeros((1, 2)),
+        policy_ids=np.zeros(1, np.int64),
+        seeds=np.zeros(1, np.int64),
+        gamma=0.9,
+        kind="discrete",
+    )
     path = good.save(tmp_path / "d.npz")
     buf = io.BytesIO()
     with np.load(path) as z:

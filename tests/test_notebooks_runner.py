@@ -31,8 +31,14 @@ def fixture_nb(fixtures_dir: Path) -> Path:
 
 def test_runs_with_a_parameter_and_writes_outputs(fixture_nb: Path, tmp_path: Path) -> None:
     figures = tmp_path / "figs"
-    run = run_notebook(fixture_nb, profile="paper", parameters={"n_points": 7}, figures_dir=figures,
-                       data_dir=tmp_path / "d", timeout_s=120)
+    run = run_notebook(
+        fixture_nb,
+        profile="paper",
+        parameters={"n_points": 7},
+        figures_dir=figures,
+        data_dir=tmp_path / "d",
+        timeout_s=120,
+    )
     assert run.name == "fixture_square" and run.executed == figures / "fixture_square.ipynb"
     assert [p.name for p in run.figures] == ["fixture_square.png", "fixture_square.pdf", "fixture_square.json"]
     assert all(p.is_file() and p.stat().st_size > 0 for p in run.figures)
@@ -136,8 +142,9 @@ def test_cli_parse_assignment() -> None:
         parse_assignment("novalue")
 
 
-def test_cli_notebook_and_figures(fixture_nb: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_notebook_and_figures(
+    fixture_nb: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     from dbsope.cli import main
 
     assert main(["notebook", str(fixture_nb), "-p", "n_points=3", "--figures-dir", str(tmp_path / "a")]) == 0

@@ -25,7 +25,8 @@ from dbsope.notebooks import check_source_notebook, declared_figures, figure_fil
 SMOKE_CELL_TIMEOUT_S = 600.0
 NOTEBOOKS = list_notebooks()
 CASES = [pytest.param(nb, id=nb.stem) for nb in NOTEBOOKS] or [
-    pytest.param(None, id="none", marks=pytest.mark.skip(reason="no notebooks/fig*.ipynb yet"))]
+    pytest.param(None, id="none", marks=pytest.mark.skip(reason="no notebooks/fig*.ipynb yet"))
+]
 
 
 @pytest.mark.parametrize("notebook", CASES)
@@ -37,8 +38,9 @@ def test_source_notebook_is_clean(notebook: Path) -> None:
 @pytest.mark.parametrize("notebook", CASES)
 def test_notebook_runs_at_smoke_profile(notebook: Path, tmp_path: Path) -> None:
     figures = tmp_path / "figures"
-    run = run_notebook(notebook, profile="smoke", figures_dir=figures, data_dir=tmp_path / "data",
-                       timeout_s=SMOKE_CELL_TIMEOUT_S)
+    run = run_notebook(
+        notebook, profile="smoke", figures_dir=figures, data_dir=tmp_path / "data", timeout_s=SMOKE_CELL_TIMEOUT_S
+    )
     assert run.executed == figures / f"{notebook.stem}.ipynb" and run.executed.is_file()
     expected = figure_files(notebook, figures)
     assert len(expected) == 3 * len(declared_figures(notebook))
@@ -136,8 +138,11 @@ def _check_fig08(sidecars: dict) -> int:
 
     from dbsope.ope.dlmdp import DLMDP, ActionEncoding, DLMDPConfig
 
-    model = DLMDP(DLMDPConfig(action=ActionEncoding.top_k(k=90, dim=200), latent_dim=16), (2, 20),
-                  torch.Generator().manual_seed(0))  # fmt: skip
+    model = DLMDP(
+        DLMDPConfig(action=ActionEncoding.top_k(k=90, dim=200), latent_dim=16),
+        (2, 20),
+        torch.Generator().manual_seed(0),
+    )
     _find(sidecars["fig08_dlmdp_architecture"], sum(p.numel() for p in model.parameters()), "DL-MDP parameter count")
     return 1
 

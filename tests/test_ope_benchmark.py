@@ -54,14 +54,17 @@ def test_paper_profile_matches_the_protocol() -> None:
     assert tg.reward_bound(freq) == pytest.approx(1.0 + 0.002 * 180.0)
 
 
-@pytest.mark.parametrize("overrides, match", [
-    ({"problem": "tremor"}, "problem"),
-    ({"data_sizes": (3, 2)}, "data_sizes"),
-    ({"data_sizes": (1, 99)}, "data_sizes"),
-    ({"behaviour_episode": 2}, "behaviour_episode"),
-    ({"n_gt_episodes": 1}, "n_gt_episodes"),
-    ({"families": ("is", "magic")}, "family"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ({"problem": "tremor"}, "problem"),
+        ({"data_sizes": (3, 2)}, "data_sizes"),
+        ({"data_sizes": (1, 99)}, "data_sizes"),
+        ({"behaviour_episode": 2}, "behaviour_episode"),
+        ({"n_gt_episodes": 1}, "n_gt_episodes"),
+        ({"families": ("is", "magic")}, "family"),
+    ],
+)
 def test_bad_config_is_an_error_naming_the_parameter(overrides: dict, match: str) -> None:
     problem = overrides.pop("problem", "frequency")
     with pytest.raises(ValueError, match=match):
@@ -100,8 +103,9 @@ def test_metric_tables_and_claims_on_known_estimates() -> None:
     exact = np.broadcast_to(truths, (2, 3, 20)).copy()
     reversed_ = np.broadcast_to(truths[::-1], (2, 3, 20)).copy()
     noisy = exact + rng.normal(0.0, 0.3, size=exact.shape)
-    tables = ob.metric_tables(truths, {"dlmdp": exact, "pdwis": reversed_, "deis": noisy}, [10, 20, 30], 30,
-                              np.random.default_rng(1))  # fmt: skip
+    tables = ob.metric_tables(
+        truths, {"dlmdp": exact, "pdwis": reversed_, "deis": noisy}, [10, 20, 30], 30, np.random.default_rng(1)
+    )
     d = tables["methods"]["dlmdp"]
     assert d["rmse"]["mean"] == pytest.approx([0.0] * 3) and d["spearman"]["mean"] == pytest.approx([1.0] * 3)
     assert d["rmse"]["std"] == pytest.approx([0.0] * 3)
@@ -113,8 +117,9 @@ def test_metric_tables_and_claims_on_known_estimates() -> None:
     claims = ob.paper_claims(tables, (1, 2, 3), [10, 20, 30])
     assert len(claims) == 4 and all(c["holds"] for c in claims)
     assert [r["n_tuples"] for r in claims[1]["per_size"]] == [20, 30], "DEIS RMSE compared at the two largest sizes"
-    swapped = ob.metric_tables(truths, {"dlmdp": reversed_, "pdwis": exact, "deis": noisy}, [10, 20, 30], 5,
-                               np.random.default_rng(1))  # fmt: skip
+    swapped = ob.metric_tables(
+        truths, {"dlmdp": reversed_, "pdwis": exact, "deis": noisy}, [10, 20, 30], 5, np.random.default_rng(1)
+    )
     assert not any(c["holds"] for c in ob.paper_claims(swapped, (1, 2, 3), [10, 20, 30]))
 
 
@@ -174,8 +179,9 @@ def test_trained_targets_value_equals_ground_truth_rollout_mean(micro_run) -> No
 
     targets, behaviours = ob.policy_specs(cfg, data)
     task = ob.ground_truth_tasks(cfg, behaviours, data)[0]
-    traj = rollout(make_env(task.env), tg.build_policy(behaviours[0], data), task.n_episodes, seed=task.seed,
-                   n_steps=task.n_steps)  # fmt: skip
+    traj = rollout(
+        make_env(task.env), tg.build_policy(behaviours[0], data), task.n_episodes, seed=task.seed, n_steps=task.n_steps
+    )
     assert res.behaviour_truths[0] == pytest.approx(traj.episode_returns().mean(), abs=1e-12)
 
 
@@ -201,8 +207,9 @@ def test_behaviour_exploration_sets_mu_and_the_mixtures_but_not_the_targets(micr
         tr.new_agent("frequency", targets[0].config_name, 0, (1.0, 1.0), env_gamma=0.5).policy("target", 0.5)
 
 
-def test_periodic_weight_mixes_the_periodic_pattern_into_mu_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-                                                               ) -> None:
+def test_periodic_weight_mixes_the_periodic_pattern_into_mu_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Pattern μ_i = w·(periodic 45 Hz + N(0, σ²)) + (1 − w)·checkpoint with exact mixture propensities; the targets
     π_i are unchanged, π_{i,c} mixes π_i with that μ_i; the default w = 0 leaves every key as it was."""
     assert paper("pattern").behaviour_periodic_weight == 0.8 and paper("frequency").behaviour_periodic_weight == 0.0
@@ -295,13 +302,26 @@ def test_process_pool_gives_the_in_process_result(micro_run, tmp_path: Path, mon
     np.testing.assert_array_equal(other.estimates["pdwis"][:, 0], res.estimates["pdwis"][:, 0])
 
 
-def test_command_line_reuses_the_stored_stages(micro_run, monkeypatch: pytest.MonkeyPatch,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_command_line_reuses_the_stored_stages(
+    micro_run, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     cfg, data, res = micro_run
     monkeypatch.setenv("DBSOPE_DATA_DIR", str(data))
     monkeypatch.setenv(cache.CACHED_ONLY_ENV, "1")  # everything must come from the micro run's artifacts
-    rc = ob.main(["--problem", "frequency", "--profile", "smoke", "--data-dir", str(data),
-                  "-p", 'families=["is", "dlmdp"]', "-p", "data_sizes=[1, 3]"])  # fmt: skip
+    rc = ob.main(
+        [
+            "--problem",
+            "frequency",
+            "--profile",
+            "smoke",
+            "--data-dir",
+            str(data),
+            "-p",
+            'families=["is", "dlmdp"]',
+            "-p",
+            "data_sizes=[1, 3]",
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and f"ground truth mean {res.ground_truth_summary['targets']['mean']:.3f}" in out
     assert "DL-MDP RMSE < PDWIS RMSE at every data size" in out

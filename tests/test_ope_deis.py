@@ -21,7 +21,7 @@ def test_kernel_loss_is_the_six_term_expansion() -> None:
     x, xn, x0 = (torch.randn(k, D, generator=g, dtype=torch.float64) for k in (B, B, M))
     w = torch.rand(B, generator=g, dtype=torch.float64) + 0.5
     beta = torch.rand(B, generator=g, dtype=torch.float64) * 2
-    k = lambda a, b: torch.exp(-torch.cdist(a, b) ** 2 / (2 * h**2))  # noqa: E731
+    k = lambda a, b: torch.exp(-(torch.cdist(a, b) ** 2) / (2 * h**2))  # noqa: E731
     p = torch.full((B,), 1.0 / B, dtype=torch.float64)
     wb, pw = p * w * beta, p * w
     expected = (
@@ -58,11 +58,15 @@ def test_kernel_loss_zero_at_true_ratio_on_exact_distributions() -> None:
         wp = torch.as_tensor(prob * w_state[S])
         wbp = torch.as_tensor(prob * w_state[S] * beta)
         x, xn = eye[S], eye[S2]
-        K = lambda a, b: torch.exp(-torch.cdist(a, b) ** 2 / 2)  # noqa: E731
+        K = lambda a, b: torch.exp(-(torch.cdist(a, b) ** 2) / 2)  # noqa: E731
         d0 = torch.as_tensor(mdp.d0)
         term = (
-            0.25 * wbp @ K(xn, xn) @ wbp + wp @ K(x, x) @ wp - 2 * 0.5 * wbp @ K(xn, x) @ wp
-            + 2 * 0.5 * 0.5 * wbp @ K(xn, eye) @ d0 - 2 * 0.5 * wp @ K(x, eye) @ d0 + 0.25 * d0 @ K(eye, eye) @ d0
+            0.25 * wbp @ K(xn, xn) @ wbp
+            + wp @ K(x, x) @ wp
+            - 2 * 0.5 * wbp @ K(xn, x) @ wp
+            + 2 * 0.5 * 0.5 * wbp @ K(xn, eye) @ d0
+            - 2 * 0.5 * wp @ K(x, eye) @ d0
+            + 0.25 * d0 @ K(eye, eye) @ d0
         )
         return float(term)
 
@@ -97,7 +101,8 @@ def test_learned_ratio_matches_flow_equations() -> None:
 
 def test_deis_consistent() -> None:
     """Random MDP seed 0 (α = 0.5), behaviours seeds 100, 101 at temperature 2, targets seeds 7, 9, 11, data seed 1,
-    DEIS seed 0, 500 steps of batch 128: within 0.05 of the exact value at 2 000 episodes for every target; RMSE over targets
+    DEIS seed 0, 500 steps of batch 128: within 0.05 of the exact value at 2 000 episodes for every target; RMSE over
+    targets
     at 2 000 episodes below half the RMSE at 100 episodes."""
     mdp = tb.random_mdp(10, 3, gamma=0.5, horizon=20, seed=0, reward_noise_std=0.1)
     mus = [tb.random_policy(10, 3, seed=100 + k, temperature=2.0) for k in range(2)]

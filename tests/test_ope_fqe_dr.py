@@ -155,16 +155,25 @@ def test_score_actions_contextual_bandit() -> None:
     u = project_scores(a, 3)
     r = u @ c + 0.1 * rng.standard_normal(n)
     traj = Trajectories(
-        states=s, actions=a[:, None].astype(np.float32), rewards=r[:, None], next_states=s,
-        behavior_logp=lp[:, None], policy_ids=np.zeros(n, np.int64), seeds=np.arange(n), gamma=0.0,
-        kind="scores", env_actions=u[:, None],
+        states=s,
+        actions=a[:, None].astype(np.float32),
+        rewards=r[:, None],
+        next_states=s,
+        behavior_logp=lp[:, None],
+        policy_ids=np.zeros(n, np.int64),
+        seeds=np.arange(n),
+        gamma=0.0,
+        kind="scores",
+        env_actions=u[:, None],
     )
     s_mc = rng.normal(size=(200_000, 2, 2))
     truth = float(np.mean(project_scores(pi.act(s_mc, rng)[0], 3) @ c))
     f = fqe(traj, pi, FQEConfig(n_iterations=2, steps_per_iteration=300), seed=0)
     assert abs(f.value - truth) < 0.1, (f.value, truth)
     assert abs(dr(traj, pi, fqe_result=f).value - truth) < 0.1
-    assert abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0, log_density=True) - truth) < 0.3
+    assert (
+        abs(imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0, log_density=True) - truth) < 0.3
+    )
     with pytest.raises(ValueError, match="log_density=True"):  # score log-densities exceed 0: not probabilities
         imp.wis(traj.rewards, traj.behavior_logp, imp.target_logp(traj, pi), 0.0)
 
@@ -186,8 +195,10 @@ def _pattern_policies() -> list:
 
 
 def test_action_sampler_draws_what_act_draws() -> None:
-    """For every pattern policy shape, 5 successive ``policy.action_sampler`` draws on 50 states (seed 3) equal 5 successive
-    ``act`` draws from an equal generator, bit for bit and dtype for dtype, and leave the generator in the same state."""
+    """For every pattern policy shape, 5 successive ``policy.action_sampler`` draws on 50 states (seed 3) equal 5
+    successive
+    ``act`` draws from an equal generator, bit for bit and dtype for dtype, and leave the generator in the same
+    state."""
     from dbsope.policy import action_sampler
 
     states = np.random.default_rng(1).normal(size=(50, 2, 4)).astype(np.float32)

@@ -101,10 +101,14 @@ def test_pdis_unbiased() -> None:
     for target in (tb.random_policy(10, 3, seed=7), tb.mixture_policy(tb.random_policy(10, 3, seed=8), mus[0], 0.6)):
         big = tb.sample_trajectories(mdp, mus, 25 * 200, seed=1)
         tlp = imp.target_logp(big, target)
-        est = np.array([
-            imp.pdis(big.rewards[idx], big.behavior_logp[idx], tlp[idx], 0.5)
-            for idx in (np.r_[np.arange(25 * k, 25 * k + 25), 5000 + np.arange(25 * k, 25 * k + 25)] for k in range(200))
-        ])
+        est = np.array(
+            [
+                imp.pdis(big.rewards[idx], big.behavior_logp[idx], tlp[idx], 0.5)
+                for idx in (
+                    np.r_[np.arange(25 * k, 25 * k + 25), 5000 + np.arange(25 * k, 25 * k + 25)] for k in range(200)
+                )
+            ]
+        )
         se = est.std(ddof=1) / np.sqrt(len(est))
         assert abs(est.mean() - tb.exact_value(mdp, target)) < 3 * se, (est.mean(), tb.exact_value(mdp, target), se)
 
@@ -128,7 +132,9 @@ def test_is_errors_shrink_with_data() -> None:
             for rep in range(reps):
                 traj = tb.sample_trajectories(mdp, mus, n // 2, seed=1000 + rep)
                 for t, v in zip(targets, truth):
-                    est = imp.importance_sampling(traj.rewards, traj.behavior_logp, imp.target_logp(traj, t), 0.5, method)
+                    est = imp.importance_sampling(
+                        traj.rewards, traj.behavior_logp, imp.target_logp(traj, t), 0.5, method
+                    )
                     errs.append(est.value - v)
                     if n == 2000 and method == "pdwis":
                         assert abs(est.value - v) < 0.1, (method, est.value, v)

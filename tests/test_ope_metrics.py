@@ -36,8 +36,13 @@ def test_regret_with_negative_values() -> None:
 
 def test_metric_table_and_errors() -> None:
     t = m.metric_table(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 3.0]))
-    assert t == {"rmse": 0.0, "mae": 0.0, "spearman": pytest.approx(1.0), "spearman_p": t["spearman_p"],
-                 "regret_at_1": 0.0}
+    assert t == {
+        "rmse": 0.0,
+        "mae": 0.0,
+        "spearman": pytest.approx(1.0),
+        "spearman_p": t["spearman_p"],
+        "regret_at_1": 0.0,
+    }
     with pytest.raises(ValueError, match="equal"):
         m.rmse(np.ones(3), np.ones(2))
     with pytest.raises(ValueError, match="finite"):
@@ -62,8 +67,9 @@ def test_bootstrap_ci_over_episodes_covers_truth() -> None:
     mdp = tb.random_mdp(10, 3, seed=0, reward_noise_std=0.1)
     pi = tb.random_policy(10, 3, seed=1)
     traj = tb.sample_trajectories(mdp, [pi, pi], 200, seed=0)
-    lo, hi = m.bootstrap_ci_episodes(lambda d: float(d.episode_returns().mean()), traj,
-                                     rng=np.random.default_rng(0), n_boot=300)
+    lo, hi = m.bootstrap_ci_episodes(
+        lambda d: float(d.episode_returns().mean()), traj, rng=np.random.default_rng(0), n_boot=300
+    )
     assert lo < tb.exact_value(mdp, pi) < hi and hi - lo < 0.3
 
 

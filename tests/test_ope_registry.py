@@ -24,9 +24,10 @@ REPO_DATA = paths.repo_root() / "data"
 STORED_SETTINGS = {
     "dlmdp": {"dlmdp_steps", "dlmdp_batch_size", "dlmdp_eval_every", "dlmdp_patience", "model_rollouts"},
     "feedforward": {"dlmdp_steps", "dlmdp_batch_size", "dlmdp_eval_every", "dlmdp_patience", "model_rollouts"},
-    "is": set(), "deis": {"deis_steps", "deis_batch_size"},
+    "is": set(),
+    "deis": {"deis_steps", "deis_batch_size"},
     "fqe": {"fqe_iterations", "fqe_steps_per_iteration", "fqe_batch_size", "fqe_action_samples"},
-}  # fmt: skip
+}
 """The settings in the keys of the 150 stored ``ope_estimates`` artifacts (the former prefix rule)."""
 
 
@@ -38,8 +39,20 @@ def _tabular(n_per_policy: int = 40, seed: int = 1):
 
 def test_registry_names_every_estimator_once_with_its_version() -> None:
     names = [m.name for m in registry.methods()]
-    assert set(names) == {"pdis", "pdwis", "tis", "wis", "deis", "fqe", "dr", "wdr", "dlmdp", "feedforward", "tpdis",
-                          "dlmdp_plus"}
+    assert set(names) == {
+        "pdis",
+        "pdwis",
+        "tis",
+        "wis",
+        "deis",
+        "fqe",
+        "dr",
+        "wdr",
+        "dlmdp",
+        "feedforward",
+        "tpdis",
+        "dlmdp_plus",
+    }
     assert set(est.FAMILIES) == set(versions.ESTIMATORS)
     assert est.FAMILIES[:5] == ("dlmdp", "is", "deis", "fqe", "feedforward"), "stored plan order (metrics key)"
     assert est.PAPER_METHODS == ("dlmdp", "deis", "pdwis")
@@ -81,8 +94,9 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
     from dbsope.ope.fqe import FQEConfig, fqe
 
     mdp = lg.LinearGaussianMDP(lg.LinearGaussianConfig(kind="discrete"))
-    traj = lg.sample(mdp, [lg.frequency_policy(mdp, o, g, width=0.4) for o, g in [(0.2, 0.5), (0.8, 1.0)]], 10, 10,
-                     seed=12)  # fmt: skip
+    traj = lg.sample(
+        mdp, [lg.frequency_policy(mdp, o, g, width=0.4) for o, g in [(0.2, 0.5), (0.8, 1.0)]], 10, 10, seed=12
+    )
     targets = [lg.frequency_policy(mdp, 0.3, 0.0), lg.frequency_policy(mdp, 0.7, 1.5)]
     ctx = EstimatorContext(horizon=6, seed=11, action=mdp.action_encoding)
 
@@ -95,8 +109,9 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
         for m in imp.IS_METHODS:
             assert res.values(m)[k] == imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, 0.5, m).value
     res = run("deis", {"deis_steps": 5, "deis_batch_size": 32})
-    assert res.values("deis") == [deis(traj, pi, DEISConfig(n_steps=5, batch_size=32), seed=11 + k).value
-                                  for k, pi in enumerate(targets)]  # fmt: skip
+    assert res.values("deis") == [
+        deis(traj, pi, DEISConfig(n_steps=5, batch_size=32), seed=11 + k).value for k, pi in enumerate(targets)
+    ]
     fq = {"fqe_iterations": 2, "fqe_steps_per_iteration": 3, "fqe_batch_size": 32, "fqe_action_samples": 2}
     res = run("fqe", fq)
     cfg = FQEConfig(n_iterations=2, steps_per_iteration=3, batch_size=32, n_action_samples=2)
@@ -106,8 +121,9 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
     assert res.values("wdr") == [wdr(traj, pi, DRConfig(fqe=cfg), fqe_result=f).value for pi, f in zip(targets, fits)]
     md = {"dlmdp_steps": 20, "dlmdp_batch_size": 32, "dlmdp_eval_every": 10, "dlmdp_patience": 20, "model_rollouts": 3}
     res = run("dlmdp", md)
-    fit = fit_dlmdp(traj, DLMDPConfig(action=ctx.action, n_steps=20, batch_size=32, eval_every=10, seed=11,
-                                      patience=20))  # fmt: skip
+    fit = fit_dlmdp(
+        traj, DLMDPConfig(action=ctx.action, n_steps=20, batch_size=32, eval_every=10, seed=11, patience=20)
+    )
     direct = evaluate_policies(fit.model, targets, traj, RolloutConfig(n_episodes=3, horizon=6, seed=11))
     assert res.values("dlmdp") == [e.value for e in direct]
     assert [e.stderr for e in res.estimates["dlmdp"]] == [e.stderr for e in direct]

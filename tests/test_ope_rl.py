@@ -20,9 +20,24 @@ from dbsope.experiments import ope_rl, ope_rl_algorithm
 
 torch.set_num_threads(1)
 
-TINY = dict(simulator="synthetic", xi_beta_mv2=2.0, n_episodes=6, horizon=8, f_patient=3, seeds=(0,),
-            agent_batch_size=8, agent_learning_starts=8, dlmdp_steps=20, dlmdp_batch_size=16, dlmdp_eval_every=10,
-            dlmdp_chunk_steps=4, ope_episodes=3, truth_episodes=1, truth_steps=2, claim_from_episode=3)  # fmt: skip
+TINY = dict(
+    simulator="synthetic",
+    xi_beta_mv2=2.0,
+    n_episodes=6,
+    horizon=8,
+    f_patient=3,
+    seeds=(0,),
+    agent_batch_size=8,
+    agent_learning_starts=8,
+    dlmdp_steps=20,
+    dlmdp_batch_size=16,
+    dlmdp_eval_every=10,
+    dlmdp_chunk_steps=4,
+    ope_episodes=3,
+    truth_episodes=1,
+    truth_steps=2,
+    claim_from_episode=3,
+)
 
 
 def tiny(**overrides: object) -> ope_rl.OpeRLConfig:
@@ -98,9 +113,17 @@ def test_random_baseline_shares_the_first_visit_and_picks_uniformly(ope_run: ope
 
 def test_buffer_trajectories_hold_exactly_the_visit_tuples(ope_run: ope_rl.RunResult) -> None:
     r = ope_run
-    visits = [{"states": r["states"][k], "actions": r["actions"][k], "rewards": r["rewards"][k],
-               "behavior_logp": r["behavior_logp"][k], "deployed": r["deployed"][k],
-               "brain_seed": r["brain_seeds"][k]} for k in range(2)]  # fmt: skip
+    visits = [
+        {
+            "states": r["states"][k],
+            "actions": r["actions"][k],
+            "rewards": r["rewards"][k],
+            "behavior_logp": r["behavior_logp"][k],
+            "deployed": r["deployed"][k],
+            "brain_seed": r["brain_seeds"][k],
+        }
+        for k in range(2)
+    ]
     traj = ope_rl.buffer_trajectories(visits, 4, 0.5, "discrete")
     assert traj.n_episodes == 4 and traj.horizon == 4 and traj.n_transitions == 16
     np.testing.assert_array_equal(traj.rewards.reshape(2, 8), r["rewards"])
@@ -108,8 +131,9 @@ def test_buffer_trajectories_hold_exactly_the_visit_tuples(ope_run: ope_rl.RunRe
     np.testing.assert_array_equal(traj.policy_ids, np.repeat(r["deployed"], 2))
 
 
-def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path: Path,
-                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cached_run_resumes_after_an_interruption_with_the_same_result(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     cfg = tiny(methods=("ope",))
     reference = ope_rl.run_experiment(cfg, data_dir=tmp_path / "ref")[("ope", 0)]
 
@@ -126,8 +150,9 @@ def test_cached_run_resumes_after_an_interruption_with_the_same_result(tmp_path:
         ope_rl.run_experiment(cfg, data_dir=data)
     resume = list((data / ope_rl.RESUME_DIR / ope_rl.ARTIFACT_KIND).glob("*/state.pt"))
     assert len(resume) == 1, "the first visit block was saved"
-    assert not cache.Cache(data).exists(ope_rl.ARTIFACT_KIND, ope_rl.run_key_config(cfg, "ope", 0, data),
-                                        ope_rl.code_version(cfg))  # fmt: skip
+    assert not cache.Cache(data).exists(
+        ope_rl.ARTIFACT_KIND, ope_rl.run_key_config(cfg, "ope", 0, data), ope_rl.code_version(cfg)
+    )
 
     calls: list[int] = []
 
@@ -155,11 +180,20 @@ def test_cached_only_mode_refuses_to_compute(tmp_path: Path, monkeypatch: pytest
 
 def test_claim_check_and_curves_on_known_numbers() -> None:
     def fake(method: str, seed: int, returns: list[float]) -> ope_rl.RunResult:
-        return ope_rl.RunResult(method, seed, ("a", "b"), {"visit_episode": np.array([0, 5, 10]),
-                                                           "return_undiscounted": np.array(returns)}, {})
+        return ope_rl.RunResult(
+            method,
+            seed,
+            ("a", "b"),
+            {"visit_episode": np.array([0, 5, 10]), "return_undiscounted": np.array(returns)},
+            {},
+        )
 
-    runs = {("ope", 0): fake("ope", 0, [0.0, 2.0, 3.0]), ("ope", 1): fake("ope", 1, [0.0, 1.0, 4.0]),
-            ("random", 0): fake("random", 0, [0.0, 1.0, 1.0]), ("random", 1): fake("random", 1, [0.0, 2.0, 1.0])}
+    runs = {
+        ("ope", 0): fake("ope", 0, [0.0, 2.0, 3.0]),
+        ("ope", 1): fake("ope", 1, [0.0, 1.0, 4.0]),
+        ("random", 0): fake("random", 0, [0.0, 1.0, 1.0]),
+        ("random", 1): fake("random", 1, [0.0, 2.0, 1.0]),
+    }
     c = ope_rl.curves(runs)
     np.testing.assert_allclose(c["ope"]["mean"], [0.0, 1.5, 3.5])
     np.testing.assert_allclose(c["random"]["std"], [0.0, 0.5, 0.0])
@@ -177,11 +211,17 @@ def test_claim_check_and_curves_on_known_numbers() -> None:
         ope_rl.claim_check(runs, from_episode=99)
 
 
-@pytest.mark.parametrize("overrides, match", [
-    ({"f_patient": 1}, "f_patient"), ({"ope_lead_episodes": 3}, "ope_lead_episodes"),
-    ({"candidates": ("dqn_aq1e-3", "nope")}, "candidates"), ({"methods": ("ope", "greedy")}, "methods"),
-    ({"dlmdp_chunk_steps": 3}, "dlmdp_chunk_steps"), ({"truth_episodes": -1}, "truth_episodes"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        ({"f_patient": 1}, "f_patient"),
+        ({"ope_lead_episodes": 3}, "ope_lead_episodes"),
+        ({"candidates": ("dqn_aq1e-3", "nope")}, "candidates"),
+        ({"methods": ("ope", "greedy")}, "methods"),
+        ({"dlmdp_chunk_steps": 3}, "dlmdp_chunk_steps"),
+        ({"truth_episodes": -1}, "truth_episodes"),
+    ],
+)
 def test_bad_settings_name_the_parameter(overrides: dict[str, object], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         tiny(**overrides)

@@ -25,8 +25,10 @@ def test_periodic_frequency(freq_hz: float, index: int) -> None:
     assert a.tolist() == [index] * 4 and a.dtype == np.int64 and np.all(lp == 0.0)
     p = pol.probs(STATES)
     assert p.shape == (4, 13) and np.all(p.sum(axis=1) == 1.0) and np.all(p[:, index] == 1.0)
-    np.testing.assert_array_equal(pol.log_prob(STATES, np.array([index, 0, index, 12])),
-                                  [0.0, 0.0 if index == 0 else -np.inf, 0.0, 0.0 if index == 12 else -np.inf])
+    np.testing.assert_array_equal(
+        pol.log_prob(STATES, np.array([index, 0, index, 12])),
+        [0.0, 0.0 if index == 0 else -np.inf, 0.0, 0.0 if index == 12 else -np.inf],
+    )
 
 
 def test_no_stimulation_is_zero_hz() -> None:

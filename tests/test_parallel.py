@@ -41,8 +41,13 @@ def assert_same(a: Trajectories, b: Trajectories) -> None:
 def references() -> dict[str, Trajectories]:
     """One plain in-process rollout per env: 5 episodes of seed 3 in one batch."""
     freq = rollout(FrequencyEnv(FREQ_ENV), PeriodicFrequency(135.0), 5, seed=3, batch_size=5)
-    pattern = rollout(PatternEnv(PATTERN_ENV), FixedPattern(evenly_spaced_pattern(20, 50), n_pulses=20, sigma=0.3),
-                      4, seed=3, batch_size=4)  # fmt: skip
+    pattern = rollout(
+        PatternEnv(PATTERN_ENV),
+        FixedPattern(evenly_spaced_pattern(20, 50), n_pulses=20, sigma=0.3),
+        4,
+        seed=3,
+        batch_size=4,
+    )
     return {"frequency": freq, "pattern": pattern}
 
 
@@ -102,15 +107,17 @@ def computed(log: Path) -> list[int]:
 def test_inprocess_chunked_equals_plain_rollout(references: dict[str, Trajectories]) -> None:
     with make_executor("inprocess") as ex:
         for chunk_size in (1, 3):
-            got = parallel_rollout(ex, FREQ_ENV, OpenLoopSpec("frequency", 135.0), 5, seed=3, chunk_size=chunk_size,
-                                   batch_size=2)  # fmt: skip
+            got = parallel_rollout(
+                ex, FREQ_ENV, OpenLoopSpec("frequency", 135.0), 5, seed=3, chunk_size=chunk_size, batch_size=2
+            )
             assert_same(references["frequency"], got)
     assert len(np.unique(references["frequency"].seeds)) == 5
     assert not np.array_equal(references["frequency"].states[0], references["frequency"].states[1])
 
 
-def test_processes_bit_identical_to_inprocess(references: dict[str, Trajectories],
-                                              monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+def test_processes_bit_identical_to_inprocess(
+    references: dict[str, Trajectories], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """2 spawned workers, chunks of 2 episodes: every array equal, bit for bit, to the single in-process batch;
     the workers run the kernel on 1 thread whatever the parent's DBSOPE_THREADS."""
     monkeypatch.setenv("DBSOPE_THREADS", "2")
@@ -152,8 +159,11 @@ def test_inprocess_threads_set_and_restored(monkeypatch: pytest.MonkeyPatch) -> 
 def test_progress_in_cost_units(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("DBSOPE_QUIET", "0")
     monkeypatch.delenv("TQDM_DISABLE", raising=False)
-    assert make_executor("inprocess").map(square, [1, 2, 3], desc="sim", cost=[0.5, 1.0, 1.5], unit="brain-s") \
-        == [1, 4, 9]  # fmt: skip
+    assert make_executor("inprocess").map(square, [1, 2, 3], desc="sim", cost=[0.5, 1.0, 1.5], unit="brain-s") == [
+        1,
+        4,
+        9,
+    ]
     err = capsys.readouterr().err
     assert "sim" in err and "3.0/3.0" in err and "brain-s" in err, err
     with pytest.raises(ValueError, match="cost must give one number per task"):

@@ -85,8 +85,9 @@ def test_dask_bit_identical_to_inprocess(dask_executor: parallel.DaskExecutor, r
     assert {threads for _, threads in settings} == {"1"}
 
 
-def test_dask_killed_worker_same_results(dask_executor: parallel.DaskExecutor, reference: Trajectories,
-                                         tmp_path: Path) -> None:  # fmt: skip
+def test_dask_killed_worker_same_results(
+    dask_executor: parallel.DaskExecutor, reference: Trajectories, tmp_path: Path
+) -> None:
     """Chunk [2, 4) kills its worker on its first attempt: the task is rescheduled, the results are unchanged."""
     marker = tmp_path / "killed"
     chunks = pr.rollout_chunks(ENV, SPEC, 6, seed=11, chunk_size=2)
@@ -96,8 +97,9 @@ def test_dask_killed_worker_same_results(dask_executor: parallel.DaskExecutor, r
     assert_same(reference, Trajectories.concatenate(parts))
 
 
-def test_dask_killed_worker_cached_one_artifact_each(dask_executor: parallel.DaskExecutor, reference: Trajectories,
-                                                     tmp_path: Path) -> None:  # fmt: skip
+def test_dask_killed_worker_cached_one_artifact_each(
+    dask_executor: parallel.DaskExecutor, reference: Trajectories, tmp_path: Path
+) -> None:
     """A worker killed while writing an artifact: every chunk ends up stored once, verified, and equal to the
     in-process episodes; the killed attempt's staging directory is all that is left (``clean_tmp`` removes it)."""
     marker = tmp_path / "killed"

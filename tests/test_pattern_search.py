@@ -8,10 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dbsope.experiments.pattern_search import (BrainObjective, BrainObjectiveConfig, CEMConfig, burst_pattern,
-                                               initial_probs, run_cem, sample_candidates, slots_to_pattern)
-from dbsope.experiments.pattern_search_plan import PROFILES, PatternSearchConfig, burst_family, cem_config, run_plan
 from dbsope.config import resolve
+from dbsope.experiments.pattern_search import (
+    BrainObjective,
+    BrainObjectiveConfig,
+    CEMConfig,
+    burst_pattern,
+    initial_probs,
+    run_cem,
+    sample_candidates,
+    slots_to_pattern,
+)
+from dbsope.experiments.pattern_search_plan import PROFILES, PatternSearchConfig, burst_family, cem_config, run_plan
 from dbsope.notebooks import run_notebook
 from dbsope.policy import project_scores
 
@@ -114,7 +122,7 @@ def test_brain_objective_reuses_the_warm_state() -> None:
     obj = BrainObjective(BrainObjectiveConfig(seeds=(1, 2, 3), simulator="synthetic"))
     pats = np.stack([burst_pattern(200, 90, n) for n in (90, 45, 1)])
     s_all, d_all = obj(pats)
-    s_one = np.concatenate([obj(pats[i:i + 1])[0] for i in range(3)])
+    s_one = np.concatenate([obj(pats[i : i + 1])[0] for i in range(3)])
     assert np.array_equal(s_all, s_one) and d_all["e_bar"].shape == (3, 3, 3)
     e, b = obj.windows(dbs_hz=45.0)
     assert e.shape == b.shape == (3, 3)
@@ -142,11 +150,12 @@ def test_smoke_plan_is_resumable_and_validated(tmp_path: Path) -> None:
 
 def test_notebook_smoke_writes_its_figure(tmp_path: Path) -> None:
     figures = tmp_path / "figures"
-    run_notebook("fig05_pattern_search", profile="smoke", figures_dir=figures, data_dir=tmp_path / "data",
-                 timeout_s=600)
+    run_notebook(
+        "fig05_pattern_search", profile="smoke", figures_dir=figures, data_dir=tmp_path / "data", timeout_s=600
+    )
     side = json.loads((figures / "fig05_pattern_search.json").read_text())
     assert set(side["best_patterns"]) == {"10", "5", "2", "1"}
-    for grid, bp in side["best_patterns"].items():
+    for bp in side["best_patterns"].values():
         assert len(bp["onsets_ms"]) == 90 and set(bp["heldout_e_bar"]) == {"mean", "sd"}
         assert set(bp["heldout_beta_bar"]) == {"mean", "sd"}
         assert not set(bp["search_seeds"]) & set(bp["validation_seeds"])

@@ -53,8 +53,11 @@ def test_same_figure_gives_identical_bytes(tmp_path: Path) -> None:
 
 def test_sidecar_content_and_default_dir() -> None:
     fig = _draw(seed=0)
-    written = plotting.save_figure(fig, "figXX_sidecar", {"config": {"n": 2}, "y": np.array([1.5, np.nan]),
-                                                          "threshold_mV2": np.float64(0.25), "k": (1, 2)})
+    written = plotting.save_figure(
+        fig,
+        "figXX_sidecar",
+        {"config": {"n": 2}, "y": np.array([1.5, np.nan]), "threshold_mV2": np.float64(0.25), "k": (1, 2)},
+    )
     plt.close(fig)
     assert written["json"] == plotting.paths.figures_dir() / "figXX_sidecar.json"  # $DBSOPE_FIGURES_DIR (conftest)
     sidecar = json.loads(written["json"].read_text())

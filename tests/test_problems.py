@@ -124,8 +124,6 @@ def _seam_files() -> list[Path]:
     return files
 
 
-
-
 @pytest.mark.parametrize("path", _seam_files(), ids=lambda p: str(p.relative_to(paths.repo_root())))
 def test_no_private_names_of_other_modules(path: Path) -> None:
     """No ``module._name`` of an imported dbsope module and no ``from dbsope.x import _name`` (e.g. the former

@@ -1,6 +1,7 @@
 """The executed notebooks in figures/ as a reader sees them: each converted to HTML with nbconvert, then checked for
 what must never reach a reader -- stderr streams (warnings), ``PosixPath`` reprs, progress widgets or bars, this
-machine's absolute paths -- and for a figure shown inline and the rendered verdict table (``dbsope.verdicts.TABLE_CLASS``) every figure
+machine's absolute paths -- and for a figure shown inline and the rendered verdict table
+(``dbsope.verdicts.TABLE_CLASS``) every figure
 notebook ends with. Parametrised over ``figures/*.ipynb`` (the committed paper-profile copies)."""
 
 from __future__ import annotations
@@ -21,9 +22,12 @@ PENDING: dict[str, str] = {}
 ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:home|tmp|work|Users|root|var|private|mnt|opt)/[\w.-]")
 PROGRESS_BAR = re.compile(r"\d+%\|[█▏▎▍▌▋▊▉ #]*\||\d+(?:\.\d+)?(?:it|s)/s\]")
 WIDGET_MIME = "application/vnd.jupyter.widget-view+json"
-CASES = [pytest.param(nb, id=nb.stem, marks=[pytest.mark.xfail(reason=PENDING[nb.stem], strict=False)]
-                      if nb.stem in PENDING else []) for nb in EXECUTED] or [
-    pytest.param(None, id="none", marks=pytest.mark.skip(reason="no executed notebooks in figures/"))]
+CASES = [
+    pytest.param(
+        nb, id=nb.stem, marks=[pytest.mark.xfail(reason=PENDING[nb.stem], strict=False)] if nb.stem in PENDING else []
+    )
+    for nb in EXECUTED
+] or [pytest.param(None, id="none", marks=pytest.mark.skip(reason="no executed notebooks in figures/"))]
 
 
 def rendered_html(path: Path) -> str:
@@ -67,9 +71,11 @@ def test_rendered_notebook_is_clean_and_ends_with_its_verdict(notebook: Path) ->
 def test_the_checks_catch_what_they_look_for(tmp_path: Path) -> None:
     nb = nbformat.v4.new_notebook()
     cell = nbformat.v4.new_code_cell("x")
-    cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text="UserWarning: tight layout\n"),
-                    nbformat.v4.new_output("execute_result", data={"text/plain": "PosixPath('/home/me/data')"}),
-                    nbformat.v4.new_output("stream", name="stdout", text=" 40%|████      | 4/10 [00:01<00:02, 3.1it/s]")]
+    cell.outputs = [
+        nbformat.v4.new_output("stream", name="stderr", text="UserWarning: tight layout\n"),
+        nbformat.v4.new_output("execute_result", data={"text/plain": "PosixPath('/home/me/data')"}),
+        nbformat.v4.new_output("stream", name="stdout", text=" 40%|████      | 4/10 [00:01<00:02, 3.1it/s]"),
+    ]
     nb.cells = [cell]
     path = tmp_path / "bad.ipynb"
     nbformat.write(nb, str(path))

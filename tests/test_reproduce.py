@@ -31,8 +31,9 @@ def test_paper_plan_costs_the_mdp_budget() -> None:
 
 def test_reproduce_fig02_and_fresh_guard(tmp_path: Path) -> None:
     out = io.StringIO()
-    code = reproduce("smoke", only=["fig02"], data_dir=str(tmp_path / "data"), figures_dir=str(tmp_path / "figs"),
-                     out=out)  # fmt: skip
+    code = reproduce(
+        "smoke", only=["fig02"], data_dir=str(tmp_path / "data"), figures_dir=str(tmp_path / "figs"), out=out
+    )
     assert code == 0, out.getvalue()
     assert (tmp_path / "figs" / "fig02_neuron_activity.png").exists()
     (tmp_path / "full").mkdir()
@@ -52,8 +53,9 @@ def test_in_process_stages_run_with_one_torch_thread(tmp_path: Path, monkeypatch
     from dbsope.experiments import reproduce as rp
 
     seen: list[int] = []
-    stage = dataclasses.replace(rp.STAGES[0], run=lambda *a: seen.append(torch.get_num_threads()),
-                                cost_brain_s=lambda profile: 0.0)
+    stage = dataclasses.replace(
+        rp.STAGES[0], run=lambda *a: seen.append(torch.get_num_threads()), cost_brain_s=lambda profile: 0.0
+    )
     monkeypatch.setattr(rp, "plan", lambda only: ([stage], []))
     before = torch.get_num_threads()
     torch.set_num_threads(2)

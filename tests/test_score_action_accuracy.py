@@ -7,7 +7,8 @@ True values: 4 000 Monte-Carlo episodes per target in the true MDP (seed 11; sta
 
 - DL-MDP (1 000 steps, batch 256, seed 3; 50 model rollouts per target, seed 4), 8 targets spanning ≈ 0.5: the
   ranking must be right (Spearman ≥ 0.9, the best target found) and the values up to a common offset within
-  0.06 RMSE (measured: Spearman 1.0, 0.03). The offset itself (≈ +0.16 here: the model's rewards regress toward the behaviour data's mean, so
+  0.06 RMSE (measured: Spearman 1.0, 0.03). The offset itself (≈ +0.16 here: the model's rewards regress toward the
+  behaviour data's mean, so
   it over-values the poor early states of every target) is bounded by 0.4 and printed.
 - DEIS (500 steps, batch 128, 32 initial states, seed 0), 9 targets near the behaviour policies: Spearman ≥ 0.9,
   RMSE ≤ 0.12 and every |error| ≤ 0.2 (measured: Spearman 1.0, RMSE 0.08, worst 0.17 on the farthest target).
@@ -43,21 +44,29 @@ def _truth(mdp: lg.LinearGaussianMDP, targets: list) -> np.ndarray:
 
 def test_dlmdp_ranks_and_values_score_policies(problem: dict) -> None:
     mdp, traj = problem["mdp"], problem["traj"]
-    targets = [lg.pattern_policy(mdp, a, g, sigma=0.3)
-               for a, g in [(-1.0, 0.0), (0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.5, 1.5), (1.0, -1.5)]]
+    targets = [
+        lg.pattern_policy(mdp, a, g, sigma=0.3)
+        for a, g in [(-1.0, 0.0), (0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.5, 1.5), (1.0, -1.5)]
+    ]
     targets.append(lg.MixturePolicy(targets[3], problem["behaviour"][0], 0.5))
     truth = _truth(mdp, targets)
     assert np.ptp(truth) > 0.4  # the targets differ enough for the ranking to mean something
-    fit = fit_dlmdp(traj, DLMDPConfig(action=mdp.action_encoding, n_steps=1000, batch_size=256, eval_every=100,
-                                      seed=3), progress=False)  # fmt: skip
-    est = evaluate_policies(fit.model, targets, traj,
-                            RolloutConfig(n_episodes=50, reward_bound=mdp.reward_bound, seed=4))  # fmt: skip
+    fit = fit_dlmdp(
+        traj,
+        DLMDPConfig(action=mdp.action_encoding, n_steps=1000, batch_size=256, eval_every=100, seed=3),
+        progress=False,
+    )
+    est = evaluate_policies(
+        fit.model, targets, traj, RolloutConfig(n_episodes=50, reward_bound=mdp.reward_bound, seed=4)
+    )
     values = np.array([e.value for e in est])
     offset = float(np.mean(values - truth))
     centred_rmse = float(np.sqrt(np.mean((values - truth - offset) ** 2)))
     rho = float(spearmanr(values, truth)[0])
-    print(f"\nDL-MDP on score actions: Spearman {rho:.3f}, offset {offset:+.3f}, RMSE after the offset "
-          f"{centred_rmse:.3f}; values {values.round(3)}, truth {truth.round(3)}")
+    print(
+        f"\nDL-MDP on score actions: Spearman {rho:.3f}, offset {offset:+.3f}, RMSE after the offset "
+        f"{centred_rmse:.3f}; values {values.round(3)}, truth {truth.round(3)}"
+    )
     assert rho >= 0.9, f"Spearman {rho:.3f} < 0.9"
     assert np.argmax(values) == np.argmax(truth), "the DL-MDP does not find the best score policy"
     assert centred_rmse <= 0.06, f"values off by {centred_rmse:.3f} RMSE beyond their common offset"
@@ -66,8 +75,10 @@ def test_dlmdp_ranks_and_values_score_policies(problem: dict) -> None:
 
 def test_deis_values_score_policies(problem: dict) -> None:
     mdp, traj, beh = problem["mdp"], problem["traj"], problem["behaviour"]
-    targets = [lg.pattern_policy(mdp, a, g, sigma=0.3)
-               for a, g in [(0.0, 0.0), (0.35, 0.25), (0.5, 0.5), (0.65, 0.75), (0.9, 0.5), (1.0, 0.0)]]
+    targets = [
+        lg.pattern_policy(mdp, a, g, sigma=0.3)
+        for a, g in [(0.0, 0.0), (0.35, 0.25), (0.5, 0.5), (0.65, 0.75), (0.9, 0.5), (1.0, 0.0)]
+    ]
     targets += [lg.MixturePolicy(beh[2], beh[0], 0.5), beh[0], beh[2]]
     truth = _truth(mdp, targets)
     cfg = DEISConfig(n_steps=500, batch_size=128, n_initial=32)

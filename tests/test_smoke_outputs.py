@@ -22,23 +22,32 @@ from dbsope.notebooks import run_notebook
 
 REPO = paths.repo_root()
 FIG02 = REPO / "notebooks" / "fig02_neuron_activity.ipynb"
-pytestmark = pytest.mark.skipif(shutil.which("git") is None or not (REPO / ".git").exists(),
-                                reason="needs a git checkout of the repository")
+pytestmark = pytest.mark.skipif(
+    shutil.which("git") is None or not (REPO / ".git").exists(), reason="needs a git checkout of the repository"
+)
 
 
 def porcelain() -> str:
-    return subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, check=True,
-                          capture_output=True, text=True).stdout
+    return subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=all"], cwd=REPO, check=True, capture_output=True, text=True
+    ).stdout
 
 
 def tracked_digest() -> str:
     """Hashes of every tracked file under figures/ and data/ as they are on disk (catches rewrites to equal bytes
     too, which porcelain would not show, only through their content)."""
-    out = subprocess.run(["git", "ls-files", "-s", "figures", "data"], cwd=REPO, check=True, capture_output=True,
-                         text=True).stdout.split("\n")
+    out = subprocess.run(
+        ["git", "ls-files", "-s", "figures", "data"], cwd=REPO, check=True, capture_output=True, text=True
+    ).stdout.split("\n")
     files = [line.split("\t", 1)[1] for line in out if "\t" in line]
-    hashed = subprocess.run(["git", "hash-object", "--stdin-paths"], cwd=REPO, input="\n".join(files), check=True,
-                            capture_output=True, text=True).stdout
+    hashed = subprocess.run(
+        ["git", "hash-object", "--stdin-paths"],
+        cwd=REPO,
+        input="\n".join(files),
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return hashed
 
 
@@ -55,8 +64,12 @@ def test_profile_dirs_separate_smoke_from_paper(repo_defaults: None) -> None:
     assert paths.figures_dir(profile="smoke") == REPO / "smoke" / "figures"
     assert paths.data_dir("", profile="smoke") == REPO / "smoke" / "data"
     assert paths.profile_dirs("smoke", "/x/f", "") == (str(Path("/x/f").resolve()), str(REPO / "smoke" / "data"))
-    ignored = subprocess.run(["git", "check-ignore", "smoke/figures/a.png", "smoke/data/k/a/meta.json"], cwd=REPO,
-                             capture_output=True, text=True).stdout.split()
+    ignored = subprocess.run(
+        ["git", "check-ignore", "smoke/figures/a.png", "smoke/data/k/a/meta.json"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
     assert ignored == ["smoke/figures/a.png", "smoke/data/k/a/meta.json"]
 
 
@@ -66,8 +79,15 @@ def test_plain_papermill_at_smoke_leaves_the_checkout_clean(repo_defaults: None,
     env = {k: v for k, v in os.environ.items() if k not in (paths.DATA_DIR_ENV, paths.FIGURES_DIR_ENV)}
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     out = tmp_path / "out.ipynb"
-    subprocess.run([sys.executable, "-m", "papermill", str(FIG02), str(out), "-k", "python3", "--no-progress-bar"],
-                   cwd=REPO, env=env, check=True, capture_output=True, text=True, timeout=540)
+    subprocess.run(
+        [sys.executable, "-m", "papermill", str(FIG02), str(out), "-k", "python3", "--no-progress-bar"],
+        cwd=REPO,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=540,
+    )
     assert porcelain() == before, "a plain papermill run at the default (smoke) profile changed the checkout"
     assert tracked_digest() == digest
     sidecar = json.loads((REPO / "smoke" / "figures" / "fig02_neuron_activity.json").read_text())
@@ -84,8 +104,11 @@ def test_runner_at_smoke_leaves_tracked_data_and_figures_unchanged(repo_defaults
     assert list((REPO / "smoke" / "data" / "fixture_value").glob("*/meta.json")), "the artifact went elsewhere"
     assert porcelain() == before, "a smoke run through the runner changed the checkout"
     assert tracked_digest() == digest
-    injected = ["".join(c["source"]) for c in json.loads(run.executed.read_text())["cells"]
-                if "injected-parameters" in c["metadata"].get("tags", [])]
+    injected = [
+        "".join(c["source"])
+        for c in json.loads(run.executed.read_text())["cells"]
+        if "injected-parameters" in c["metadata"].get("tags", [])
+    ]
     assert injected and str(REPO) not in "".join(injected), "the executed copy shows this machine's paths"
 
 

@@ -34,9 +34,24 @@ REWARD = RewardConfig(xi_e=0.1, xi_beta_mv2=5.0)
 SYNTH = tr.TrainingConfig(n_episodes=2, horizon=40, simulator="synthetic", xi_beta_mv2=5.0)
 CONFIGS = {"pattern": ["ac_au1e-5_ac1e-4", "ac_au5e-5_ac5e-4"], "frequency": ["dqn_aq1e-3", "dqn_aq1e-5"]}
 TIMINGS = ("wall_s", "env_s", "agent_s")
-ALG1 = dict(simulator="synthetic", xi_beta_mv2=2.0, n_episodes=6, horizon=8, f_patient=3, seeds=(0,),
-            agent_batch_size=8, agent_learning_starts=8, dlmdp_steps=20, dlmdp_batch_size=16, dlmdp_eval_every=10,
-            dlmdp_chunk_steps=4, ope_episodes=3, truth_episodes=1, truth_steps=2, claim_from_episode=3)  # fmt: skip
+ALG1 = dict(
+    simulator="synthetic",
+    xi_beta_mv2=2.0,
+    n_episodes=6,
+    horizon=8,
+    f_patient=3,
+    seeds=(0,),
+    agent_batch_size=8,
+    agent_learning_starts=8,
+    dlmdp_steps=20,
+    dlmdp_batch_size=16,
+    dlmdp_eval_every=10,
+    dlmdp_chunk_steps=4,
+    ope_episodes=3,
+    truth_episodes=1,
+    truth_steps=2,
+    claim_from_episode=3,
+)
 STORED = {"pattern": "ac_au1e-5_ac1e-4", "frequency": "dqn_aq1e-4"}
 
 RECORDED = {
@@ -97,8 +112,12 @@ def _feed(h: Any, value: Any) -> None:
 
 def trajectories_dict(data: Trajectories) -> dict[str, Any]:
     fields = ("states", "actions", "rewards", "next_states", "behavior_logp", "policy_ids", "seeds", "env_actions")
-    return {"arrays": {f: getattr(data, f) for f in fields}, "gamma": data.gamma, "kind": data.kind,
-            "meta": json.dumps(data.meta, sort_keys=True, default=str)}  # fmt: skip
+    return {
+        "arrays": {f: getattr(data, f) for f in fields},
+        "gamma": data.gamma,
+        "kind": data.kind,
+        "meta": json.dumps(data.meta, sort_keys=True, default=str),
+    }
 
 
 def train(problem: str, data_dir: Path) -> dict[str, tr.TrainingRun]:
@@ -111,9 +130,15 @@ def training_digests(problem: str, data_dir: Path) -> dict[str, str]:
     out = {}
     for name, run in runs.items():
         episodes = [store.load_key(tr.ARTIFACT_KIND, k).arrays("episode.npz") for k in run.checkpoint_keys]
-        out[name] = digest({"weights": run.agent.weights(), "state": run.agent.state_dict(),
-                            "curve": {k: v for k, v in run.curve.items() if k not in TIMINGS},
-                            "keys": run.checkpoint_keys, "episodes": episodes})  # fmt: skip
+        out[name] = digest(
+            {
+                "weights": run.agent.weights(),
+                "state": run.agent.state_dict(),
+                "curve": {k: v for k, v in run.curve.items() if k not in TIMINGS},
+                "keys": run.checkpoint_keys,
+                "episodes": episodes,
+            }
+        )
     return out
 
 
@@ -127,8 +152,11 @@ def rollout_digests(problem: str, data_dir: Path) -> dict[str, str]:
         env = FrequencyEnv(FrequencyEnvConfig(simulator="synthetic", horizon=6, reward=REWARD))
         periodic = PeriodicFrequency(45.0)
     out = {}
-    for label, pol in (("behaviour", agent.policy("behaviour")), ("target", agent.policy("target")),
-                       ("periodic", periodic)):  # fmt: skip
+    for label, pol in (
+        ("behaviour", agent.policy("behaviour")),
+        ("target", agent.policy("target")),
+        ("periodic", periodic),
+    ):
         data = rollout(env, pol, 3, seed=11, batch_size=2, n_steps=5)
         out[label] = digest(trajectories_dict(data))
     return out
@@ -136,8 +164,18 @@ def rollout_digests(problem: str, data_dir: Path) -> dict[str, str]:
 
 def algorithm1_digests() -> dict[str, str]:
     freq = ope_rl.experiment_config("smoke", **ALG1)
-    pattern = ope_rl.experiment_config("smoke", **{**ALG1, "problem": "pattern", "horizon": 4, "dlmdp_chunk_steps": 2,
-                                                   "truth_episodes": 0, "n_episodes": 4, "f_patient": 2})  # fmt: skip
+    pattern = ope_rl.experiment_config(
+        "smoke",
+        **{
+            **ALG1,
+            "problem": "pattern",
+            "horizon": 4,
+            "dlmdp_chunk_steps": 2,
+            "truth_episodes": 0,
+            "n_episodes": 4,
+            "f_patient": 2,
+        },
+    )
     runs = {"frequency_ope": (freq, "ope"), "frequency_random": (freq, "random"), "pattern_ope": (pattern, "ope")}
     return {label: digest(ope_rl.run_algorithm1(cfg, method, 0).arrays) for label, (cfg, method) in runs.items()}
 

@@ -30,7 +30,8 @@ def _smc_stream(seed: int, brain: int) -> np.random.Generator:
 
 
 def _expected_onsets(rng: np.random.Generator, until_step: int) -> np.ndarray:
-    """The original createSMC rule transcribed: interval = round(1000/X/dt), X ~ Gamma(25, 0.56); first at one interval."""
+    """The original createSMC rule transcribed: interval = round(1000/X/dt), X ~ Gamma(25, 0.56); first at one
+    interval."""
     out, k = [], 0
     while True:
         k += int(round(1000.0 / rng.gamma(SMC_SHAPE, SMC_SCALE_HZ) / DT_MS))

@@ -16,8 +16,12 @@ from dbsope.verdicts import DOES_NOT_HOLD, HOLDS, PARTLY, UNDETERMINED, Verdict,
 
 def test_statuses_and_their_rules() -> None:
     assert [verdicts.from_count(k, 4) for k in (4, 3, 0)] == [HOLDS, PARTLY, DOES_NOT_HOLD]
-    assert [verdicts.level_status(v, 0.025, 0.1) for v in (0.02, 0.025, 0.05, 0.2)] == [HOLDS, HOLDS, PARTLY,
-                                                                                         DOES_NOT_HOLD]
+    assert [verdicts.level_status(v, 0.025, 0.1) for v in (0.02, 0.025, 0.05, 0.2)] == [
+        HOLDS,
+        HOLDS,
+        PARTLY,
+        DOES_NOT_HOLD,
+    ]
     with pytest.raises(ValueError, match="status must be one of"):
         Verdict("c", "n", "mostly")
     with pytest.raises(ValueError, match="n_holding"):
@@ -34,8 +38,12 @@ def test_table_renders_html_markdown_and_text() -> None:
     assert "| a < b \\| always | 0.1 vs 0.2 (at every size) | **holds** |" in table._repr_markdown_()
     assert "HOLDS" in repr(table) and "smoke" not in table.caption()
     assert "say nothing about the paper" in VerdictTable("Fig. 9", rows, "smoke").caption()
-    assert table.to_sidecar()[0] == {"claim": "a < b | always", "this_run": "0.1 vs 0.2", "status": HOLDS,
-                                     "criterion": "at every size"}
+    assert table.to_sidecar()[0] == {
+        "claim": "a < b | always",
+        "this_run": "0.1 vs 0.2",
+        "status": HOLDS,
+        "criterion": "at every size",
+    }
 
 
 def _row(e: float, e_sd: float, b: float, b_sd: float) -> dict[str, float]:
@@ -43,10 +51,16 @@ def _row(e: float, e_sd: float, b: float, b_sd: float) -> dict[str, float]:
 
 
 def test_biomarker_verdicts_follow_healthy_range_and_threshold() -> None:
-    sidecar = {"thresholds": {"xi_e": 0.1, "xi_beta_mv2": 9.9},
-               "biomarker_table": {"healthy": _row(0.010, 0.007, 2.8, 0.45), "pd": _row(0.39, 0.08, 15.9, 2.5),
-                                   "pd_180hz": _row(0.010, 0.03, 0.47, 1.0), "rl_pattern": _row(0.22, 0.04, 8.6, 0.8),
-                                   "rl_frequency": _row(0.024, 0.03, 5.8, 1.2)}}
+    sidecar = {
+        "thresholds": {"xi_e": 0.1, "xi_beta_mv2": 9.9},
+        "biomarker_table": {
+            "healthy": _row(0.010, 0.007, 2.8, 0.45),
+            "pd": _row(0.39, 0.08, 15.9, 2.5),
+            "pd_180hz": _row(0.010, 0.03, 0.47, 1.0),
+            "rl_pattern": _row(0.22, 0.04, 8.6, 0.8),
+            "rl_frequency": _row(0.024, 0.03, 5.8, 1.2),
+        },
+    }
     ei = [v.status for v in biomarker_figure.verdicts(sidecar, "ei")]
     beta = [v.status for v in biomarker_figure.verdicts(sidecar, "beta")]
     assert ei == [HOLDS, HOLDS, DOES_NOT_HOLD, HOLDS]  # healthy limit 0.010 + 2 * 0.007 = 0.024
@@ -57,12 +71,20 @@ def test_biomarker_verdicts_follow_healthy_range_and_threshold() -> None:
 
 def test_ope_verdicts_count_sizes_and_leave_undefined_ones_out() -> None:
     claims = [
-        {"claim": "DL-MDP RMSE < PDWIS RMSE at every data size", "holds": True,
-         "per_size": [{"n_tuples": n, "dlmdp": 0.1, "pdwis": 0.2, "holds": True} for n in (10, 20)]},
-        {"claim": "DL-MDP Spearman > DEIS Spearman at every data size", "holds": False,
-         "per_size": [{"n_tuples": 10, "dlmdp": 0.9, "deis": 0.8, "holds": True},
-                      {"n_tuples": 20, "dlmdp": 0.7, "deis": 0.8, "holds": False},
-                      {"n_tuples": 30, "dlmdp": None, "deis": 0.8, "holds": None}]},
+        {
+            "claim": "DL-MDP RMSE < PDWIS RMSE at every data size",
+            "holds": True,
+            "per_size": [{"n_tuples": n, "dlmdp": 0.1, "pdwis": 0.2, "holds": True} for n in (10, 20)],
+        },
+        {
+            "claim": "DL-MDP Spearman > DEIS Spearman at every data size",
+            "holds": False,
+            "per_size": [
+                {"n_tuples": 10, "dlmdp": 0.9, "deis": 0.8, "holds": True},
+                {"n_tuples": 20, "dlmdp": 0.7, "deis": 0.8, "holds": False},
+                {"n_tuples": 30, "dlmdp": None, "deis": 0.8, "holds": None},
+            ],
+        },
         {"claim": "x", "holds": None, "per_size": [{"n_tuples": 10, "dlmdp": None, "deis": None, "holds": None}]},
     ]
     out = ope_figure.verdicts({"paper_claims": claims})
@@ -75,8 +97,13 @@ def _fake_result(methods: list[str]) -> types.SimpleNamespace:
     rng = np.random.default_rng(0)
     row = lambda lo, hi: {"mean": list(rng.uniform(lo, hi, 3)), "std": [0.5, None, 0.1]}  # noqa: E731
     tables = {"methods": {m: {"rmse": row(0.1, 2.0), "spearman": row(0.6, 0.99)} for m in methods}}
-    return types.SimpleNamespace(n_tuples=n, tables=tables, truths=np.zeros(20), config=types.SimpleNamespace(
-        problem="frequency", n_repetitions=3), ground_truth_summary={"targets": {"mean": 0.9, "min": 0.5, "max": 1.3}})
+    return types.SimpleNamespace(
+        n_tuples=n,
+        tables=tables,
+        truths=np.zeros(20),
+        config=types.SimpleNamespace(problem="frequency", n_repetitions=3),
+        ground_truth_summary={"targets": {"mean": 0.9, "min": 0.5, "max": 1.3}},
+    )
 
 
 def test_unknown_estimators_are_drawn_with_their_own_style_and_spearman_bars_stay_in_range() -> None:

@@ -46,14 +46,20 @@ def test_paper_plan_of_experiment_5_1_is_stored(problem: str) -> None:
     data_tasks = ob.behaviour_data_tasks(cfg, behaviours, REPO_DATA)
     data_keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
     n_b = len(behaviours)
-    reps = [data_keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)]
+    reps = [data_keys[r * n_b : (r + 1) * n_b] for r in range(cfg.n_repetitions)]
     keys = [(tg.BEHAVIOUR_DATA_KIND, k) for k in data_keys]
-    keys += [(tg.GROUND_TRUTH_KIND, store.key(tg.GROUND_TRUTH_KIND, t, tg.simulation_code_version(t.env)))
-             for t in ob.ground_truth_tasks(cfg, [*targets, *behaviours], REPO_DATA)]
-    keys += [(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, t, est.estimator_code_version(t.family)))
-             for t in ob.estimate_tasks(cfg, targets, reps, REPO_DATA)]
+    keys += [
+        (tg.GROUND_TRUTH_KIND, store.key(tg.GROUND_TRUTH_KIND, t, tg.simulation_code_version(t.env)))
+        for t in ob.ground_truth_tasks(cfg, [*targets, *behaviours], REPO_DATA)
+    ]
+    keys += [
+        (est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, t, est.estimator_code_version(t.family)))
+        for t in ob.estimate_tasks(cfg, targets, reps, REPO_DATA)
+    ]
     missing = [f"{k}/{h}" for k, h in keys if not (REPO_DATA / k / h / cache.META_NAME).is_file()]
-    assert len(keys) == 12 + 24 + 15 * len(est.FAMILIES) and not missing, f"{len(missing)} of {len(keys)} planned keys not stored"
+    assert len(keys) == 12 + 24 + 15 * len(est.FAMILIES) and not missing, (
+        f"{len(missing)} of {len(keys)} planned keys not stored"
+    )
 
 
 @pytest.mark.parametrize("simulator", sorted(versions.SIMULATOR))
@@ -62,8 +68,10 @@ def test_simulator_sources_match_their_version(simulator: str) -> None:
     as output-neutral in ``versions.SIMULATOR_SOURCES_DIGEST``."""
     digest = simulator_sources_digest(simulator)
     recorded = versions.SIMULATOR_SOURCES_DIGEST[simulator].get(versions.SIMULATOR[simulator], ())
-    assert digest in recorded, (f"the {simulator} sources changed (digest {digest}); bump versions.SIMULATOR"
-                                f"[{simulator!r}] if simulated outputs change, else record the digest")
+    assert digest in recorded, (
+        f"the {simulator} sources changed (digest {digest}); bump versions.SIMULATOR"
+        f"[{simulator!r}] if simulated outputs change, else record the digest"
+    )
 
 
 def test_every_fingerprinted_source_moves_the_digest(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

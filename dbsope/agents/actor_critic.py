@@ -79,8 +79,10 @@ class ActorCriticConfig:
         if not 0 < self.n_pulses <= self.n_slots:
             raise ValueError(f"n_pulses must be in [1, n_slots={self.n_slots}], got {self.n_pulses}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size or self.learning_starts < self.batch_size:
-            raise ValueError("need 1 <= batch_size <= learning_starts and batch_size <= buffer_size, got "
-                             f"{self.batch_size}, {self.learning_starts}, {self.buffer_size}")
+            raise ValueError(
+                "need 1 <= batch_size <= learning_starts and batch_size <= buffer_size, got "
+                f"{self.batch_size}, {self.learning_starts}, {self.buffer_size}"
+            )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty tuple of positive widths, got {self.hidden}")
 
@@ -180,8 +182,12 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
         idx = torch.randint(0, self.size, (batch_size,), generator=generator).numpy()
-        return (torch.from_numpy(self.states[idx]), torch.from_numpy(self.actions[idx]),
-                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_states[idx]))  # fmt: skip
+        return (
+            torch.from_numpy(self.states[idx]),
+            torch.from_numpy(self.actions[idx]),
+            torch.from_numpy(self.rewards[idx]),
+            torch.from_numpy(self.next_states[idx]),
+        )
 
 
 def scale_states(states: np.ndarray, state_scale: tuple[float, float]) -> np.ndarray:
@@ -300,8 +306,12 @@ class ActorCriticAgent:
 
     # -- learning
     def observe(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_states: np.ndarray) -> None:
-        self.buffer.add(scale_states(states, self.state_scale), np.asarray(actions, dtype=np.float32),
-                        np.asarray(rewards, dtype=np.float32), scale_states(next_states, self.state_scale))
+        self.buffer.add(
+            scale_states(states, self.state_scale),
+            np.asarray(actions, dtype=np.float32),
+            np.asarray(rewards, dtype=np.float32),
+            scale_states(next_states, self.state_scale),
+        )
 
     def update(self) -> dict[str, float] | None:
         """One critic step (eq. 11), one actor step (eq. 10) and a Polyak target update; None before
@@ -335,11 +345,15 @@ class ActorCriticAgent:
         """Everything but the replay buffer needed to resume exactly, as tensors and plain values
         (``torch.load(weights_only=True)``). The buffer is rebuilt from the logged episodes (``observe``)."""
         return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(), "n_updates": self.n_updates,
-        }  # fmt: skip
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "n_updates": self.n_updates,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
@@ -362,8 +376,9 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
             pt.mul_(1.0 - tau).add_(p, alpha=tau)
 
 
-def make_agent(cfg: ActorCriticConfig, state_scale: tuple[float, float], seed_seq: np.random.SeedSequence
-               ) -> ActorCriticAgent:
+def make_agent(
+    cfg: ActorCriticConfig, state_scale: tuple[float, float], seed_seq: np.random.SeedSequence
+) -> ActorCriticAgent:
     """A fresh agent whose weights and minibatch draws come from ``seed_seq`` (a torch Generator seeded from it)."""
     g = torch.Generator().manual_seed(int(seed_seq.generate_state(1, np.uint64)[0] >> np.uint64(1)))
     return ActorCriticAgent(cfg, state_scale, g)

@@ -64,8 +64,10 @@ class DQNConfig:
         if self.n_actions < 2:
             raise ValueError(f"n_actions must be >= 2, got {self.n_actions}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size or self.learning_starts < self.batch_size:
-            raise ValueError("need 1 <= batch_size <= learning_starts and batch_size <= buffer_size, got "
-                             f"{self.batch_size}, {self.learning_starts}, {self.buffer_size}")
+            raise ValueError(
+                "need 1 <= batch_size <= learning_starts and batch_size <= buffer_size, got "
+                f"{self.batch_size}, {self.learning_starts}, {self.buffer_size}"
+            )
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty tuple of positive widths, got {self.hidden}")
 
@@ -189,8 +191,12 @@ class DQNAgent:
         return self.policy("behaviour").act(states, rng)
 
     def observe(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_states: np.ndarray) -> None:
-        self.buffer.add(scale_states(states, self.state_scale), np.asarray(actions, dtype=np.int64),
-                        np.asarray(rewards, dtype=np.float32), scale_states(next_states, self.state_scale))
+        self.buffer.add(
+            scale_states(states, self.state_scale),
+            np.asarray(actions, dtype=np.int64),
+            np.asarray(rewards, dtype=np.float32),
+            scale_states(next_states, self.state_scale),
+        )
 
     def update(self) -> dict[str, float] | None:
         """One gradient step of eq. (15) and a Polyak target update; None before ``learning_starts``."""
@@ -213,8 +219,13 @@ class DQNAgent:
 
     def state_dict(self) -> dict[str, Any]:
         """Everything but the replay buffer needed to resume exactly (``torch.load(weights_only=True)``)."""
-        return {"q": self.q.state_dict(), "q_target": self.q_target.state_dict(), "opt": self.opt.state_dict(),
-                "generator": self.generator.get_state(), "n_updates": self.n_updates}  # fmt: skip
+        return {
+            "q": self.q.state_dict(),
+            "q_target": self.q_target.state_dict(),
+            "opt": self.opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "n_updates": self.n_updates,
+        }
 
     def weights(self) -> dict[str, Any]:
         """What a frozen policy needs: the Q-network's weights (the per-episode checkpoint)."""

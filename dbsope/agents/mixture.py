@@ -9,8 +9,7 @@ the same mixture of the two Gaussian densities on the score vector; log-probabil
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -34,7 +33,7 @@ class MixturePolicy:
         self.c = float(c)
         self.kind: ActionKind = target.kind
         if self.kind == "discrete":
-            n_t, n_b = int(getattr(target, "n_actions")), int(getattr(behaviour, "n_actions"))
+            n_t, n_b = int(target.n_actions), int(behaviour.n_actions)
             if n_t != n_b:
                 raise ValueError(f"the two policies must have the same n_actions, got {n_t} and {n_b}")
             self.n_actions = n_t
@@ -84,7 +83,8 @@ class MixturePolicy:
         return self.c * p_t + (1.0 - self.c) * p_b
 
 
-def synthetic_targets(target: Policy, behaviour: Policy, cs: Sequence[float] = MIXTURE_WEIGHTS,
-                      name: str = "") -> list[MixturePolicy]:
+def synthetic_targets(
+    target: Policy, behaviour: Policy, cs: Sequence[float] = MIXTURE_WEIGHTS, name: str = ""
+) -> list[MixturePolicy]:
     """The synthetic targets π_{i,c}, c ∈ ``cs``, of one (π_i, μ_i) pair (eq. 26)."""
     return [MixturePolicy(target, behaviour, c, name=f"{name}_c{c:g}" if name else "") for c in cs]

@@ -10,8 +10,7 @@ A deterministic policy's log-probability is 0 at its action and -inf elsewhere (
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 

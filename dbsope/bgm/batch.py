@@ -11,8 +11,9 @@ pulse that straddles a window edge continues, and the GPi 1-kHz block average ca
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -71,8 +72,9 @@ def check_threads_env() -> None:
     """A ``ValueError`` naming ``DBSOPE_THREADS`` unless it is unset, empty or an integer in [1, MAX_THREADS]."""
     text = os.environ.get(THREADS_ENV, "")
     if text and not (text.strip().isdigit() and 1 <= int(text) <= MAX_THREADS):
-        raise ValueError(f"{THREADS_ENV} must be an integer in [1, {MAX_THREADS}] (kernel threads) or unset, "
-                         f"got {text!r}")  # fmt: skip
+        raise ValueError(
+            f"{THREADS_ENV} must be an integer in [1, {MAX_THREADS}] (kernel threads) or unset, got {text!r}"
+        )
 
 
 def check_batch_memory(n_brains: int, duration_ms: float = 0.0, n_recorded: int = 0) -> None:
@@ -85,12 +87,16 @@ def check_batch_memory(n_brains: int, duration_ms: float = 0.0, n_recorded: int 
         return
     sizes = f"needs about {need / 2**30:.3g} GiB, more than this machine's {have / 2**30:.3g} GiB"
     if not duration_ms:
-        raise ValueError(f"n_brains={n_brains} {sizes} (about {BRAIN_BYTES // 1024} KiB per brain): the limit is "
-                         f"n_brains <= {have // BRAIN_BYTES}")  # fmt: skip
+        raise ValueError(
+            f"n_brains={n_brains} {sizes} (about {BRAIN_BYTES // 1024} KiB per brain): the limit is "
+            f"n_brains <= {have // BRAIN_BYTES}"
+        )
     limit_ms = max(0.0, (have / n_brains - BRAIN_BYTES) / per_ms - 16.0)
-    raise ValueError(f"n_brains={n_brains} x duration_ms={duration_ms:g} {sizes} (about {per_ms} bytes per brain "
-                     f"and simulated ms): the limit is duration_ms <= {limit_ms:.4g} per run call for {n_brains} "
-                     "brain(s); split the run into shorter windows")  # fmt: skip
+    raise ValueError(
+        f"n_brains={n_brains} x duration_ms={duration_ms:g} {sizes} (about {per_ms} bytes per brain "
+        f"and simulated ms): the limit is duration_ms <= {limit_ms:.4g} per run call for {n_brains} "
+        "brain(s); split the run into shorter windows"
+    )
 
 
 class SimulationError(RuntimeError):
@@ -239,8 +245,9 @@ class BrainBatch:
             self.state[b] = initial_state(v0)
             offsets = GPE_OFFSET_SD_UA_CM2 * np.random.default_rng(offset_seq).standard_normal(N_CELLS)
             self.iapp[b] = [np.full(N_CELLS, bias["stn"]), bias["gpe"] + offsets, np.full(N_CELLS, bias["gpi"])]
-            self._smc.append(SMCTrain(np.random.default_rng(smc_seq), stimulus.smc_rate_shape,
-                                      stimulus.smc_rate_scale_hz))  # fmt: skip
+            self._smc.append(
+                SMCTrain(np.random.default_rng(smc_seq), stimulus.smc_rate_shape, stimulus.smc_rate_scale_hz)
+            )
         self.step = 0
         self._periodic = [PeriodicDBS() for _ in range(B)]
         self._smc_last = np.full(B, NEVER, dtype=np.int64)  # the kernel's latest consumed onset, per brain
@@ -248,7 +255,7 @@ class BrainBatch:
         self._gpi_acc = np.zeros((B, N_CELLS))
 
     @classmethod
-    def from_seed(cls, condition: str, seed: int, n_brains: int, **kwargs: object) -> "BrainBatch":
+    def from_seed(cls, condition: str, seed: int, n_brains: int, **kwargs: object) -> BrainBatch:
         """Brains 0..n_brains−1 of ``seed``: brain i is SeedSequence(seed, spawn_key=(i,)), whatever n_brains."""
         if not _is_int(n_brains) or n_brains < 1:
             raise ValueError(f"n_brains must be >= 1 (an integer), got {n_brains!r}")
@@ -280,7 +287,9 @@ class BrainBatch:
         except (TypeError, ValueError):
             finite = False
         if not finite or round(float(duration_ms) / DT_MS) < 1:
-            raise ValueError(f"duration_ms must be > 0: a finite number >= {DT_MS} ms (one Euler step), got {duration_ms!r}")
+            raise ValueError(
+                f"duration_ms must be > 0: a finite number >= {DT_MS} ms (one Euler step), got {duration_ms!r}"
+            )
         n_steps = int(round(duration_ms / DT_MS))
         check_batch_memory(self.n_brains, float(duration_ms), len(record_voltages or ()))
         if self.impl == "kernel" and self.n_threads is None:
@@ -317,15 +326,33 @@ class BrainBatch:
         impl = kernel if self.impl == "kernel" else reference
         extra = {"precision": self.precision} if self.precision != "float64" else {}
         impl.run(
-            n_steps=n_steps, k0=k0, dt=DT_MS, state=self.state, iapp=self.iapp,
-            smc_last=self._smc_last, smc_on=smc_on, smc_ptr=smc_ptr,
-            dbs_last=self._dbs_last, dbs_on=dbs_on, dbs_ptr=dbs_ptr,
-            smc_amp=self.stimulus.smc_amp_uA_cm2, smc_width=self.stimulus.smc_width_steps,
-            dbs_amp=self.stimulus.dbs_amp_uA_cm2, dbs_width=self.stimulus.dbs_width_steps,
-            gpi_acc=self._gpi_acc, gpi_out=gpi_out, block_steps=GPI_BLOCK_STEPS,
-            spk_step=spk_step, spk_cell=spk_cell, spk_count=spk_count,
-            rec_idx=rec_idx, rec_out=rec_out, err=err, n_threads=self.n_threads, **extra,
-        )  # fmt: skip
+            n_steps=n_steps,
+            k0=k0,
+            dt=DT_MS,
+            state=self.state,
+            iapp=self.iapp,
+            smc_last=self._smc_last,
+            smc_on=smc_on,
+            smc_ptr=smc_ptr,
+            dbs_last=self._dbs_last,
+            dbs_on=dbs_on,
+            dbs_ptr=dbs_ptr,
+            smc_amp=self.stimulus.smc_amp_uA_cm2,
+            smc_width=self.stimulus.smc_width_steps,
+            dbs_amp=self.stimulus.dbs_amp_uA_cm2,
+            dbs_width=self.stimulus.dbs_width_steps,
+            gpi_acc=self._gpi_acc,
+            gpi_out=gpi_out,
+            block_steps=GPI_BLOCK_STEPS,
+            spk_step=spk_step,
+            spk_cell=spk_cell,
+            spk_count=spk_count,
+            rec_idx=rec_idx,
+            rec_out=rec_out,
+            err=err,
+            n_threads=self.n_threads,
+            **extra,
+        )
         for b in np.flatnonzero(err != kernel.ERR_OK):
             if err[b] == kernel.ERR_NO_MEMORY:
                 raise SimulationError(f"the kernel could not allocate its group plan for {B} brains (out of memory)")

@@ -36,7 +36,9 @@ def _cell_sorted(spike_times_ms: np.ndarray, spike_cells: np.ndarray, n_cells: i
     if times.shape != cells.shape:
         raise ValueError(f"spike_times_ms {times.shape} and spike_cells {cells.shape} must have the same length")
     if cells.size and (cells.min() < 0 or cells.max() >= n_cells or not np.all(cells == np.round(cells))):
-        raise ValueError(f"spike_cells must be integers in [0, {n_cells}), got values in [{cells.min()}, {cells.max()}]")
+        raise ValueError(
+            f"spike_cells must be integers in [0, {n_cells}), got values in [{cells.min()}, {cells.max()}]"
+        )
     cells = cells.astype(np.int64)
     order = np.lexsort((times, cells))
     offsets = np.searchsorted(cells[order], np.arange(n_cells + 1), side="left")
@@ -131,9 +133,7 @@ def _band_dft(n: int, fs_hz: float, band_hz: tuple[float, float]) -> tuple[np.nd
     return freqs[k], basis, one_sided / (fs_hz * np.sum(window**2))
 
 
-def band_power(
-    x: np.ndarray, fs_hz: float, band_hz: tuple[float, float] = BETA_BAND_HZ, axis: int = -1
-) -> np.ndarray:
+def band_power(x: np.ndarray, fs_hz: float, band_hz: tuple[float, float] = BETA_BAND_HZ, axis: int = -1) -> np.ndarray:
     """∫_band PSD(f) df of each signal along ``axis`` (mdp.md §2): mean removed, Hann-window periodogram,
     one-sided density (scipy.signal.periodogram conventions: periodic Hann, density scaling), trapezoid over the
     frequency bins inside ``band_hz`` (edges inclusive). Unit: (unit of x)².

@@ -32,8 +32,15 @@ SKIP_MS = 200.0
 """Rates and beta skip the first 200 ms, like the EI's scored pulses and the reference statistics."""
 
 
-def simulate(condition: str, duration_ms: float, n_brains: int, seed: int, dbs_hz: float = 0.0,
-             impl: str = "kernel", n_threads: int | None = None) -> dict[str, Any]:  # fmt: skip
+def simulate(
+    condition: str,
+    duration_ms: float,
+    n_brains: int,
+    seed: int,
+    dbs_hz: float = 0.0,
+    impl: str = "kernel",
+    n_threads: int | None = None,
+) -> dict[str, Any]:
     """Run ``n_brains`` brains of ``seed`` and return the CLI's JSON object."""
     sim = BrainBatch.from_seed(condition, seed=seed, n_brains=n_brains, impl=impl, n_threads=n_threads)
     t0 = time.perf_counter()
@@ -41,11 +48,15 @@ def simulate(condition: str, duration_ms: float, n_brains: int, seed: int, dbs_h
     wall_s = time.perf_counter() - t0
     skip_ms = SKIP_MS if duration_ms > 2 * SKIP_MS else 0.0
     span_s = (duration_ms - skip_ms) / 1000.0
-    rates = {nuc: [float((rec.spike_times(nuc, b)[0] >= skip_ms).sum() / N_CELLS / span_s) for b in range(n_brains)]
-             for nuc in NUCLEI}  # fmt: skip
+    rates = {
+        nuc: [float((rec.spike_times(nuc, b)[0] >= skip_ms).sum() / N_CELLS / span_s) for b in range(n_brains)]
+        for nuc in NUCLEI
+    }
     first_ms = int(skip_ms)
-    beta = [beta_power(rec.gpi_v_1khz[b, first_ms:]) if rec.gpi_v_1khz.shape[1] - first_ms >= 100 else float("nan")
-            for b in range(n_brains)]  # fmt: skip
+    beta = [
+        beta_power(rec.gpi_v_1khz[b, first_ms:]) if rec.gpi_v_1khz.shape[1] - first_ms >= 100 else float("nan")
+        for b in range(n_brains)
+    ]
     ei = [error_index(*rec.spike_times("th", b), rec.smc_onsets_ms[b], duration_ms) for b in range(n_brains)]
     return {
         "condition": condition,
@@ -73,8 +84,9 @@ def _duration_ms(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--duration-ms must be a number, got {text!r}") from None
     if not np.isfinite(value) or value < DT_MS:
-        raise argparse.ArgumentTypeError(f"--duration-ms must be > 0: a finite number >= {DT_MS:g} ms (one Euler step), "
-                                         f"got {text}")  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"--duration-ms must be > 0: a finite number >= {DT_MS:g} ms (one Euler step), got {text}"
+        )
     return value
 
 
@@ -105,16 +117,24 @@ def _integer(name: str, low: int, high: int | None = None):  # type: ignore[no-u
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = subparsers.add_parser("simulate", help="simulate B brains (healthy or PD, optional periodic DBS)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulate B brains (healthy or PD, optional periodic DBS)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--condition", required=True, choices=CONDITIONS)
     p.add_argument("--dbs-hz", type=_dbs_hz, default=0.0, help="periodic DBS frequency, 0 = off (default 0)")
     p.add_argument("--duration-ms", type=_duration_ms, required=True)
     p.add_argument("--brains", type=_integer("--brains", 1), default=1)
     p.add_argument("--seed", type=_integer("--seed", 0), default=0)
     p.add_argument("--impl", choices=IMPLS, default="kernel")
-    p.add_argument("--threads", type=_integer("--threads", 1, MAX_THREADS), default=None,
-                   help=f"kernel threads, 1..{MAX_THREADS} (default: {THREADS_ENV} or all cores)")
+    p.add_argument(
+        "--threads",
+        type=_integer("--threads", 1, MAX_THREADS),
+        default=None,
+        help=f"kernel threads, 1..{MAX_THREADS} (default: {THREADS_ENV} or all cores)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)
 
@@ -132,8 +152,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"{out['condition']}  DBS {out['dbs_hz']:g} Hz  {out['duration_ms']:g} ms  seed {out['seed']}  "
-          f"{out['implementation']}  wall {out['wall_s']:.2f} s")  # fmt: skip
+    print(
+        f"{out['condition']}  DBS {out['dbs_hz']:g} Hz  {out['duration_ms']:g} ms  seed {out['seed']}  "
+        f"{out['implementation']}  wall {out['wall_s']:.2f} s"
+    )
     header = f"{'brain':>5} {'EI':>6} " + " ".join(f"{n + ' Hz':>8}" for n in NUCLEI) + f" {'beta mV²':>9}"
     print(header)
     for b in range(out["brains"]):
@@ -143,8 +165,10 @@ def _run(args: argparse.Namespace) -> int:
         rates = " ".join(f"{np.mean(out['rates_hz'][n]):8.2f}" for n in NUCLEI)
         ei = [v for v in out["ei"] if v is not None]
         beta = [v for v in out["beta_mv2"] if v is not None]
-        print(f"{'mean':>5} {_fmt(np.mean(ei) if ei else None, 6, 3)} {rates} "
-              f"{_fmt(np.mean(beta) if beta else None, 9, 3)}")
+        print(
+            f"{'mean':>5} {_fmt(np.mean(ei) if ei else None, 6, 3)} {rates} "
+            f"{_fmt(np.mean(beta) if beta else None, 9, 3)}"
+        )
     return 0
 
 

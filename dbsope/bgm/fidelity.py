@@ -53,7 +53,10 @@ def fidelity_table(seed: int = 2026, n_brains: int = 8, duration_ms: float = 100
         stats = [("EI", got["ei"], c["ei_mean"], c["ei_band"])]
         stats += [(f"{n} rate (Hz)", got[n], c["rates_hz_mean"][n], c["rates_hz_band"][n]) for n in NUCLEI]
         for label, value, mean, (lo, hi) in stats:
-            rows.append(f"| {name} | {label} | {value:.3f} | {mean:.3f} | [{lo}, {hi}] | {'yes' if lo <= value <= hi else 'NO'} |")
+            rows.append(
+                f"| {name} | {label} | {value:.3f} | {mean:.3f} | [{lo}, {hi}] | "
+                f"{'yes' if lo <= value <= hi else 'NO'} |"
+            )
         rows.append(f"| {name} | GPi beta (mV²) | {got['beta']:.3f} | {c['beta_mv2_mean']:.3f} | (not banded) | |")
     return "\n".join(rows)
 

@@ -76,8 +76,10 @@ def compile_flags(precision: str = "float64") -> list[str]:
     base = ["-O3", "-fPIC", "-shared", "-fopenmp", "-fno-math-errno"]
     if check_precision(precision) == "float64":
         return [*base, "-ffp-contract=off", f"-march={_march()}"]
-    wide = platform.machine() in ("x86_64", "AMD64") and "avx512f" in _cpu_flags() and not os.environ.get(
-        "DBSOPE_KERNEL_MARCH"
+    wide = (
+        platform.machine() in ("x86_64", "AMD64")
+        and "avx512f" in _cpu_flags()
+        and not os.environ.get("DBSOPE_KERNEL_MARCH")
     )
     march = os.environ.get("DBSOPE_KERNEL_MARCH", "native")
     vec = ["-mprefer-vector-width=512", "-DDBSOPE_VL=16"] if wide else ["-DDBSOPE_VL=8"]
@@ -137,15 +139,35 @@ def library(precision: str = "float64") -> ctypes.CDLL:
     lib = ctypes.CDLL(str(build(precision=precision)))
     lib.bgm_run.restype = _i64
     lib.bgm_run.argtypes = [
-        _i64, _i64, _i64, ctypes.c_double,  # n_brains, n_steps, k0, dt
-        _ptr, _ptr,  # state, iapp
-        _ptr, _ptr, _ptr,  # smc_last, smc_on, smc_ptr
-        _ptr, _ptr, _ptr,  # dbs_last, dbs_on, dbs_ptr
-        ctypes.c_double, _i64, ctypes.c_double, _i64,  # smc_amp, smc_width, dbs_amp, dbs_width
-        _ptr, _ptr, _i64, _i64,  # gpi_acc, gpi_out, n_blocks, block_steps
-        _ptr, _ptr, _ptr, _i64,  # spk_step, spk_cell, spk_count, spk_cap
-        _ptr, _i64, _ptr,  # rec_idx, n_rec, rec_out
-        _ptr, ctypes.c_int,  # err, n_threads
+        _i64,
+        _i64,
+        _i64,
+        ctypes.c_double,  # n_brains, n_steps, k0, dt
+        _ptr,
+        _ptr,  # state, iapp
+        _ptr,
+        _ptr,
+        _ptr,  # smc_last, smc_on, smc_ptr
+        _ptr,
+        _ptr,
+        _ptr,  # dbs_last, dbs_on, dbs_ptr
+        ctypes.c_double,
+        _i64,
+        ctypes.c_double,
+        _i64,  # smc_amp, smc_width, dbs_amp, dbs_width
+        _ptr,
+        _ptr,
+        _i64,
+        _i64,  # gpi_acc, gpi_out, n_blocks, block_steps
+        _ptr,
+        _ptr,
+        _ptr,
+        _i64,  # spk_step, spk_cell, spk_count, spk_cap
+        _ptr,
+        _i64,
+        _ptr,  # rec_idx, n_rec, rec_out
+        _ptr,
+        ctypes.c_int,  # err, n_threads
     ]
     lib.dbsope_kernel_source_id.restype = ctypes.c_char_p
     if lib.dbsope_kernel_source_id().decode() != _source_id(precision):
@@ -173,28 +195,66 @@ def default_threads() -> int:
 
 
 def run(
-    *, n_steps: int, k0: int, dt: float, state: np.ndarray, iapp: np.ndarray,
-    smc_last: np.ndarray, smc_on: np.ndarray, smc_ptr: np.ndarray,
-    dbs_last: np.ndarray, dbs_on: np.ndarray, dbs_ptr: np.ndarray,
-    smc_amp: float, smc_width: int, dbs_amp: float, dbs_width: int,
-    gpi_acc: np.ndarray, gpi_out: np.ndarray, block_steps: int,
-    spk_step: np.ndarray, spk_cell: np.ndarray, spk_count: np.ndarray,
-    rec_idx: np.ndarray, rec_out: np.ndarray, err: np.ndarray, n_threads: int | None = None,
+    *,
+    n_steps: int,
+    k0: int,
+    dt: float,
+    state: np.ndarray,
+    iapp: np.ndarray,
+    smc_last: np.ndarray,
+    smc_on: np.ndarray,
+    smc_ptr: np.ndarray,
+    dbs_last: np.ndarray,
+    dbs_on: np.ndarray,
+    dbs_ptr: np.ndarray,
+    smc_amp: float,
+    smc_width: int,
+    dbs_amp: float,
+    dbs_width: int,
+    gpi_acc: np.ndarray,
+    gpi_out: np.ndarray,
+    block_steps: int,
+    spk_step: np.ndarray,
+    spk_cell: np.ndarray,
+    spk_count: np.ndarray,
+    rec_idx: np.ndarray,
+    rec_out: np.ndarray,
+    err: np.ndarray,
+    n_threads: int | None = None,
     precision: str = "float64",
-) -> None:  # fmt: skip
+) -> None:
     """Advance every brain in place; the argument layout is bgm_run's in kernel.c (dbsope.bgm.batch builds it).
     ``precision="float32"`` runs the opt-in float32 kernel (state stays float64 between calls, float32 inside)."""
     n_brains = state.shape[0]
     lib = library(check_precision(precision)) if precision != "float64" else library()
     lib.bgm_run(
-        n_brains, n_steps, k0, dt,
-        _p(state, np.float64, "state"), _p(iapp, np.float64, "iapp"),
-        _p(smc_last, np.int64, "smc_last"), _p(smc_on, np.int64, "smc_on"), _p(smc_ptr, np.int64, "smc_ptr"),
-        _p(dbs_last, np.int64, "dbs_last"), _p(dbs_on, np.int64, "dbs_on"), _p(dbs_ptr, np.int64, "dbs_ptr"),
-        smc_amp, smc_width, dbs_amp, dbs_width,
-        _p(gpi_acc, np.float64, "gpi_acc"), _p(gpi_out, np.float32, "gpi_out"), gpi_out.shape[1], block_steps,
-        _p(spk_step, np.int32, "spk_step"), _p(spk_cell, np.int16, "spk_cell"), _p(spk_count, np.int64, "spk_count"),
+        n_brains,
+        n_steps,
+        k0,
+        dt,
+        _p(state, np.float64, "state"),
+        _p(iapp, np.float64, "iapp"),
+        _p(smc_last, np.int64, "smc_last"),
+        _p(smc_on, np.int64, "smc_on"),
+        _p(smc_ptr, np.int64, "smc_ptr"),
+        _p(dbs_last, np.int64, "dbs_last"),
+        _p(dbs_on, np.int64, "dbs_on"),
+        _p(dbs_ptr, np.int64, "dbs_ptr"),
+        smc_amp,
+        smc_width,
+        dbs_amp,
+        dbs_width,
+        _p(gpi_acc, np.float64, "gpi_acc"),
+        _p(gpi_out, np.float32, "gpi_out"),
+        gpi_out.shape[1],
+        block_steps,
+        _p(spk_step, np.int32, "spk_step"),
+        _p(spk_cell, np.int16, "spk_cell"),
+        _p(spk_count, np.int64, "spk_count"),
         spk_step.shape[1],
-        _p(rec_idx, np.int32, "rec_idx"), rec_idx.shape[0], _p(rec_out, np.float32, "rec_out"),
-        _p(err, np.int64, "err"), int(n_threads or default_threads()),
-    )  # fmt: skip
+        _p(rec_idx, np.int32, "rec_idx"),
+        rec_idx.shape[0],
+        _p(rec_out, np.float32, "rec_out"),
+        _p(err, np.int64, "err"),
+        int(n_threads or default_threads()),
+    )

@@ -26,11 +26,31 @@ SPIKE_THRESHOLD_MV = {"th": -40.0, "stn": -10.0, "gpe": -10.0, "gpi": -10.0}
 
 # Per-brain state: each name is a block of N_CELLS doubles, in this order (bgm.md §1: ≈ 240 variables).
 STATE_VARS: tuple[str, ...] = (
-    "th_v", "th_h", "th_r",
-    "stn_v", "stn_n", "stn_h", "stn_r", "stn_c", "stn_ca", "stn_s", "stn_z",
-    "gpe_v", "gpe_n", "gpe_h", "gpe_r", "gpe_ca", "gpe_s",
-    "gpi_v", "gpi_n", "gpi_h", "gpi_r", "gpi_ca", "gpi_s", "gpi_z",
-)  # fmt: skip
+    "th_v",
+    "th_h",
+    "th_r",
+    "stn_v",
+    "stn_n",
+    "stn_h",
+    "stn_r",
+    "stn_c",
+    "stn_ca",
+    "stn_s",
+    "stn_z",
+    "gpe_v",
+    "gpe_n",
+    "gpe_h",
+    "gpe_r",
+    "gpe_ca",
+    "gpe_s",
+    "gpi_v",
+    "gpi_n",
+    "gpi_h",
+    "gpi_r",
+    "gpi_ca",
+    "gpi_s",
+    "gpi_z",
+)
 VAR_INDEX = {name: i for i, name in enumerate(STATE_VARS)}
 VOLTAGE_VARS = {"th": "th_v", "stn": "stn_v", "gpe": "gpe_v", "gpi": "gpi_v"}
 

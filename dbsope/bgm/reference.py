@@ -58,14 +58,33 @@ def _pulse(i: int, onsets: np.ndarray, last: np.ndarray, width: int, amp: float)
 
 
 def run(
-    *, n_steps: int, k0: int, dt: float, state: np.ndarray, iapp: np.ndarray,
-    smc_last: np.ndarray, smc_on: np.ndarray, smc_ptr: np.ndarray,
-    dbs_last: np.ndarray, dbs_on: np.ndarray, dbs_ptr: np.ndarray,
-    smc_amp: float, smc_width: int, dbs_amp: float, dbs_width: int,
-    gpi_acc: np.ndarray, gpi_out: np.ndarray, block_steps: int,
-    spk_step: np.ndarray, spk_cell: np.ndarray, spk_count: np.ndarray,
-    rec_idx: np.ndarray, rec_out: np.ndarray, err: np.ndarray, n_threads: int | None = None,
-) -> None:  # fmt: skip
+    *,
+    n_steps: int,
+    k0: int,
+    dt: float,
+    state: np.ndarray,
+    iapp: np.ndarray,
+    smc_last: np.ndarray,
+    smc_on: np.ndarray,
+    smc_ptr: np.ndarray,
+    dbs_last: np.ndarray,
+    dbs_on: np.ndarray,
+    dbs_ptr: np.ndarray,
+    smc_amp: float,
+    smc_width: int,
+    dbs_amp: float,
+    dbs_width: int,
+    gpi_acc: np.ndarray,
+    gpi_out: np.ndarray,
+    block_steps: int,
+    spk_step: np.ndarray,
+    spk_cell: np.ndarray,
+    spk_count: np.ndarray,
+    rec_idx: np.ndarray,
+    rec_out: np.ndarray,
+    err: np.ndarray,
+    n_threads: int | None = None,
+) -> None:
     """Advance every brain in place, exactly as kernel.c's bgm_run (same arguments, same outputs)."""
     B = state.shape[0]
     x = {name: state[:, i, :] for name, i in VAR_INDEX.items()}  # views: updates write into ``state``
@@ -136,13 +155,15 @@ def run(
 
         # GPe (bgm.md §1.3); its s uses the old V
         V = x["gpe_v"]
-        gpe_new = _gp_rates(V, x["gpe_n"], x["gpe_h"], x["gpe_r"], x["gpe_ca"], i_gpe,
-                            stn_to_gp * V + gpe_to_gp * (V + 85), dt)  # fmt: skip
+        gpe_new = _gp_rates(
+            V, x["gpe_n"], x["gpe_h"], x["gpe_r"], x["gpe_ca"], i_gpe, stn_to_gp * V + gpe_to_gp * (V + 85), dt
+        )
         gpe_s_new = s_gpe + dt * (2 * (1 - s_gpe) * sig((V - 20 + 57) / 2) - 0.04 * s_gpe)
         # GPi (bgm.md §1.4)
         V = x["gpi_v"]
-        gpi_new = _gp_rates(V, x["gpi_n"], x["gpi_h"], x["gpi_r"], x["gpi_ca"], i_gpi,
-                            stn_to_gp * V + gpe_to_gp * (V + 85), dt)  # fmt: skip
+        gpi_new = _gp_rates(
+            V, x["gpi_n"], x["gpi_h"], x["gpi_r"], x["gpi_ca"], i_gpi, stn_to_gp * V + gpe_to_gp * (V + 85), dt
+        )
 
         for names, values in (
             (("th_v", "th_h", "th_r"), th_new),
@@ -158,7 +179,9 @@ def run(
         for pre, u in (("stn", u_stn), ("gpi", u_gpi)):
             fired = (V_old[1 if pre == "stn" else 3] < -10) & (x[f"{pre}_v"] > -10)
             s_new = x[f"{pre}_s"] + dt * x[f"{pre}_z"]
-            z_new = x[f"{pre}_z"] + dt * (np.where(fired, u, 0.0) - 2 * x[f"{pre}_z"] / ALPHA_TAU_MS - s_new / ALPHA_TAU_MS**2)
+            z_new = x[f"{pre}_z"] + dt * (
+                np.where(fired, u, 0.0) - 2 * x[f"{pre}_z"] / ALPHA_TAU_MS - s_new / ALPHA_TAU_MS**2
+            )
             x[f"{pre}_s"][alive], x[f"{pre}_z"][alive] = s_new[alive], z_new[alive]
 
         # recording

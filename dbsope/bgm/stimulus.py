@@ -8,7 +8,7 @@ later one. So a run split into windows is bit-identical to one long run.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -68,14 +68,18 @@ def pattern_onsets(onsets_ms: np.ndarray, duration_ms: float, k0: int, brain: in
     """
     on = np.asarray(onsets_ms, dtype=np.float64)
     if on.ndim != 1 or (on.size and (not np.isfinite(on).all() or on.min() < 0 or on.max() >= duration_ms)):
-        raise ValueError(f"pulse_onsets_ms[{brain}]: onsets must be a 1-D array of times in [0, duration_ms={duration_ms}) ms")
+        raise ValueError(
+            f"pulse_onsets_ms[{brain}]: onsets must be a 1-D array of times in [0, duration_ms={duration_ms}) ms"
+        )
     steps = np.round(on / DT_MS).astype(np.int64)
     unique = np.unique(steps)
     if unique.size != steps.size:
         ordered = np.sort(steps)
         repeated = np.unique(ordered[1:][np.diff(ordered) == 0])
-        raise ValueError(f"pulse_onsets_ms[{brain}]: onsets must be distinct Euler steps ({DT_MS} ms); "
-                         f"{unique.size} distinct of {steps.size}, repeated at {(repeated * DT_MS).tolist()[:5]} ms")
+        raise ValueError(
+            f"pulse_onsets_ms[{brain}]: onsets must be distinct Euler steps ({DT_MS} ms); "
+            f"{unique.size} distinct of {steps.size}, repeated at {(repeated * DT_MS).tolist()[:5]} ms"
+        )
     return k0 + unique
 
 

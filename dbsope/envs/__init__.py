@@ -8,6 +8,7 @@
 Importing this package registers ``dbsope/Pattern-v0`` and ``dbsope/Frequency-v0`` with gymnasium.
 """
 
+from dbsope.envs.calibration import resolved_reward
 from dbsope.envs.core import (
     FREQUENCIES_HZ,
     DBSEnv,
@@ -20,7 +21,6 @@ from dbsope.envs.core import (
     frequency_action,
     make_env,
 )
-from dbsope.envs.calibration import resolved_reward
 from dbsope.envs.gym_envs import FrequencyGymEnv, PatternGymEnv, register
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.rollout import rollout
@@ -30,7 +30,26 @@ from dbsope.envs.state import StateTracker
 register()
 
 __all__ = [
-    "FREQUENCIES_HZ", "DBSEnv", "EnvConfig", "FrequencyEnv", "FrequencyEnvConfig", "PatternEnv", "PatternEnvConfig",
-    "StepResult", "frequency_action", "make_env", "resolved_reward", "FrequencyGymEnv", "PatternGymEnv", "register",
-    "RewardConfig", "frequency_reward", "qoc_reward", "window_means", "rollout", "episode_policy_rng", "episode_seeds", "StateTracker",
-]  # fmt: skip
+    "FREQUENCIES_HZ",
+    "DBSEnv",
+    "EnvConfig",
+    "FrequencyEnv",
+    "FrequencyEnvConfig",
+    "PatternEnv",
+    "PatternEnvConfig",
+    "StepResult",
+    "frequency_action",
+    "make_env",
+    "resolved_reward",
+    "FrequencyGymEnv",
+    "PatternGymEnv",
+    "register",
+    "RewardConfig",
+    "frequency_reward",
+    "qoc_reward",
+    "window_means",
+    "rollout",
+    "episode_policy_rng",
+    "episode_seeds",
+    "StateTracker",
+]

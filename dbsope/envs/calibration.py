@@ -21,9 +21,9 @@ from dbsope import cache, paths
 from dbsope.config import KEY_NEUTRAL
 from dbsope.config import quiet as config_quiet
 from dbsope.envs.core import EnvConfig
-from dbsope.envs.rewards import RewardConfig
 from dbsope.envs.fingerprint import simulated_code_version, simulator_fingerprint
 from dbsope.envs.open_loop import run_open_loop
+from dbsope.envs.rewards import RewardConfig
 
 
 @dataclass(frozen=True)
@@ -44,14 +44,24 @@ class CalibrationConfig:
             raise ValueError(f"calibration needs >= 20 windows per condition, got {self.n_brains} × {self.n_windows}")
 
     @staticmethod
-    def for_env(config: EnvConfig, **overrides: Any) -> "CalibrationConfig":
-        base = dict(window_ms=config.window_ms, state_period_ms=config.state_period_ms,
-                    simulator=config.simulator, impl=config.impl, precision=config.precision)  # fmt: skip
+    def for_env(config: EnvConfig, **overrides: Any) -> CalibrationConfig:
+        base = dict(
+            window_ms=config.window_ms,
+            state_period_ms=config.state_period_ms,
+            simulator=config.simulator,
+            impl=config.impl,
+            precision=config.precision,
+        )
         return CalibrationConfig(**{**base, **overrides})
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(window_ms=self.window_ms, state_period_ms=self.state_period_ms,
-                         simulator=self.simulator, impl=self.impl, precision=self.precision)  # fmt: skip
+        return EnvConfig(
+            window_ms=self.window_ms,
+            state_period_ms=self.state_period_ms,
+            simulator=self.simulator,
+            impl=self.impl,
+            precision=self.precision,
+        )
 
 
 @dataclass(frozen=True)
@@ -90,8 +100,12 @@ def calibrate(cfg: CalibrationConfig, progress: bool | None = None) -> Calibrati
 
     env_cfg = cfg.env_config()
     per_group = brain_seconds(cfg) / 2
-    with bar(total=2 * per_group, desc=f"calibrating ξ_β ({cfg.simulator})", unit="brain-s",
-             **({} if progress is None else {"disable": not progress})) as pbar:  # fmt: skip
+    with bar(
+        total=2 * per_group,
+        desc=f"calibrating ξ_β ({cfg.simulator})",
+        unit="brain-s",
+        **({} if progress is None else {"disable": not progress}),
+    ) as pbar:
         h = run_open_loop(env_cfg, "healthy", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
         pbar.update(per_group)
         p = run_open_loop(env_cfg, "pd", 0.0, cfg.n_brains, cfg.n_windows, cfg.seed)
@@ -123,21 +137,40 @@ def load_or_calibrate(
 
     def compute(out: Path) -> dict[str, Any]:
         if not config_quiet():
-            print(f"dbsope: ξ_β is not calibrated for this environment ({cfg.simulator} simulator, "
-                  f"{cfg.window_ms:g} ms windows); simulating {brain_seconds(cfg):g} brain-seconds once and storing "
-                  f"the result in {cache.Cache(data_dir).root} (pass data_dir or set {paths.DATA_DIR_ENV} to choose "
-                  "where)", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"dbsope: ξ_β is not calibrated for this environment ({cfg.simulator} simulator, "
+                f"{cfg.window_ms:g} ms windows); simulating {brain_seconds(cfg):g} brain-seconds once and storing "
+                f"the result in {cache.Cache(data_dir).root} (pass data_dir or set {paths.DATA_DIR_ENV} to choose "
+                "where)",
+                file=sys.stderr,
+                flush=True,
+            )
         cal = calibrate(cfg)
-        cache.save_arrays(out / "windows.npz", {"healthy_beta_bar": cal.healthy_beta_bar, "pd_beta_bar": cal.pd_beta_bar,
-                                                "healthy_e_bar": cal.healthy_e_bar, "pd_e_bar": cal.pd_e_bar})  # fmt: skip
+        cache.save_arrays(
+            out / "windows.npz",
+            {
+                "healthy_beta_bar": cal.healthy_beta_bar,
+                "pd_beta_bar": cal.pd_beta_bar,
+                "healthy_e_bar": cal.healthy_e_bar,
+                "pd_e_bar": cal.pd_e_bar,
+            },
+        )
         cache.save_json(out / "calibration.json", {**cal.summary(), "units": {"beta": "mV^2", "ei": "1"}})
         return {"xi_beta_mv2": cal.xi_beta_mv2}
 
-    art = cache.get_or_compute(ARTIFACT_KIND, cfg, compute, fresh=fresh, data_dir=data_dir,
-                               code_version=code_version(cfg))  # fmt: skip
+    art = cache.get_or_compute(
+        ARTIFACT_KIND, cfg, compute, fresh=fresh, data_dir=data_dir, code_version=code_version(cfg)
+    )
     a, meta = art.arrays("windows.npz"), art.json("calibration.json")
-    cal = Calibration(float(meta["xi_beta_mv2"]), a["healthy_beta_bar"], a["pd_beta_bar"], a["healthy_e_bar"],
-                      a["pd_e_bar"], cfg, meta["simulator_fingerprint"])  # fmt: skip
+    cal = Calibration(
+        float(meta["xi_beta_mv2"]),
+        a["healthy_beta_bar"],
+        a["pd_beta_bar"],
+        a["healthy_e_bar"],
+        a["pd_e_bar"],
+        cfg,
+        meta["simulator_fingerprint"],
+    )
     _MEMO[memo_key] = cal
     return cal
 

@@ -8,8 +8,9 @@ s_0 is the state of the last warm-up window. ``step(actions)`` stimulates every 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, Protocol, Sequence
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -122,8 +123,11 @@ def _is_int(value: object) -> bool:
 
 
 def _is_real(value: object) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)) \
+    return (
+        isinstance(value, (int, float, np.integer, np.floating))
+        and not isinstance(value, (bool, np.bool_))
         and bool(np.isfinite(value))
+    )
 
 
 def _check_real(name: str, value: object, low: float, high: float | None, low_open: bool = False) -> None:
@@ -149,11 +153,16 @@ class FrequencyEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        ok = isinstance(self.freqs_hz, (tuple, list)) and len(self.freqs_hz) >= 1 and all(
-            _is_real(f) and 0 <= f < MAX_FREQ_HZ for f in self.freqs_hz)  # fmt: skip
+        ok = (
+            isinstance(self.freqs_hz, (tuple, list))
+            and len(self.freqs_hz) >= 1
+            and all(_is_real(f) and 0 <= f < MAX_FREQ_HZ for f in self.freqs_hz)
+        )
         if not ok:
-            raise ValueError(f"freqs_hz must be a non-empty sequence of frequencies in [0, {MAX_FREQ_HZ:g}) Hz, "
-                             f"got {self.freqs_hz!r}")  # fmt: skip
+            raise ValueError(
+                f"freqs_hz must be a non-empty sequence of frequencies in [0, {MAX_FREQ_HZ:g}) Hz, "
+                f"got {self.freqs_hz!r}"
+            )
         _check_real("cost_per_hz", self.cost_per_hz, 0.0, None)
 
 
@@ -187,13 +196,16 @@ def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConf
     own = config.reward
     if reward is None:
         if not np.isfinite(own.xi_beta_mv2):
-            raise ValueError("config.reward.xi_beta_mv2 is NaN (\"calibrate\"): resolve it where the data directory "
-                             "is known and pass reward=dbsope.envs.calibration.resolved_reward(config, data_dir)")
+            raise ValueError(
+                'config.reward.xi_beta_mv2 is NaN ("calibrate"): resolve it where the data directory '
+                "is known and pass reward=dbsope.envs.calibration.resolved_reward(config, data_dir)"
+            )
         return own
     if not np.isfinite(reward.xi_beta_mv2):
         raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
     if replace(reward, xi_beta_mv2=1.0) != replace(own, xi_beta_mv2=1.0) or (
-            np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2):
+        np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2
+    ):
         raise ValueError(f"reward {reward} is not config.reward {own} with its ξ_β resolved")
     return reward
 
@@ -285,7 +297,9 @@ class DBSEnv:
         """R(s_j, u_j, s_{j+1}) for a batch (eqs. 4 / 13): next_states (B, 2, l), actions as ``step`` takes them."""
         s = np.asarray(next_states)
         if s.ndim != 3 or s.shape[1:] != self.state_shape:
-            raise ValueError(f"next_states must have shape (B, {self.state_shape[0]}, {self.state_shape[1]}), got {s.shape}")
+            raise ValueError(
+                f"next_states must have shape (B, {self.state_shape[0]}, {self.state_shape[1]}), got {s.shape}"
+            )
         _, info = self._stimulus(actions, n_brains=s.shape[0])
         return self._reward(*window_means(s), info)
 
@@ -406,7 +420,9 @@ def frequency_action(freq_hz: float, freqs_hz: Sequence[float] = FREQUENCIES_HZ)
     matches = [i for i, f in enumerate(freqs_hz) if f == freq_hz]
     if not matches:
         allowed = ", ".join(f"{f:g}" for f in freqs_hz)
-        raise ValueError(f"freq_hz must be one of the {len(freqs_hz)} allowed frequencies ({allowed}) Hz, got {freq_hz}")
+        raise ValueError(
+            f"freq_hz must be one of the {len(freqs_hz)} allowed frequencies ({allowed}) Hz, got {freq_hz}"
+        )
     return matches[0]
 
 

@@ -50,7 +50,11 @@ class _DBSGymEnv(gym.Env):
         options = options or {}
         if "brain_seed" in options:
             brain_seed = options["brain_seed"]
-            if isinstance(brain_seed, (bool, np.bool_)) or not isinstance(brain_seed, (int, np.integer)) or brain_seed < 0:
+            if (
+                isinstance(brain_seed, (bool, np.bool_))
+                or not isinstance(brain_seed, (int, np.integer))
+                or brain_seed < 0
+            ):
                 raise ValueError(f"options['brain_seed'] must be an integer >= 0, got {brain_seed!r}")
             brain_seed = int(brain_seed)
         else:
@@ -77,8 +81,10 @@ class PatternGymEnv(_DBSGymEnv):
         try:
             a = np.asarray(action, dtype=np.float32)
         except (TypeError, ValueError):
-            raise ValueError(f"action must be a score vector of shape {self.action_space.shape} in [0, 1], got "
-                             f"{type(action).__name__}") from None  # fmt: skip
+            raise ValueError(
+                f"action must be a score vector of shape {self.action_space.shape} in [0, 1], got "
+                f"{type(action).__name__}"
+            ) from None
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must be a score vector of shape {self.action_space.shape}, got {a.shape}")
         bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0.0) & (a <= 1.0)))
@@ -98,9 +104,15 @@ class FrequencyGymEnv(_DBSGymEnv):
 
     def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.asarray(action)
-        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions:
-            raise ValueError(f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
-                             f"{self._env.config.freqs_hz}, got {action!r}")  # fmt: skip
+        if (
+            a.size != 1
+            or not np.issubdtype(a.dtype, np.integer)
+            or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions
+        ):
+            raise ValueError(
+                f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
+                f"{self._env.config.freqs_hz}, got {action!r}"
+            )
         return self._finish(self._env.execute(a.reshape(1)))
 
 

@@ -28,10 +28,14 @@ class RewardConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not np.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
         xi_beta = self.xi_beta_mv2
-        if isinstance(xi_beta, bool) or not isinstance(xi_beta, (int, float, np.number)) or not (
-                np.isnan(xi_beta) or (np.isfinite(xi_beta) and xi_beta > 0)):  # fmt: skip
-            raise ValueError(f"xi_beta_mv2 must be NaN (use the calibrated value) or a finite number > 0 mV², "
-                             f"got {xi_beta!r}")  # fmt: skip
+        if (
+            isinstance(xi_beta, bool)
+            or not isinstance(xi_beta, (int, float, np.number))
+            or not (np.isnan(xi_beta) or (np.isfinite(xi_beta) and xi_beta > 0))
+        ):
+            raise ValueError(
+                f"xi_beta_mv2 must be NaN (use the calibrated value) or a finite number > 0 mV², got {xi_beta!r}"
+            )
         if not self.r_a > self.r_b > 0 > self.r_c:
             raise ValueError(f"rewards must satisfy r_a > r_b > 0 > r_c, got {self.r_a}, {self.r_b}, {self.r_c}")
 

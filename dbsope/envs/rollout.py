@@ -74,8 +74,11 @@ def rollout(
 
 def rollout_meta(env: DBSEnv) -> dict[str, Any]:
     """The environment config and the thresholds in force, for the dataset sidecar."""
-    return {"env": dataclasses.asdict(env.config), "reward_in_force": dataclasses.asdict(env.reward_config),
-            "env_class": type(env).__name__}  # fmt: skip
+    return {
+        "env": dataclasses.asdict(env.config),
+        "reward_in_force": dataclasses.asdict(env.reward_config),
+        "env_class": type(env).__name__,
+    }
 
 
 def _rollout_batch(

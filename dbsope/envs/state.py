@@ -8,11 +8,19 @@ value while no pulse is scored (0 before the first).
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
-from dbsope.bgm.biomarkers import GPI_FS_HZ, N_TH_CELLS, RESPONSE_MS, TRAILING_MS, running_beta_power, running_error_index
+from dbsope.bgm.biomarkers import (
+    GPI_FS_HZ,
+    N_TH_CELLS,
+    RESPONSE_MS,
+    TRAILING_MS,
+    running_beta_power,
+    running_error_index,
+)
 
 
 class RecordingLike(Protocol):
@@ -70,16 +78,16 @@ class StateTracker:
             raise ValueError(f"recording has {len(rec.smc_onsets_ms)} brains, the tracker {self.n_brains}")
         if self._t_ms is not None and abs(rec.t_start_ms - self._t_ms) > 1e-6:
             raise ValueError(f"recording starts at {rec.t_start_ms} ms, expected {self._t_ms} ms (windows must abut)")
-        l = self.n_samples(rec.duration_ms)
+        n_new = self.n_samples(rec.duration_ms)
         t_end = rec.t_start_ms + rec.duration_ms
-        sample_t = rec.t_start_ms + self.state_period_ms * np.arange(1, l + 1)
+        sample_t = rec.t_start_ms + self.state_period_ms * np.arange(1, n_new + 1)
 
         gpi = np.concatenate([self._gpi, np.asarray(rec.gpi_v_1khz, dtype=np.float32)], axis=1)
         per = int(round(self.state_period_ms * GPI_FS_HZ / 1000.0))
-        ends = self._gpi.shape[1] + per * np.arange(1, l + 1)
+        ends = self._gpi.shape[1] + per * np.arange(1, n_new + 1)
         beta = running_beta_power(gpi, ends, trailing_samples=self._trail)
 
-        ei = np.empty((self.n_brains, l))
+        ei = np.empty((self.n_brains, n_new))
         keep_from = t_end - self.trailing_ms
         for b in range(self.n_brains):
             t_new, c_new = rec.spike_times("th", b)
@@ -87,9 +95,15 @@ class StateTracker:
             spk_c = np.concatenate([self._spk_c[b], c_new])
             smc = np.concatenate([self._smc[b], np.asarray(rec.smc_onsets_ms[b], dtype=np.float64)])
             ei[b] = running_error_index(
-                spk_t, spk_c, smc, sample_t, n_cells=self.n_cells, trailing_ms=self.trailing_ms,
-                response_ms=self.response_ms, initial=self._last_e[b],
-            )  # fmt: skip
+                spk_t,
+                spk_c,
+                smc,
+                sample_t,
+                n_cells=self.n_cells,
+                trailing_ms=self.trailing_ms,
+                response_ms=self.response_ms,
+                initial=self._last_e[b],
+            )
             self._last_e[b] = ei[b, -1]
             keep = spk_t >= keep_from
             self._spk_t[b], self._spk_c[b] = spk_t[keep], spk_c[keep]

@@ -8,8 +8,8 @@ a brain is the same alone or in any batch. It exercises the biomarker and enviro
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -106,8 +106,10 @@ class SyntheticBrainBatch:
             th_all.append((np.round(t_sp[order], 2), c_sp[order].astype(np.int64)))
             smc_all.append(onsets_a)
             amp = 0.5 + 4.5 * p
-            gpi[b] = -60.0 + amp * np.sin(2 * np.pi * 0.02 * t_ms[:, None] + self._phase[b]) + rng.normal(
-                0.0, 1.0, (n_ms, N_CELLS)
+            gpi[b] = (
+                -60.0
+                + amp * np.sin(2 * np.pi * 0.02 * t_ms[:, None] + self._phase[b])
+                + rng.normal(0.0, 1.0, (n_ms, N_CELLS))
             )
         self._t_ms = t1
         return SyntheticRecording(t0, float(n_ms), gpi, t_ms, smc_all, dbs, th_all)

@@ -11,7 +11,6 @@ exit code 2.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -20,28 +19,58 @@ from typing import Any
 from dbsope.evaluation.policies import SPEC_FORMS, EvaluateInputError
 from dbsope.problems import PROBLEM_NAMES
 
-JSON_KEYS: tuple[str, ...] = ("problem", "profile", "policy", "data", "seed", "ci", "n_bootstrap", "refit_bootstrap",
-                              "horizon_T_gt", "support", "weight_diagnostics", "ground_truth", "units", "estimates")
+JSON_KEYS: tuple[str, ...] = (
+    "problem",
+    "profile",
+    "policy",
+    "data",
+    "seed",
+    "ci",
+    "n_bootstrap",
+    "refit_bootstrap",
+    "horizon_T_gt",
+    "support",
+    "weight_diagnostics",
+    "ground_truth",
+    "units",
+    "estimates",
+)
 """Top-level keys of ``--json``; ``estimates`` is a list of rows with the DataFrame's columns."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = subparsers.add_parser("evaluate", help="every offline estimate of your controller (and, on request, the truth)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = subparsers.add_parser(
+        "evaluate",
+        help="every offline estimate of your controller (and, on request, the truth)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--problem", choices=list(PROBLEM_NAMES), required=True)
     p.add_argument("--policy", required=True, help=SPEC_FORMS)
-    p.add_argument("--data", default=None, help="paper:N (stored Exp. 5.1 data, N tuples) or PATH.npz "
-                                                "(default: paper:12000, the largest stored size)")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="paper:N (stored Exp. 5.1 data, N tuples) or PATH.npz (default: paper:12000, the largest stored size)",
+    )
     p.add_argument("--repetition", type=int, default=0, help="which stored repetition for paper:N (default 0)")
     p.add_argument("--estimators", default="all", help="all, or method / family names, comma-separated")
     p.add_argument("--ground-truth", type=int, default=None, metavar="N", help="simulate N episodes for the truth")
     p.add_argument("--ci", type=float, default=0.95, help="confidence level of the bootstrap intervals")
     p.add_argument("--n-bootstrap", type=int, default=2000, help="resamples of the cheap (IS) intervals")
-    p.add_argument("--refit-ci", type=int, default=0, metavar="B", help="also refit the learned estimators B times "
-                                                                        "for their intervals (B fits each)")
+    p.add_argument(
+        "--refit-ci",
+        type=int,
+        default=0,
+        metavar="B",
+        help="also refit the learned estimators B times for their intervals (B fits each)",
+    )
     p.add_argument("--seed", type=int, default=None, help="estimator seed (default: Exp. 5.1's of the repetition)")
-    p.add_argument("--profile", choices=["paper", "smoke"], default="paper",
-                   help="Exp. 5.1 profile: environment, estimator sizes, T_gt (smoke: synthetic simulator)")
+    p.add_argument(
+        "--profile",
+        choices=["paper", "smoke"],
+        default="paper",
+        help="Exp. 5.1 profile: environment, estimator sizes, T_gt (smoke: synthetic simulator)",
+    )
     p.add_argument("--json", default=None, metavar="PATH", help="also write the table and the run's description")
     p.add_argument("--data-dir", default=None, help="the artifact cache (default: data/)")
     p.set_defaults(func=_run)
@@ -55,9 +84,20 @@ def _run(args: argparse.Namespace) -> int:
         print("dbsope evaluate: --data is required with --profile smoke (smoke:N or PATH.npz)", file=sys.stderr)
         return 2
     try:
-        df = evaluate(args.policy, args.problem, data, estimators=args.estimators, ground_truth=args.ground_truth,
-                      ci=args.ci, n_bootstrap=args.n_bootstrap, refit_bootstrap=args.refit_ci, seed=args.seed,
-                      profile=args.profile, repetition=args.repetition, data_dir=args.data_dir)  # fmt: skip
+        df = evaluate(
+            args.policy,
+            args.problem,
+            data,
+            estimators=args.estimators,
+            ground_truth=args.ground_truth,
+            ci=args.ci,
+            n_bootstrap=args.n_bootstrap,
+            refit_bootstrap=args.refit_ci,
+            seed=args.seed,
+            profile=args.profile,
+            repetition=args.repetition,
+            data_dir=args.data_dir,
+        )
     except EvaluateInputError as e:
         print(f"dbsope evaluate: {e}", file=sys.stderr)
         return 2
@@ -79,15 +119,19 @@ def to_document(df: Any) -> dict[str, Any]:
 
 def format_table(df: Any) -> str:
     a = df.attrs
-    lines = [f"{a['problem']} | policy {a['policy']} | data {a['data']['source']} ({a['data']['n_episodes']} "
-             f"episodes, {a['data']['n_tuples']} tuples) | seed {a['seed']} | T_gt {a['horizon_T_gt']}"]
+    lines = [
+        f"{a['problem']} | policy {a['policy']} | data {a['data']['source']} ({a['data']['n_episodes']} "
+        f"episodes, {a['data']['n_tuples']} tuples) | seed {a['seed']} | T_gt {a['horizon_T_gt']}"
+    ]
     if a["support"].get("warning"):
         lines.append(f"SUPPORT WARNING: {a['support']['warning']}")
     elif a["support"].get("note"):
         lines.append(f"support: {a['support']['note']}")
     w = a["weight_diagnostics"]
-    lines.append(f"IS weights: ESS {w['ess']:.1f} of {a['data']['n_episodes']}, top 1% of episodes hold "
-                 f"{w['top1pct_weight_share']:.0%} of the weight")
+    lines.append(
+        f"IS weights: ESS {w['ess']:.1f} of {a['data']['n_episodes']}, top 1% of episodes hold "
+        f"{w['top1pct_weight_share']:.0%} of the weight"
+    )
     cols = ["method", "estimate", "ci_low", "ci_high", "stderr", "ess", "heldout_fit", "fit_s", "ci_method"]
     if "truth_mean" in df:
         g = a["ground_truth"]

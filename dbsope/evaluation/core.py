@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -25,9 +26,22 @@ from dbsope.evaluation.sources import Setup, load_data, make_setup, support
 from dbsope.policy import Policy
 
 COLUMNS: tuple[str, ...] = (
-    "method", "family", "label", "estimate", "stderr", "ci_low", "ci_high", "ci_method", "ess",
-    "top1pct_weight_share", "heldout_fit", "support_warning", "fit_s", "ci_s", "diagnostics",
-)  # fmt: skip
+    "method",
+    "family",
+    "label",
+    "estimate",
+    "stderr",
+    "ci_low",
+    "ci_high",
+    "ci_method",
+    "ess",
+    "top1pct_weight_share",
+    "heldout_fit",
+    "support_warning",
+    "fit_s",
+    "ci_s",
+    "diagnostics",
+)
 """The documented columns (``docs/evaluate.md``); with ground truth also ``truth_mean``, ``truth_se``,
 ``error`` (estimate − truth_mean) and ``abs_error``."""
 TRUTH_COLUMNS: tuple[str, ...] = ("truth_mean", "truth_se", "error", "abs_error")
@@ -64,14 +78,28 @@ def select_estimators(names: str | Sequence[str] = "all") -> list[Selection]:
         else:
             allowed = ["all", *methods, *(f for f in families if f not in methods)]
             raise EvaluateInputError(f"--estimators: unknown estimator {n!r}; allowed: {', '.join(allowed)}")
-    return [Selection(f.name, tuple(m for m in f.method_names if m in chosen[f.name]))
-            for f in registry.FAMILIES if f.name in chosen]  # fmt: skip
+    return [
+        Selection(f.name, tuple(m for m in f.method_names if m in chosen[f.name]))
+        for f in registry.FAMILIES
+        if f.name in chosen
+    ]
 
 
-def evaluate(policy: Policy | str, problem: str = "frequency", data: Any = "paper:12000", *,
-             estimators: str | Sequence[str] = "all", ground_truth: int | None = None, ci: float = 0.95,
-             n_bootstrap: int = DEFAULT_BOOTSTRAP, refit_bootstrap: int = 0, seed: int | None = None,
-             profile: str = "paper", repetition: int = 0, data_dir: str | Path | None = None) -> Any:
+def evaluate(
+    policy: Policy | str,
+    problem: str = "frequency",
+    data: Any = "paper:12000",
+    *,
+    estimators: str | Sequence[str] = "all",
+    ground_truth: int | None = None,
+    ci: float = 0.95,
+    n_bootstrap: int = DEFAULT_BOOTSTRAP,
+    refit_bootstrap: int = 0,
+    seed: int | None = None,
+    profile: str = "paper",
+    repetition: int = 0,
+    data_dir: str | Path | None = None,
+) -> Any:
     """One row per estimator method (``COLUMNS``; ``TRUTH_COLUMNS`` too with ``ground_truth``) as a pandas
     DataFrame; ``df.attrs`` holds the run's description (problem, policy, data, support, seed, ground truth).
 
@@ -89,8 +117,9 @@ def evaluate(policy: Policy | str, problem: str = "frequency", data: Any = "pape
         if not isinstance(v, int) or v < 0 or v == 1:
             raise EvaluateInputError(f"{name} must be 0 or an int >= 2, got {v!r}")
     if ground_truth is not None and (not isinstance(ground_truth, int) or ground_truth < 2):
-        raise EvaluateInputError(f"--ground-truth must be an int >= 2 (episodes, for a standard error), got "
-                                 f"{ground_truth!r}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--ground-truth must be an int >= 2 (episodes, for a standard error), got {ground_truth!r}"
+        )
     selection = select_estimators(estimators)
     setup = make_setup(problem, profile, data_dir)
     traj, data_info = load_data(data, setup, repetition)
@@ -122,16 +151,38 @@ def evaluate(policy: Policy | str, problem: str = "frequency", data: Any = "pape
         df["truth_mean"], df["truth_se"] = truth["mean"], truth["se"]
         df["error"] = df["estimate"] - truth["mean"]
         df["abs_error"] = df["error"].abs()
-    df.attrs.update(problem=setup.problem, profile=profile, policy=describe(pi), data=data_info, seed=int(seed),
-                    ci=ci, n_bootstrap=n_bootstrap, refit_bootstrap=refit_bootstrap, horizon_T_gt=setup.horizon,
-                    support=sup, weight_diagnostics=wdiag, ground_truth=truth,
-                    units="raw discounted returns sum_t gamma^t r_t, never per-step normalised")  # fmt: skip
+    df.attrs.update(
+        problem=setup.problem,
+        profile=profile,
+        policy=describe(pi),
+        data=data_info,
+        seed=int(seed),
+        ci=ci,
+        n_bootstrap=n_bootstrap,
+        refit_bootstrap=refit_bootstrap,
+        horizon_T_gt=setup.horizon,
+        support=sup,
+        weight_diagnostics=wdiag,
+        ground_truth=truth,
+        units="raw discounted returns sum_t gamma^t r_t, never per-step normalised",
+    )
     return df
 
 
-def _family_rows(sel: Selection, setup: Setup, traj: Trajectories, pi: Policy, lp: np.ndarray, seed: int,
-                 ci: float, n_bootstrap: int, refit_b: int, rng: np.random.Generator, wdiag: dict[str, float],
-                 sup: dict[str, Any]) -> list[dict[str, Any]]:
+def _family_rows(
+    sel: Selection,
+    setup: Setup,
+    traj: Trajectories,
+    pi: Policy,
+    lp: np.ndarray,
+    seed: int,
+    ci: float,
+    n_bootstrap: int,
+    refit_b: int,
+    rng: np.random.Generator,
+    wdiag: dict[str, float],
+    sup: dict[str, Any],
+) -> list[dict[str, Any]]:
     from dbsope.ope import registry
 
     fam = registry.family(sel.family)
@@ -144,16 +195,27 @@ def _family_rows(sel: Selection, setup: Setup, traj: Trajectories, pi: Policy, l
     t1 = time.perf_counter()
     boot: dict[str, np.ndarray] = {}
     if weight and n_bootstrap:
-        boot = intervals.weight_bootstrap(lambda d, p: _values(sel.family, setup, seed, d, p), traj, lp,
-                                          intervals.resample_indices(traj.n_episodes, n_bootstrap, rng))
+        boot = intervals.weight_bootstrap(
+            lambda d, p: _values(sel.family, setup, seed, d, p),
+            traj,
+            lp,
+            intervals.resample_indices(traj.n_episodes, n_bootstrap, rng),
+        )
         ci_method = f"bootstrap over episodes (weights resampled), B={n_bootstrap}"
     elif not weight and refit_b:
-        boot = intervals.refit_bootstrap(lambda d, s: _values(sel.family, setup, s, d, pi), traj, seed,
-                                         intervals.resample_indices(traj.n_episodes, refit_b, rng))
+        boot = intervals.refit_bootstrap(
+            lambda d, s: _values(sel.family, setup, s, d, pi),
+            traj,
+            seed,
+            intervals.resample_indices(traj.n_episodes, refit_b, rng),
+        )
         ci_method = f"refit bootstrap over episodes, B={refit_b}"
     else:
-        ci_method = "none (bootstrap off: n_bootstrap=0)" if weight else \
-            "none (too costly: one fit per resample; pass --refit-ci B)"
+        ci_method = (
+            "none (bootstrap off: n_bootstrap=0)"
+            if weight
+            else "none (too costly: one fit per resample; pass --refit-ci B)"
+        )
     ci_s = time.perf_counter() - t1
     labels = {m.name: m.label for m in fam.methods}
     rows = []
@@ -165,13 +227,25 @@ def _family_rows(sel: Selection, setup: Setup, traj: Trajectories, pi: Policy, l
             diag["heldout_fit_name"] = heldout[0]
         if m in boot:
             diag["bootstrap_se"] = float(np.std(boot[m], ddof=1))
-        rows.append({"method": m, "family": sel.family, "label": labels[m], "estimate": float(e.value),
-                     "stderr": math.nan if e.stderr is None else float(e.stderr), "ci_low": lo, "ci_high": hi,
-                     "ci_method": ci_method, "ess": wdiag["ess"] if weight else math.nan,
-                     "top1pct_weight_share": wdiag["top1pct_weight_share"] if weight else math.nan,
-                     "heldout_fit": math.nan if heldout is None else heldout[1],
-                     "support_warning": sup["warning"] if weight else None, "fit_s": fit_s, "ci_s": ci_s,
-                     "diagnostics": diag})  # fmt: skip
+        rows.append(
+            {
+                "method": m,
+                "family": sel.family,
+                "label": labels[m],
+                "estimate": float(e.value),
+                "stderr": math.nan if e.stderr is None else float(e.stderr),
+                "ci_low": lo,
+                "ci_high": hi,
+                "ci_method": ci_method,
+                "ess": wdiag["ess"] if weight else math.nan,
+                "top1pct_weight_share": wdiag["top1pct_weight_share"] if weight else math.nan,
+                "heldout_fit": math.nan if heldout is None else heldout[1],
+                "support_warning": sup["warning"] if weight else None,
+                "fit_s": fit_s,
+                "ci_s": ci_s,
+                "diagnostics": diag,
+            }
+        )
     return rows
 
 
@@ -219,14 +293,24 @@ def simulate_truth(policy: Policy, setup: Setup, n_episodes: int, batch_size: in
     with progress(total=per_episode * n_episodes, desc="ground truth", unit="brain-s") as bar:
         for lo in range(0, n_episodes, batch_size):
             n = min(batch_size, n_episodes - lo)
-            parts.append(rollout(env, policy, n, seed=seed, batch_size=batch_size, n_steps=setup.horizon,
-                                 first_episode=lo).episode_returns())  # fmt: skip
+            parts.append(
+                rollout(
+                    env, policy, n, seed=seed, batch_size=batch_size, n_steps=setup.horizon, first_episode=lo
+                ).episode_returns()
+            )
             bar.update(per_episode * n)
     returns = np.concatenate(parts)
-    return {"mean": float(returns.mean()), "se": float(returns.std(ddof=1) / math.sqrt(len(returns))),
-            "n_episodes": n_episodes, "T_gt": setup.horizon, "tail_bound": tg.tail_bound(env_cfg, setup.horizon),
-            "simulator": env_cfg.simulator, "brain_seconds": per_episode * n_episodes,
-            "wall_s": time.perf_counter() - t0, "returns": returns.tolist()}  # fmt: skip
+    return {
+        "mean": float(returns.mean()),
+        "se": float(returns.std(ddof=1) / math.sqrt(len(returns))),
+        "n_episodes": n_episodes,
+        "T_gt": setup.horizon,
+        "tail_bound": tg.tail_bound(env_cfg, setup.horizon),
+        "simulator": env_cfg.simulator,
+        "brain_seconds": per_episode * n_episodes,
+        "wall_s": time.perf_counter() - t0,
+        "returns": returns.tolist(),
+    }
 
 
 def _plain(v: Any) -> Any:

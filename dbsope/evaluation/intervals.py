@@ -13,7 +13,8 @@ ope.md §6):
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -46,11 +47,22 @@ def weights_only(traj: Trajectories, episodes: np.ndarray) -> Trajectories:
     family never reads states)."""
     n, T = len(episodes), traj.horizon
     blank = np.broadcast_to(np.zeros((1, 1, 1), dtype=np.float32), (n, T, 1))
-    actions = np.broadcast_to(np.zeros((1, 1), dtype=np.int64), (n, T)) if traj.kind == "discrete" else \
-        np.broadcast_to(np.zeros((1, 1, 1), dtype=np.float32), (n, T, 1))
-    return Trajectories(states=blank, actions=actions, rewards=traj.rewards[episodes], next_states=blank,
-                        behavior_logp=traj.behavior_logp[episodes], policy_ids=traj.policy_ids[episodes],
-                        seeds=traj.seeds[episodes], gamma=traj.gamma, kind=traj.kind)  # fmt: skip
+    actions = (
+        np.broadcast_to(np.zeros((1, 1), dtype=np.int64), (n, T))
+        if traj.kind == "discrete"
+        else np.broadcast_to(np.zeros((1, 1, 1), dtype=np.float32), (n, T, 1))
+    )
+    return Trajectories(
+        states=blank,
+        actions=actions,
+        rewards=traj.rewards[episodes],
+        next_states=blank,
+        behavior_logp=traj.behavior_logp[episodes],
+        policy_ids=traj.policy_ids[episodes],
+        seeds=traj.seeds[episodes],
+        gamma=traj.gamma,
+        kind=traj.kind,
+    )
 
 
 def resample_indices(n_episodes: int, n_bootstrap: int, rng: np.random.Generator) -> np.ndarray:
@@ -58,8 +70,12 @@ def resample_indices(n_episodes: int, n_bootstrap: int, rng: np.random.Generator
     return rng.integers(0, n_episodes, size=(n_bootstrap, n_episodes))
 
 
-def weight_bootstrap(run: Callable[[Trajectories, Any], dict[str, float]], traj: Trajectories, target_logp: np.ndarray,
-                     indices: np.ndarray) -> dict[str, np.ndarray]:
+def weight_bootstrap(
+    run: Callable[[Trajectories, Any], dict[str, float]],
+    traj: Trajectories,
+    target_logp: np.ndarray,
+    indices: np.ndarray,
+) -> dict[str, np.ndarray]:
     """method → (B,) estimates: ``run(data, target)`` (fit + estimate of one family) on every resample."""
     out: dict[str, list[float]] = {}
     for idx in indices:
@@ -69,8 +85,9 @@ def weight_bootstrap(run: Callable[[Trajectories, Any], dict[str, float]], traj:
     return {m: np.asarray(v) for m, v in out.items()}
 
 
-def refit_bootstrap(run: Callable[[Trajectories, int], dict[str, float]], traj: Trajectories, seed: int,
-                    indices: np.ndarray) -> dict[str, np.ndarray]:
+def refit_bootstrap(
+    run: Callable[[Trajectories, int], dict[str, float]], traj: Trajectories, seed: int, indices: np.ndarray
+) -> dict[str, np.ndarray]:
     """method → (B,) estimates: ``run(data, seed)`` refits the family on resample b with seed ``seed + 1 + b``."""
     out: dict[str, list[float]] = {}
     for b, idx in enumerate(indices):
@@ -104,5 +121,4 @@ def weight_diagnostics(behavior_logp: np.ndarray, target_logp: np.ndarray) -> di
     else:
         w = np.exp(last - last.max())
         share = float(np.sort(w)[::-1][:top].sum() / w.sum())
-    return {"ess": float(ess[-1]), "ess_min_step": float(ess.min()), "top1pct_weight_share": share,
-            "n_top1pct": top}  # fmt: skip
+    return {"ess": float(ess[-1]), "ess_min_step": float(ess.min()), "top1pct_weight_share": share, "n_top1pct": top}

@@ -42,8 +42,9 @@ def resolve_policy(spec: Any, env: EnvConfigT) -> Policy:
     """The Policy a ``--policy`` string names (module docstring), or ``spec`` itself when it is already a Policy."""
     if not isinstance(spec, str):
         if not isinstance(spec, Policy):
-            raise EvaluateInputError("--policy: the policy must speak dbsope.policy.Policy (kind, act, log_prob), "
-                                     f"got {type(spec).__name__}")
+            raise EvaluateInputError(
+                f"--policy: the policy must speak dbsope.policy.Policy (kind, act, log_prob), got {type(spec).__name__}"
+            )
         return spec
     head, _, rest = spec.partition(":")
     opts = _options(rest)
@@ -85,8 +86,10 @@ def _imported(module: str, attr: str, spec: str) -> Policy:
             raise EvaluateInputError(f"--policy {spec!r} is neither a Policy nor a callable returning one")
         obj = obj()
     if not isinstance(obj, Policy):
-        raise EvaluateInputError(f"--policy {spec!r} returned {type(obj).__name__}, which does not speak "
-                                 "dbsope.policy.Policy (attributes kind, act, log_prob)")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy {spec!r} returned {type(obj).__name__}, which does not speak "
+            "dbsope.policy.Policy (attributes kind, act, log_prob)"
+        )
     return obj
 
 
@@ -100,12 +103,15 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
         raise EvaluateInputError(f"--policy checkpoint: options must be form=..., got {sorted(extra)}")
     d = Path(path)
     if not (d / cache.META_NAME).is_file():
-        raise EvaluateInputError(f"--policy checkpoint:{path}: no artifact there (expected a directory "
-                                 f"data/{tr.ARTIFACT_KIND}/<key> holding {cache.META_NAME})")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy checkpoint:{path}: no artifact there (expected a directory "
+            f"data/{tr.ARTIFACT_KIND}/<key> holding {cache.META_NAME})"
+        )
     meta = json.loads((d / cache.META_NAME).read_text())
     if meta.get("kind") != tr.ARTIFACT_KIND:
-        raise EvaluateInputError(f"--policy checkpoint:{path} is a {meta.get('kind')!r} artifact, not "
-                                 f"{tr.ARTIFACT_KIND}")
+        raise EvaluateInputError(
+            f"--policy checkpoint:{path} is a {meta.get('kind')!r} artifact, not {tr.ARTIFACT_KIND}"
+        )
     cfg = meta["config"]
     problem = problem_of(env).name
     if cfg["problem"] != problem:
@@ -115,8 +121,9 @@ def _checkpoint(path: str, form: str, extra: dict[str, str], env: EnvConfigT) ->
     except (cache.CacheError, OSError) as e:
         raise EvaluateInputError(f"--policy checkpoint:{path}: unreadable artifact ({type(e).__name__}: {e})") from None
     reward = RewardConfig(**cfg["env"]["reward"])
-    agent = tr.new_agent(problem, cfg["config_name"], int(cfg["seed"]), tr.state_scale_of(reward),
-                         env_gamma=float(cfg["env"]["gamma"]))  # fmt: skip
+    agent = tr.new_agent(
+        problem, cfg["config_name"], int(cfg["seed"]), tr.state_scale_of(reward), env_gamma=float(cfg["env"]["gamma"])
+    )
     agent.load_weights(tr.load_weights(art))
     try:
         pol = agent.policy(form)
@@ -144,11 +151,15 @@ def _open_loop(head: str, opts: dict[str, str], env: EnvConfigT) -> Policy:
             raise EvaluateInputError(f"--policy periodic:HZ: {e}") from None
     pattern_hz = env.n_pulses / (env.window_ms / 1000.0)
     if head == "none":
-        raise EvaluateInputError(f"--policy none: the pattern problem delivers exactly n_pulses={env.n_pulses} pulses "
-                                 f"per window; use periodic (= {pattern_hz:g} Hz)")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy none: the pattern problem delivers exactly n_pulses={env.n_pulses} pulses "
+            f"per window; use periodic (= {pattern_hz:g} Hz)"
+        )
     if hz_text is not None and float(hz_text) != pattern_hz:
-        raise EvaluateInputError(f"--policy periodic:HZ on the pattern problem must be {pattern_hz:g} (n_pulses="
-                                 f"{env.n_pulses} per {env.window_ms:g}-ms window), got {hz_text}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy periodic:HZ on the pattern problem must be {pattern_hz:g} (n_pulses="
+            f"{env.n_pulses} per {env.window_ms:g}-ms window), got {hz_text}"
+        )
     sigma = PATTERN_SIGMA if sigma_text is None else float(sigma_text)
     try:
         return FixedPattern(evenly_spaced_pattern(env.n_pulses, env.n_slots), sigma=sigma)
@@ -162,36 +173,46 @@ def check_policy(policy: Policy, env: EnvConfigT, states: np.ndarray, actions: n
     problem = problem_of(env)
     kind = problem.kind
     if getattr(policy, "kind", None) != kind:
-        raise EvaluateInputError(f"--policy: policy.kind must be {kind!r} for the "
-                                 f"{problem.name} problem, got "
-                                 f"{getattr(policy, 'kind', None)!r}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy: policy.kind must be {kind!r} for the "
+            f"{problem.name} problem, got "
+            f"{getattr(policy, 'kind', None)!r}"
+        )
     B = len(states)
     try:
         a, lp = policy.act(states, np.random.default_rng(0))
         logged = np.asarray(policy.log_prob(states, actions))
     except Exception as e:  # a user's policy may fail in any way; name it
-        raise EvaluateInputError(f"--policy: the policy failed on a batch of {B} logged states of shape "
-                                 f"{states.shape[1:]}: "
-                                 f"{type(e).__name__}: {e}") from None  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy: the policy failed on a batch of {B} logged states of shape "
+            f"{states.shape[1:]}: "
+            f"{type(e).__name__}: {e}"
+        ) from None
     a, lp = np.asarray(a), np.asarray(lp)
     if kind == "discrete":
         n = len(env.freqs_hz)  # type: ignore[union-attr]
         if a.shape != (B,) or not np.issubdtype(a.dtype, np.integer) or a.min() < 0 or a.max() >= n:
-            raise EvaluateInputError(f"--policy: actions must be integer frequency indices of shape (B={B},) in "
-                                     f"[0, {n}), "
-                                     f"got shape {a.shape}, dtype {a.dtype}")  # fmt: skip
+            raise EvaluateInputError(
+                f"--policy: actions must be integer frequency indices of shape (B={B},) in "
+                f"[0, {n}), "
+                f"got shape {a.shape}, dtype {a.dtype}"
+            )
     else:
         D = env.n_slots  # type: ignore[union-attr]
         if a.shape != (B, D):
-            raise EvaluateInputError(f"--policy: actions must be score vectors of shape (B={B}, n_slots={D}), "
-                                     f"got {a.shape}")
+            raise EvaluateInputError(
+                f"--policy: actions must be score vectors of shape (B={B}, n_slots={D}), got {a.shape}"
+            )
     if lp.shape != (B,) or not np.all(np.isfinite(lp)):
-        raise EvaluateInputError(f"--policy: policy.act must return finite log-probabilities of shape (B={B},), "
-                                 f"got {lp.shape}")
+        raise EvaluateInputError(
+            f"--policy: policy.act must return finite log-probabilities of shape (B={B},), got {lp.shape}"
+        )
     if logged.shape != (B,) or np.isnan(logged).any() or (logged == np.inf).any():
-        raise EvaluateInputError(f"--policy: policy.log_prob of logged actions must have shape (B={B},), finite "
-                                 "or -inf, "
-                                 f"got shape {logged.shape}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--policy: policy.log_prob of logged actions must have shape (B={B},), finite "
+            "or -inf, "
+            f"got shape {logged.shape}"
+        )
 
 
 def describe(policy: Policy) -> str:

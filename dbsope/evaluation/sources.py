@@ -65,19 +65,22 @@ def load_data(spec: Any, setup: Setup, repetition: int = 0) -> tuple[Trajectorie
     elif isinstance(spec, (str, Path)):
         path = Path(spec)
         if path.suffix != ".npz" or not path.is_file():
-            raise EvaluateInputError(f"--data must be paper:N, smoke:N or an existing PATH.npz (Trajectories.save), "
-                                     f"got {str(spec)!r}")  # fmt: skip
+            raise EvaluateInputError(
+                f"--data must be paper:N, smoke:N or an existing PATH.npz (Trajectories.save), got {str(spec)!r}"
+            )
         try:
             traj = Trajectories.load(path)
         except (OSError, ValueError, KeyError) as e:
-            raise EvaluateInputError(f"--data {path}: not a readable Trajectories file ({type(e).__name__}: {e})") \
-                from None
+            raise EvaluateInputError(
+                f"--data {path}: not a readable Trajectories file ({type(e).__name__}: {e})"
+            ) from None
         info = {"source": str(path)}
     else:
         raise EvaluateInputError(f"data must be paper:N, a PATH.npz or a Trajectories, got {type(spec).__name__}")
     check_data(traj, setup)
-    info.update(n_episodes=traj.n_episodes, horizon=traj.horizon, n_tuples=traj.n_transitions, gamma=traj.gamma,
-                kind=traj.kind)  # fmt: skip
+    info.update(
+        n_episodes=traj.n_episodes, horizon=traj.horizon, n_tuples=traj.n_transitions, gamma=traj.gamma, kind=traj.kind
+    )
     return traj, info
 
 
@@ -93,9 +96,11 @@ def _stored(spec: str, setup: Setup, repetition: int) -> tuple[Trajectories, dic
     per = len(tg.tr.config_names(setup.problem)) * cfg.behaviour_horizon
     sizes = [k * per for k in cfg.data_sizes]
     if not n_text.isdigit() or int(n_text) % per or not 1 <= int(n_text) // per <= cfg.n_behaviour_episodes:
-        raise EvaluateInputError(f"--data {profile}:N needs N = 4 behaviours x k episodes x {cfg.behaviour_horizon} "
-                                 f"steps with 1 <= k <= {cfg.n_behaviour_episodes} (the stored sizes: {sizes}), "
-                                 f"got {n_text!r}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--data {profile}:N needs N = 4 behaviours x k episodes x {cfg.behaviour_horizon} "
+            f"steps with 1 <= k <= {cfg.n_behaviour_episodes} (the stored sizes: {sizes}), "
+            f"got {n_text!r}"
+        )
     if not 0 <= repetition < cfg.n_repetitions:
         raise EvaluateInputError(f"--repetition must be in [0, {cfg.n_repetitions}), got {repetition}")
     k = int(n_text) // per
@@ -107,13 +112,19 @@ def _stored(spec: str, setup: Setup, repetition: int) -> tuple[Trajectories, dic
     try:
         parts = [tg.load_behaviour_data(store.load_key(tg.BEHAVIOUR_DATA_KIND, key)) for key in keys]
     except (cache.CacheMiss, FileNotFoundError) as e:
-        raise EvaluateInputError(f"--data {spec}: the {profile}-profile behaviour data of repetition {repetition} "
-                                 f"is not stored in {setup.data_dir} ({e}); run python -m "
-                                 f"dbsope.experiments.ope_benchmark --problem {setup.problem} --profile {profile}") \
-            from None  # fmt: skip
+        raise EvaluateInputError(
+            f"--data {spec}: the {profile}-profile behaviour data of repetition {repetition} "
+            f"is not stored in {setup.data_dir} ({e}); run python -m "
+            f"dbsope.experiments.ope_benchmark --problem {setup.problem} --profile {profile}"
+        ) from None
     traj = Trajectories.concatenate(parts).first_k_per_policy(k)
-    return traj, {"source": spec, "repetition": repetition, "episodes_per_behaviour": k,
-                  "behaviour_keys": keys, "behaviours": [b.name for b in behaviours]}  # fmt: skip
+    return traj, {
+        "source": spec,
+        "repetition": repetition,
+        "episodes_per_behaviour": k,
+        "behaviour_keys": keys,
+        "behaviours": [b.name for b in behaviours],
+    }
 
 
 def check_data(traj: Trajectories, setup: Setup) -> None:
@@ -125,27 +136,35 @@ def check_data(traj: Trajectories, setup: Setup) -> None:
     kind = problem.kind
     if traj.kind != kind:
         other = next(p for p in PROBLEM_NAMES if p != problem.name)
-        raise EvaluateInputError(f"--data holds {traj.kind!r} actions, data of the {other} problem; --problem "
-                                 f"{setup.problem} needs {kind!r} actions")  # fmt: skip
+        raise EvaluateInputError(
+            f"--data holds {traj.kind!r} actions, data of the {other} problem; --problem "
+            f"{setup.problem} needs {kind!r} actions"
+        )
     if traj.state_shape[:1] != (2,) or len(traj.state_shape) != 2:
-        raise EvaluateInputError(f"--data states must have shape (n, T, 2, l) (EI and beta, paper eq. 1), got "
-                                 f"{traj.states.shape}")  # fmt: skip
+        raise EvaluateInputError(
+            f"--data states must have shape (n, T, 2, l) (EI and beta, paper eq. 1), got {traj.states.shape}"
+        )
     n_slots = getattr(env, "n_slots", None)
     if pattern and traj.actions.shape[2] != n_slots:
-        raise EvaluateInputError(f"--data score actions must have n_slots={n_slots} columns, got "
-                                 f"{traj.actions.shape[2]}")
+        raise EvaluateInputError(
+            f"--data score actions must have n_slots={n_slots} columns, got {traj.actions.shape[2]}"
+        )
     if not pattern:
         n = len(env.freqs_hz)  # type: ignore[union-attr]
         if traj.actions.min() < 0 or traj.actions.max() >= n:
-            raise EvaluateInputError(f"--data frequency actions must be indices in [0, {n}), got "
-                                     f"[{traj.actions.min()}, {traj.actions.max()}]")  # fmt: skip
+            raise EvaluateInputError(
+                f"--data frequency actions must be indices in [0, {n}), got "
+                f"[{traj.actions.min()}, {traj.actions.max()}]"
+            )
     if not np.isclose(traj.gamma, env.gamma):
         raise EvaluateInputError(f"--data has gamma={traj.gamma}, the {setup.problem} MDP's is {env.gamma}")
     blp = np.asarray(traj.behavior_logp, dtype=np.float64)
     if not np.isfinite(blp).all():
         bad = int((~np.isfinite(blp)).sum())
-        raise EvaluateInputError(f"--data behavior_logp (log mu(u_t|s_t), logged at collection time) must be finite "
-                                 f"for every logged step; {bad} of {blp.size} are missing (nan) or -inf")  # fmt: skip
+        raise EvaluateInputError(
+            f"--data behavior_logp (log mu(u_t|s_t), logged at collection time) must be finite "
+            f"for every logged step; {bad} of {blp.size} are missing (nan) or -inf"
+        )
 
 
 def support(traj: Trajectories, policy: Policy, setup: Setup, target_logp: np.ndarray) -> dict[str, Any]:
@@ -163,8 +182,10 @@ def support(traj: Trajectories, policy: Policy, setup: Setup, target_logp: np.nd
     if traj.kind == "scores":
         out["note"] = "full support: the behaviour's Gaussian score noise gives every score vector positive density"
         if zero == 1.0:
-            out["warning"] = ("the target has zero density at every logged score vector (a point density, e.g. "
-                              "sigma=0): importance weights are all 0, IS estimates are undefined (reported as 0)")
+            out["warning"] = (
+                "the target has zero density at every logged score vector (a point density, e.g. "
+                "sigma=0): importance weights are all 0, IS estimates are undefined (reported as 0)"
+            )
         return out
     states = traj.states.reshape((-1,) + traj.state_shape)
     n_actions = len(setup.env.freqs_hz)  # type: ignore[union-attr]
@@ -181,7 +202,9 @@ def support(traj: Trajectories, policy: Policy, setup: Setup, target_logp: np.nd
     mass = float(p[:, ~logged].sum(axis=1).mean()) if unlogged.size else 0.0
     out.update(unlogged_actions_hz=freqs, target_mass_unlogged=mass)
     if unlogged.size:
-        out["warning"] = (f"the target takes {freqs} Hz, which the behaviour data never took (zero behaviour "
-                          f"propensity as far as the data shows); {mass:.1%} of the target's probability is there, "
-                          "and importance sampling cannot see it")  # fmt: skip
+        out["warning"] = (
+            f"the target takes {freqs} Hz, which the behaviour data never took (zero behaviour "
+            f"propensity as far as the data shows); {mass:.1%} of the target's probability is there, "
+            "and importance sampling cannot see it"
+        )
     return out

@@ -80,8 +80,9 @@ def training_config(cfg: ControlledActivityConfig) -> tr.TrainingConfig:
     return tr.training_config(cfg.training_profile, precision=cfg.precision)
 
 
-def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
-                     ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+def load_controllers(
+    cfg: ControlledActivityConfig, data_dir: str | None = None
+) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
     """The controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows, and for
     each problem whose controller is not stored (and not trained here) the reason, so a figure drawn from a partial
     ``data/`` keeps the rows it has."""
@@ -90,21 +91,34 @@ def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
     training = training_config(cfg)
     for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
         try:
-            agent, art = tr.resolve_controller(problem, name, cfg.training_profile, cfg.train_seed, cfg.episode,
-                                               training=training, data_dir=data_dir,
-                                               train_if_missing=cfg.train_if_missing)  # fmt: skip
+            agent, art = tr.resolve_controller(
+                problem,
+                name,
+                cfg.training_profile,
+                cfg.train_seed,
+                cfg.episode,
+                training=training,
+                data_dir=data_dir,
+                train_if_missing=cfg.train_if_missing,
+            )
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with "
-                                f"`{tr.train_command(problem, cfg.training_profile)}`")
+            missing[problem] = (
+                f"not stored ({type(e).__name__}); train with `{tr.train_command(problem, cfg.training_profile)}`"
+            )
             continue
-        out[problem] = {"policy": agent.policy("target"), "config_name": art.config["config_name"],
-                        "checkpoint_key": art.key, "episode": art.config["episode"],
-                        "curve": art.arrays("curve.npz")}  # fmt: skip
+        out[problem] = {
+            "policy": agent.policy("target"),
+            "config_name": art.config["config_name"],
+            "checkpoint_key": art.key,
+            "episode": art.config["episode"],
+            "curve": art.arrays("curve.npz"),
+        }
     return out, missing
 
 
-def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig,
-                        data_dir: str | Path | None) -> dict[str, Any]:
+def simulate_controlled(
+    problem: str, policy: Policy, cfg: ControlledActivityConfig, data_dir: str | Path | None
+) -> dict[str, Any]:
     """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows); the
     reward in force is recorded with ξ_β from the calibration in ``data_dir``."""
     env_cfg = tr.env_config(problem, training_config(cfg))
@@ -144,16 +158,23 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
         return x[x <= t_end]
 
     return {
-        "t_ms": t[keep], "th_v_mv": np.concatenate(parts["th"])[keep], "gpi_v_mv": np.concatenate(parts["gpi"])[keep],
-        "smc_onsets_ms": clip(np.concatenate(parts["smc"])), "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
-        "th_spikes_ms": clip(np.concatenate(parts["spk"])), "window_e_bar": e_bars,
-        "window_beta_bar_mv2": beta_bars, "window_pulse_hz": freqs, "window_ms": window_ms,
+        "t_ms": t[keep],
+        "th_v_mv": np.concatenate(parts["th"])[keep],
+        "gpi_v_mv": np.concatenate(parts["gpi"])[keep],
+        "smc_onsets_ms": clip(np.concatenate(parts["smc"])),
+        "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
+        "th_spikes_ms": clip(np.concatenate(parts["spk"])),
+        "window_e_bar": e_bars,
+        "window_beta_bar_mv2": beta_bars,
+        "window_pulse_hz": freqs,
+        "window_ms": window_ms,
         "reward_in_force": dataclasses.asdict(resolved_reward(env_cfg, data_dir)),
-    }  # fmt: skip
+    }
 
 
-def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | None = None
-                                 ) -> tuple[dict[str, Any], dict[str, str]]:
+def simulate_controlled_activity(
+    cfg: ControlledActivityConfig, data_dir: str | None = None
+) -> tuple[dict[str, Any], dict[str, str]]:
     """Per row of Fig. 7 (pattern, frequency) whose controller is stored: the controller's identity and its
     simulated activity; and the rows left out, with why. Raises ``CacheMiss`` when neither controller is stored."""
     ctrls, missing = load_controllers(cfg, data_dir)
@@ -165,6 +186,12 @@ def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | 
             continue
         c = ctrls[problem]
         sim = simulate_controlled(problem, c["policy"], cfg, data_dir)
-        out[problem] = {"label": label, "config_name": c["config_name"], "episode": c["episode"],
-                        "checkpoint_key": c["checkpoint_key"], "curve": c["curve"], **sim}  # fmt: skip
+        out[problem] = {
+            "label": label,
+            "config_name": c["config_name"],
+            "episode": c["episode"],
+            "checkpoint_key": c["checkpoint_key"],
+            "curve": c["curve"],
+            **sim,
+        }
     return out, missing

@@ -59,8 +59,14 @@ class DiagnosisTask:
             raise ValueError("n_steps, eval_every, episodes_per_behaviour must be >= 1 and repetition >= 0")
 
 
-def estimate_task(problem: str, repetition: int, episodes_per_behaviour: int, family: str,
-                  data_dir: str | Path | None = None, precision: str = "float64") -> est.EstimateTask:
+def estimate_task(
+    problem: str,
+    repetition: int,
+    episodes_per_behaviour: int,
+    family: str,
+    data_dir: str | Path | None = None,
+    precision: str = "float64",
+) -> est.EstimateTask:
     """The paper-profile Experiment 5.1 estimate task of that cell and family (its data keys, seed, horizon), of
     the run at simulator ``precision`` (``ope_benchmark.with_precision``)."""
     root = str(paths.data_dir(data_dir))
@@ -70,14 +76,17 @@ def estimate_task(problem: str, repetition: int, episodes_per_behaviour: int, fa
     data_tasks = ob.behaviour_data_tasks(cfg, behaviours, root)
     keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
     n_b = len(behaviours)
-    tasks = ob.estimate_tasks(cfg, targets, [keys[r * n_b:(r + 1) * n_b] for r in range(cfg.n_repetitions)], root)
-    return next(t for t in tasks if t.family == family and t.repetition == repetition
-                and t.episodes_per_behaviour == episodes_per_behaviour)
+    tasks = ob.estimate_tasks(cfg, targets, [keys[r * n_b : (r + 1) * n_b] for r in range(cfg.n_repetitions)], root)
+    return next(
+        t
+        for t in tasks
+        if t.family == family and t.repetition == repetition and t.episodes_per_behaviour == episodes_per_behaviour
+    )
 
 
 def _groups(v: torch.Tensor) -> list[float]:
     S = v.shape[-1] - 1
-    return [float(v[..., : S // 2].mean()), float(v[..., S // 2:S].mean()), float(v[..., S].mean())]
+    return [float(v[..., : S // 2].mean()), float(v[..., S // 2 : S].mean()), float(v[..., S].mean())]
 
 
 def produce_diagnosis(task: DiagnosisTask, out: Path, *, data_dir: str | None = None) -> dict[str, Any]:
@@ -86,8 +95,13 @@ def produce_diagnosis(task: DiagnosisTask, out: Path, *, data_dir: str | None = 
 
     cell = estimate_task(task.problem, task.repetition, task.episodes_per_behaviour, "dlmdp", data_dir, task.precision)
     traj = est.task_data(cell, data_dir)
-    cfg = dl.DLMDPConfig(action=est.action_encoding(cell.env), n_steps=task.n_steps, eval_every=task.eval_every,
-                         batch_size=cell.params["dlmdp_batch_size"], seed=cell.seed)
+    cfg = dl.DLMDPConfig(
+        action=est.action_encoding(cell.env),
+        n_steps=task.n_steps,
+        eval_every=task.eval_every,
+        batch_size=cell.params["dlmdp_batch_size"],
+        seed=cell.seed,
+    )
     streams = dl.seeded_streams(cfg.seed, 4)
     model = dl.DLMDP(cfg, traj.state_shape, dl.torch_generator(streams[1]))
     _, held = dl.split_episodes(traj.n_episodes, cfg.heldout_fraction, streams[0])
@@ -96,8 +110,11 @@ def produce_diagnosis(task: DiagnosisTask, out: Path, *, data_dir: str | None = 
 
     def on_eval(step: int, m: dl.LearnedMDP) -> None:
         with torch.no_grad():
-            S, U, Y = m.state_norm(torch.as_tensor(s)), m.action_norm(torch.as_tensor(u)), m.target_norm(
-                torch.as_tensor(y))
+            S, U, Y = (
+                m.state_norm(torch.as_tensor(s)),
+                m.action_norm(torch.as_tensor(u)),
+                m.target_norm(torch.as_tensor(y)),
+            )
             mu_z, sd_z = m.encoder(S)  # type: ignore[attr-defined]
             mu_y, sd_y = m.decoder(torch.cat([mu_z, U], -1))  # type: ignore[attr-defined]
             nll = 0.5 * ((Y - mu_y) / sd_y) ** 2 + torch.log(sd_y) + 0.5 * math.log(2 * math.pi)
@@ -110,31 +127,48 @@ def produce_diagnosis(task: DiagnosisTask, out: Path, *, data_dir: str | None = 
 
     with tg.task_threads():
         fit = dl.train_model(model, traj, streams, progress=False, on_eval=on_eval)
-    cache.save_json(out / DIAGNOSIS_FILE, {
-        "task": {"problem": task.problem, "repetition": task.repetition, "n_tuples": int(traj.n_transitions)},
-        "groups": list(GROUPS), "history": fit.history.to_dict(), "best_step": int(fit.best_step), **rec,
-        "units": "per transition, standardised units; evaluations at z = mu_phi(s)",
-    })  # fmt: skip
+    cache.save_json(
+        out / DIAGNOSIS_FILE,
+        {
+            "task": {"problem": task.problem, "repetition": task.repetition, "n_tuples": int(traj.n_transitions)},
+            "groups": list(GROUPS),
+            "history": fit.history.to_dict(),
+            "best_step": int(fit.best_step),
+            **rec,
+            "units": "per transition, standardised units; evaluations at z = mu_phi(s)",
+        },
+    )
     return {"n_tuples": int(traj.n_transitions)}
 
 
 def load_diagnosis(task: DiagnosisTask, data_dir: str | Path | None = None) -> dict[str, Any]:
     """The stored diagnosis of ``task`` (computed and stored when missing, unless cached-only)."""
     root = str(paths.data_dir(data_dir))
-    art = cache.get_or_compute(DIAGNOSIS_KIND, task, lambda out: produce_diagnosis(task, out, data_dir=root),
-                               code_version=CODE_VERSION, data_dir=root)  # fmt: skip
+    art = cache.get_or_compute(
+        DIAGNOSIS_KIND,
+        task,
+        lambda out: produce_diagnosis(task, out, data_dir=root),
+        code_version=CODE_VERSION,
+        data_dir=root,
+    )
     return art.json(DIAGNOSIS_FILE)
 
 
-def plus_history(problem: str, repetition: int, episodes_per_behaviour: int,
-                 data_dir: str | Path | None = None, precision: str = "float64") -> dict[str, Any]:
+def plus_history(
+    problem: str,
+    repetition: int,
+    episodes_per_behaviour: int,
+    data_dir: str | Path | None = None,
+    precision: str = "float64",
+) -> dict[str, Any]:
     """The DL-MDP+ diagnostics (histories included) of that cell's stored ``ope_estimates`` artifact (of the run
     at simulator ``precision``)."""
     root = str(paths.data_dir(data_dir))
     task = estimate_task(problem, repetition, episodes_per_behaviour, "dlmdp_plus", root, precision)
     store = cache.Cache(root)
-    art = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
-        "dlmdp_plus")))  # fmt: skip
+    art = store.load_key(
+        est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version("dlmdp_plus"))
+    )
     return art.json(est.ESTIMATES_FILE)["diagnostics"]
 
 
@@ -143,15 +177,25 @@ def active_units(kl_dims: np.ndarray | list[float], threshold: float = 0.01) -> 
     return int((np.asarray(kl_dims) > threshold).sum())
 
 
-def _cell_inputs(problem: str, repetition: int, episodes_per_behaviour: int, family: str,
-                 data_dir: str | Path | None, precision: str = "float64") -> tuple[est.EstimateTask, Any, list[Any]]:
+def _cell_inputs(
+    problem: str,
+    repetition: int,
+    episodes_per_behaviour: int,
+    family: str,
+    data_dir: str | Path | None,
+    precision: str = "float64",
+) -> tuple[est.EstimateTask, Any, list[Any]]:
     root = str(paths.data_dir(data_dir))
     task = estimate_task(problem, repetition, episodes_per_behaviour, family, root, precision)
     return task, est.task_data(task, root), [tg.build_policy(s, root) for s in task.targets]
 
 
-def deis_weight_table(problem: str = "pattern", data_dir: str | Path | None = None,
-                      roles: tuple[str, ...] = ("target",), precision: str = "float64") -> list[dict[str, Any]]:
+def deis_weight_table(
+    problem: str = "pattern",
+    data_dir: str | Path | None = None,
+    roles: tuple[str, ...] = ("target",),
+    precision: str = "float64",
+) -> list[dict[str, Any]]:
     """Per (repetition, data size, target of ``roles``): the stored DEIS estimate and where the self-normalised
     weights q_i ∝ γ^{t_i} β_i of eq. 48 put their mass with w ≡ 1 (the per-step ratios β = π/μ alone): Kish ESS
     (Σq)²/Σq² out of the n transitions, the largest share, the reward of that transition, the largest and median
@@ -167,8 +211,9 @@ def deis_weight_table(problem: str = "pattern", data_dir: str | Path | None = No
     for r in range(cfg.n_repetitions):
         for k in cfg.data_sizes:
             task, traj, policies = _cell_inputs(problem, r, k, "deis", root, precision)
-            stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
-                "deis"))).json(est.ESTIMATES_FILE)["values"]["deis"]  # fmt: skip
+            stored = store.load_key(
+                est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version("deis"))
+            ).json(est.ESTIMATES_FILE)["values"]["deis"]
             n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
             for i, spec in enumerate(task.targets):
                 if spec.role not in roles:
@@ -179,19 +224,33 @@ def deis_weight_table(problem: str = "pattern", data_dir: str | Path | None = No
                 q /= q.sum()
                 top = int(np.argmax(q))
                 z_T = (1 - g**T) / (1 - g)
-                rows.append({"repetition": r, "n_tuples": int(n * T), "target": spec.name,
-                             "deis_stored": float(stored[i]), "ess": float(1.0 / np.square(q).sum()),
-                             "n_transitions": int(n * T), "max_share": float(q.max()),
-                             "top_episode": top // T, "top_step": top % T,
-                             "top_reward": float(traj.rewards.ravel()[top]), "single_transition_value":
-                             float(z_T * traj.rewards.ravel()[top]), "max_log_beta": float(log_beta.max()),
-                             "median_log_beta": float(np.median(log_beta))})  # fmt: skip
+                rows.append(
+                    {
+                        "repetition": r,
+                        "n_tuples": int(n * T),
+                        "target": spec.name,
+                        "deis_stored": float(stored[i]),
+                        "ess": float(1.0 / np.square(q).sum()),
+                        "n_transitions": int(n * T),
+                        "max_share": float(q.max()),
+                        "top_episode": top // T,
+                        "top_step": top % T,
+                        "top_reward": float(traj.rewards.ravel()[top]),
+                        "single_transition_value": float(z_T * traj.rewards.ravel()[top]),
+                        "max_log_beta": float(log_beta.max()),
+                        "median_log_beta": float(np.median(log_beta)),
+                    }
+                )
     return rows
 
 
-def fqe_horizon_gap(problem: str, repetition: int = 0, episodes_per_behaviour: int = 3,
-                    targets: tuple[int, ...] = (0, 1, 2, 3, 4), data_dir: str | Path | None = None
-                    ) -> list[dict[str, Any]]:
+def fqe_horizon_gap(
+    problem: str,
+    repetition: int = 0,
+    episodes_per_behaviour: int = 3,
+    targets: tuple[int, ...] = (0, 1, 2, 3, 4),
+    data_dir: str | Path | None = None,
+) -> list[dict[str, Any]]:
     """Per target: the stored (infinite-horizon) FQE value, the T_gt-step FQE (``fqe(horizon=T_gt)``, same
     seed and sizes) and, as the scale of fit noise, the infinite-horizon FQE refitted with another seed. The tail
     bound γ^T_gt·max|Q| is what the horizon alone can account for."""
@@ -200,18 +259,31 @@ def fqe_horizon_gap(problem: str, repetition: int = 0, episodes_per_behaviour: i
     root = str(paths.data_dir(data_dir))
     task, traj, policies = _cell_inputs(problem, repetition, episodes_per_behaviour, "fqe", root)
     store = cache.Cache(root)
-    stored = store.load_key(est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version(
-        "fqe"))).json(est.ESTIMATES_FILE)["values"]["fqe"]  # fmt: skip
+    stored = store.load_key(
+        est.ESTIMATES_KIND, store.key(est.ESTIMATES_KIND, task, est.estimator_code_version("fqe"))
+    ).json(est.ESTIMATES_FILE)["values"]["fqe"]
     p = task.params
-    cfg = FQEConfig(n_iterations=p["fqe_iterations"], steps_per_iteration=p["fqe_steps_per_iteration"],
-                    batch_size=p["fqe_batch_size"], n_action_samples=p["fqe_action_samples"])  # fmt: skip
+    cfg = FQEConfig(
+        n_iterations=p["fqe_iterations"],
+        steps_per_iteration=p["fqe_steps_per_iteration"],
+        batch_size=p["fqe_batch_size"],
+        n_action_samples=p["fqe_action_samples"],
+    )
     rows = []
     with tg.task_threads():
         for k in targets:
             truncated = fqe(traj, policies[k], cfg, seed=task.seed + k, horizon=task.horizon).value
             reseeded = fqe(traj, policies[k], cfg, seed=task.seed + k + 10_000).value
-            rows.append({"target": task.targets[k].name, "fqe_stored": float(stored[k]),
-                         "fqe_T_gt": float(truncated), "fqe_other_seed": float(reseeded),
-                         "horizon_gap": float(stored[k] - truncated), "seed_gap": float(stored[k] - reseeded),
-                         "T_gt": task.horizon, "n_tuples": int(traj.n_transitions)})  # fmt: skip
+            rows.append(
+                {
+                    "target": task.targets[k].name,
+                    "fqe_stored": float(stored[k]),
+                    "fqe_T_gt": float(truncated),
+                    "fqe_other_seed": float(reseeded),
+                    "horizon_gap": float(stored[k] - truncated),
+                    "seed_gap": float(stored[k] - reseeded),
+                    "T_gt": task.horizon,
+                    "n_tuples": int(traj.n_transitions),
+                }
+            )
     return rows

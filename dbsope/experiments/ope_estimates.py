@@ -31,8 +31,14 @@ from typing import Any
 
 from dbsope import cache, versions
 from dbsope.data import Trajectories
-from dbsope.experiments.ope_targets import (BEHAVIOUR_DATA_KIND, EnvConfigT, PolicySpec, build_policy,
-                                           load_behaviour_data, task_threads)
+from dbsope.experiments.ope_targets import (
+    BEHAVIOUR_DATA_KIND,
+    EnvConfigT,
+    PolicySpec,
+    build_policy,
+    load_behaviour_data,
+    task_threads,
+)
 from dbsope.ope import registry
 from dbsope.ope.base import Estimator, EstimatorContext
 from dbsope.policy import Policy
@@ -119,8 +125,9 @@ class EstimateTask:
     def __post_init__(self) -> None:
         check_family(self.family)
         if self.episodes_per_behaviour < 1 or self.horizon < 1:
-            raise ValueError(f"episodes_per_behaviour and horizon must be >= 1, got {self.episodes_per_behaviour}, "
-                             f"{self.horizon}")  # fmt: skip
+            raise ValueError(
+                f"episodes_per_behaviour and horizon must be >= 1, got {self.episodes_per_behaviour}, {self.horizon}"
+            )
 
 
 def task_data(task: EstimateTask, data_dir: str | Path | None) -> Trajectories:
@@ -143,8 +150,15 @@ def estimator(family: str, params: dict[str, int], env: EnvConfigT, horizon: int
     return fam.make(params, context)
 
 
-def run_family(family: str, params: dict[str, int], env: EnvConfigT, traj: Trajectories, targets: list[Policy],
-               horizon: int, seed: int) -> dict[str, Any]:
+def run_family(
+    family: str,
+    params: dict[str, int],
+    env: EnvConfigT,
+    traj: Trajectories,
+    targets: list[Policy],
+    horizon: int,
+    seed: int,
+) -> dict[str, Any]:
     """{"values": {method: [V̂_k]}, "diagnostics": {...}, "stderr": {...}} of one family on ``traj`` for every
     target (``EstimateResult.to_document``)."""
     return estimator(family, params, env, horizon, seed).fit(traj).estimate(targets).to_document()
@@ -160,11 +174,20 @@ def produce_estimates(task: EstimateTask, out: Path, *, data_dir: str | None = N
     for m, v in res["values"].items():
         if len(v) != len(targets):
             raise RuntimeError(f"{task.family} returned {len(v)} values for {m}, expected {len(targets)}")
-    cache.save_json(out / ESTIMATES_FILE, {
-        "family": task.family, "targets": [s.name for s in task.targets], "values": res["values"],
-        "diagnostics": res["diagnostics"], "stderr": res["stderr"], "n_tuples": int(traj.n_transitions),
-        "n_episodes": int(traj.n_episodes),
-        "episodes_per_behaviour": task.episodes_per_behaviour, "repetition": task.repetition, "seed": task.seed,
-        "units": "raw discounted returns sum_t gamma^t r_t, gamma 0.5",
-    })  # fmt: skip
+    cache.save_json(
+        out / ESTIMATES_FILE,
+        {
+            "family": task.family,
+            "targets": [s.name for s in task.targets],
+            "values": res["values"],
+            "diagnostics": res["diagnostics"],
+            "stderr": res["stderr"],
+            "n_tuples": int(traj.n_transitions),
+            "n_episodes": int(traj.n_episodes),
+            "episodes_per_behaviour": task.episodes_per_behaviour,
+            "repetition": task.repetition,
+            "seed": task.seed,
+            "units": "raw discounted returns sum_t gamma^t r_t, gamma 0.5",
+        },
+    )
     return {"n_tuples": int(traj.n_transitions), "estimator_s": time.perf_counter() - t0}

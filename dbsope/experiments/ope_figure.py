@@ -11,8 +11,8 @@ PDWIS is the paper's step-wise weighted IS), else ``ope_estimates.METHOD_LABELS`
 from __future__ import annotations
 
 import re
-
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -24,16 +24,32 @@ from dbsope.experiments.ope_estimates import METHOD_LABELS, PAPER_METHODS
 from dbsope.problems import control_problem
 from dbsope.verdicts import DOES_NOT_HOLD, HOLDS, PARTLY, UNDETERMINED, Verdict, from_count
 
-DISPLAY_NAMES = {"dlmdp": "DL-MDP", "deis": "DEIS", "pdwis": "PDWIS", "pdis": "PDIS", "wis": "WIS", "tis": "TIS",
-                 "fqe": "FQE", "dr": "DR", "wdr": "WDR", "feedforward": "feed-forward model"}
+DISPLAY_NAMES = {
+    "dlmdp": "DL-MDP",
+    "deis": "DEIS",
+    "pdwis": "PDWIS",
+    "pdis": "PDIS",
+    "wis": "WIS",
+    "tis": "TIS",
+    "fqe": "FQE",
+    "dr": "DR",
+    "wdr": "WDR",
+    "feedforward": "feed-forward model",
+}
 _STYLE: dict[str, dict[str, Any]] = {
-    "dlmdp": {"color": "#d62728", "marker": "o"}, "deis": {"color": "#1f77b4", "marker": "s"},
-    "pdwis": {"color": "#2ca02c", "marker": "^"}, "fqe": {"color": "#9467bd", "marker": "D", "mfc": "none"},
-    "dr": {"color": "#8c564b", "marker": "v"}, "wdr": {"color": "#e377c2", "marker": "<"},
-    "feedforward": {"color": "#ff7f0e", "marker": ">"}, "pdis": {"color": "#7f7f7f", "marker": "x"},
-    "wis": {"color": "#bcbd22", "marker": "+"}, "tis": {"color": "#17becf", "marker": "*"},
-    "tpdis": {"color": "#393b79", "marker": "P"}, "dlmdp_plus": {"color": "#000000", "marker": "o", "lw": 2.0},
-}  # fmt: skip
+    "dlmdp": {"color": "#d62728", "marker": "o"},
+    "deis": {"color": "#1f77b4", "marker": "s"},
+    "pdwis": {"color": "#2ca02c", "marker": "^"},
+    "fqe": {"color": "#9467bd", "marker": "D", "mfc": "none"},
+    "dr": {"color": "#8c564b", "marker": "v"},
+    "wdr": {"color": "#e377c2", "marker": "<"},
+    "feedforward": {"color": "#ff7f0e", "marker": ">"},
+    "pdis": {"color": "#7f7f7f", "marker": "x"},
+    "wis": {"color": "#bcbd22", "marker": "+"},
+    "tis": {"color": "#17becf", "marker": "*"},
+    "tpdis": {"color": "#393b79", "marker": "P"},
+    "dlmdp_plus": {"color": "#000000", "marker": "o", "lw": 2.0},
+}
 _RESERVE_COLORS = ("#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354")
 _RESERVE_MARKERS = ("X", "h", "p", "d", "H", "8", "1")
 OFFSET_FRACTION = 0.012
@@ -50,8 +66,10 @@ def method_styles(methods: Sequence[str]) -> dict[str, dict[str, Any]]:
     unknown = [m for m in methods if m not in _STYLE]
     styles = {m: dict(_STYLE[m]) for m in methods if m in _STYLE}
     for i, m in enumerate(unknown):
-        styles[m] = {"color": _RESERVE_COLORS[i % len(_RESERVE_COLORS)],
-                     "marker": _RESERVE_MARKERS[(i // len(_RESERVE_COLORS) + i) % len(_RESERVE_MARKERS)]}
+        styles[m] = {
+            "color": _RESERVE_COLORS[i % len(_RESERVE_COLORS)],
+            "marker": _RESERVE_MARKERS[(i // len(_RESERVE_COLORS) + i) % len(_RESERVE_MARKERS)],
+        }
     return styles
 
 
@@ -70,15 +88,23 @@ def draw_panel(ax: Axes, result: Any, metric: str, methods: Sequence[str], refer
     for k, m in enumerate(shown):
         mean, std = _row(result, m, metric, "mean"), _row(result, m, metric, "std")
         std = np.nan_to_num(std)
-        lower, upper = (np.minimum(std, mean + 1.0), np.minimum(std, 1.0 - mean)) if metric == "spearman" else (
-            std, std)
+        lower, upper = (
+            (np.minimum(std, mean + 1.0), np.minimum(std, 1.0 - mean)) if metric == "spearman" else (std, std)
+        )
         lows.append(np.nanmin(mean - lower) if np.isfinite(mean).any() else np.nan)
         highs.append(np.nanmax(mean + upper) if np.isfinite(mean).any() else np.nan)
         dx = (k - (len(shown) - 1) / 2) * OFFSET_FRACTION * span
         yerr = np.vstack([np.maximum(lower, 0.0), np.maximum(upper, 0.0)])
-        ax.errorbar(x + dx, mean, yerr=yerr, ls="--" if m == reference else "-",
-                    label=display_name(m) + (" (reference)" if m == reference else ""), capsize=2.5, ms=4.5,
-                    **{"lw": 1.2, **styles[m]})
+        ax.errorbar(
+            x + dx,
+            mean,
+            yerr=yerr,
+            ls="--" if m == reference else "-",
+            label=display_name(m) + (" (reference)" if m == reference else ""),
+            capsize=2.5,
+            ms=4.5,
+            **{"lw": 1.2, **styles[m]},
+        )
     ax.set_xticks(x)
     ax.set_xticklabels([f"{int(v):,}" for v in x], fontsize=8)
     ax.set_xlabel(r"$|\rho^\mu|$ (logged transitions)")
@@ -118,55 +144,76 @@ def draw_benchmark(fig: Figure, result: Any) -> np.ndarray:
     axes[1, 0].set_title("other estimators (DL-MDP dashed): RMSE, log scale", fontsize=9)
     axes[1, 1].set_title("other estimators: rank correlation", fontsize=9)
     gt = result.ground_truth_summary["targets"]
-    fig.suptitle(f"{control_problem(result.config.problem).title}: OPE of {len(result.truths)} targets "
-                 f"(true J: mean {gt['mean']:.2f}, range [{gt['min']:.2f}, {gt['max']:.2f}]), "
-                 f"mean ± std over {result.config.n_repetitions} repetitions", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        f"{control_problem(result.config.problem).title}: OPE of {len(result.truths)} targets "
+        f"(true J: mean {gt['mean']:.2f}, range [{gt['min']:.2f}, {gt['max']:.2f}]), "
+        f"mean ± std over {result.config.n_repetitions} repetitions",
+        fontsize=9,
+    )
     return axes
 
 
 def ground_truth_markdown(result: Any) -> str:
     gts = result.ground_truth_summary
-    return (f"Ground truth J(π), raw discounted returns (γ = 0.5), {result.config.n_gt_episodes} BGM episodes per "
-            f"policy, T_gt = {gts['T_gt']} (tail bound {gts['tail_bound']:.1e}); std: {gts['std_convention']}.")
+    return (
+        f"Ground truth J(π), raw discounted returns (γ = 0.5), {result.config.n_gt_episodes} BGM episodes per "
+        f"policy, T_gt = {gts['T_gt']} (tail bound {gts['tail_bound']:.1e}); std: {gts['std_convention']}."
+    )
 
 
 def ground_truth_frame(result: Any) -> pd.DataFrame:
     gts = result.ground_truth_summary
-    rows = {"targets (this run)": gts["targets"], "targets (paper)": gts["paper"]["targets"],
-            "behaviours (this run)": gts["behaviours"], "behaviours (paper)": gts["paper"]["behaviours"]}
+    rows = {
+        "targets (this run)": gts["targets"],
+        "targets (paper)": gts["paper"]["targets"],
+        "behaviours (this run)": gts["behaviours"],
+        "behaviours (paper)": gts["paper"]["behaviours"],
+    }
     return pd.DataFrame(rows).T[["mean", "max", "min", "std"]].round(3)
 
 
 def targets_frame(result: Any) -> pd.DataFrame:
     """Per target: role, ground truth and its standard error, the paper's estimators (repetition 1, largest data)."""
-    return pd.DataFrame({"role": result.target_roles, "J (ground truth)": result.truths,
-                         "stderr": result.truth_stderr,
-                         **{f"{display_name(m)} (rep 1, largest data)": result.estimates[m][0, -1]
-                            for m in PAPER_METHODS if m in result.estimates}},
-                        index=result.target_names).round(3)  # fmt: skip
+    return pd.DataFrame(
+        {
+            "role": result.target_roles,
+            "J (ground truth)": result.truths,
+            "stderr": result.truth_stderr,
+            **{
+                f"{display_name(m)} (rep 1, largest data)": result.estimates[m][0, -1]
+                for m in PAPER_METHODS
+                if m in result.estimates
+            },
+        },
+        index=result.target_names,
+    ).round(3)
 
 
 def metric_frame(result: Any, metric: str) -> pd.DataFrame:
     """``metric`` per estimator and data size, "mean ± std" over repetitions."""
     out = {}
     for m, row in result.tables["methods"].items():
-        out[display_name(m)] = [None if a is None else f"{a:.3f} ± {b:.3f}"
-                                for a, b in zip(row[metric]["mean"], row[metric]["std"])]
+        out[display_name(m)] = [
+            None if a is None else f"{a:.3f} ± {b:.3f}" for a, b in zip(row[metric]["mean"], row[metric]["std"])
+        ]
     return pd.DataFrame(out, index=[f"|ρ^μ| = {n:,}" for n in result.n_tuples]).T
 
 
 def reliability_markdown(result: Any) -> str:
     gts = result.ground_truth_summary
     rel = gts["ranking_reliability"]
-    return (f"Targets span a wide range (std ≥ range / 3): **{'yes' if gts['wide_range'] else 'no'}** (std / range = "
-            f"{_num(gts['targets']['std_over_range'])}; the paper's own values give 0.30 (pattern) and 0.32 "
-            f"(frequency)). Ground-truth ranking: {rel['pairs_resolved_2se']:.0%} of the {rel['n_pairs']} target "
-            f"pairs differ by > 2 paired standard errors, split-half Spearman {_num(rel['split_half_spearman'])}.")
+    return (
+        f"Targets span a wide range (std ≥ range / 3): **{'yes' if gts['wide_range'] else 'no'}** (std / range = "
+        f"{_num(gts['targets']['std_over_range'])}; the paper's own values give 0.30 (pattern) and 0.32 "
+        f"(frequency)). Ground-truth ranking: {rel['pairs_resolved_2se']:.0%} of the {rel['n_pairs']} target "
+        f"pairs differ by > 2 paired standard errors, split-half Spearman {_num(rel['split_half_spearman'])}."
+    )
 
 
 def costs_frame(result: Any) -> pd.DataFrame:
-    return pd.DataFrame({k: v for k, v in result.costs.items()
-                         if k in ("training", "behaviour_data", "ground_truth")}).T
+    return pd.DataFrame(
+        {k: v for k, v in result.costs.items() if k in ("training", "behaviour_data", "ground_truth")}
+    ).T
 
 
 def verdicts(sidecar: dict[str, Any]) -> list[Verdict]:
@@ -190,25 +237,35 @@ def verdicts(sidecar: dict[str, Any]) -> list[Verdict]:
         else:
             status = from_count(n_ok, len(decided))
         versus = display_name(other) if other != "threshold" else "the threshold"
-        out.append(Verdict(c["claim"].replace("PDWIS", display_name("pdwis")),
-                           f"{display_name(ours)} vs {versus} by |ρ^μ| — {numbers}", status,
-                           f"holds at {n_ok} of {len(decided)} sizes" + (f" ({need} needed)" if need else "")
-                           if decided else "a compared number is undefined at every size"))
+        out.append(
+            Verdict(
+                c["claim"].replace("PDWIS", display_name("pdwis")),
+                f"{display_name(ours)} vs {versus} by |ρ^μ| — {numbers}",
+                status,
+                f"holds at {n_ok} of {len(decided)} sizes" + (f" ({need} needed)" if need else "")
+                if decided
+                else "a compared number is undefined at every size",
+            )
+        )
     return out
 
 
 def closing_markdown(result: Any, profile: str) -> str:
     gts = result.ground_truth_summary
     gt, paper = gts["targets"], gts["paper"]["targets"]
-    text = (f"**Closing note ({profile} profile, {result.config.problem} control).** Ground truth over the "
-            f"{len(result.truths)} targets: mean {gt['mean']:.2f}, max {gt['max']:.2f}, min {gt['min']:.2f}, "
-            f"std {gt['std']:.2f} (the paper: {paper['mean']:.2f}, {paper['max']:.2f}, {paper['min']:.2f}, "
-            f"{paper['std']:.2f}); behaviours mean {gts['behaviours']['mean']:.2f}. Simulated brain-seconds: "
-            f"behaviour data {result.costs['behaviour_data']['brain_seconds']:,.0f}, ground truth "
-            f"{result.costs['ground_truth']['brain_seconds']:,.0f}.")
+    text = (
+        f"**Closing note ({profile} profile, {result.config.problem} control).** Ground truth over the "
+        f"{len(result.truths)} targets: mean {gt['mean']:.2f}, max {gt['max']:.2f}, min {gt['min']:.2f}, "
+        f"std {gt['std']:.2f} (the paper: {paper['mean']:.2f}, {paper['max']:.2f}, {paper['min']:.2f}, "
+        f"{paper['std']:.2f}); behaviours mean {gts['behaviours']['mean']:.2f}. Simulated brain-seconds: "
+        f"behaviour data {result.costs['behaviour_data']['brain_seconds']:,.0f}, ground truth "
+        f"{result.costs['ground_truth']['brain_seconds']:,.0f}."
+    )
     if profile != "paper":
-        text += (" *Smoke-profile numbers (synthetic stand-in simulator, tiny sizes) exercise the pipeline and say "
-                 "nothing about the claims.*")
+        text += (
+            " *Smoke-profile numbers (synthetic stand-in simulator, tiny sizes) exercise the pipeline and say "
+            "nothing about the claims.*"
+        )
     return text
 
 

@@ -33,7 +33,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import numpy as np
 
@@ -48,7 +48,7 @@ from dbsope.envs.rollout import rollout
 from dbsope.policy import Policy
 from dbsope.problems import control_problem, problem_of
 
-EnvConfigT = Union[PatternEnvConfig, FrequencyEnvConfig]
+EnvConfigT = PatternEnvConfig | FrequencyEnvConfig
 BEHAVIOUR_DATA_KIND = "ope_behaviour_data"
 GROUND_TRUTH_KIND = "ope_ground_truth"
 TRAJECTORIES_FILE = "trajectories.npz"
@@ -86,8 +86,10 @@ class PolicySpec:
         check_exploration(self.problem, self.behaviour_exploration)
         check_periodic_weight(self.problem, self.behaviour_periodic_weight)
         if not 1 <= self.behaviour_episode <= self.target_episode:
-            raise ValueError("PolicySpec needs 1 <= behaviour_episode <= target_episode, got "
-                             f"{self.behaviour_episode} and {self.target_episode}")  # fmt: skip
+            raise ValueError(
+                "PolicySpec needs 1 <= behaviour_episode <= target_episode, got "
+                f"{self.behaviour_episode} and {self.target_episode}"
+            )
 
     @property
     def role(self) -> Role:
@@ -119,32 +121,66 @@ def check_periodic_weight(problem: str, weight: float) -> None:
         raise ValueError(f"behaviour_periodic_weight applies to the pattern problem only, got {weight} for {problem!r}")
 
 
-def checkpoint_key(problem: str, config_name: str, training: tr.TrainingConfig, train_seed: int, episode: int,
-                   data_dir: str | Path | None = None) -> str:
+def checkpoint_key(
+    problem: str,
+    config_name: str,
+    training: tr.TrainingConfig,
+    train_seed: int,
+    episode: int,
+    data_dir: str | Path | None = None,
+) -> str:
     """The cache key of a training checkpoint (computed from its config; the artifact need not exist)."""
     env_cfg = tr.env_config(problem, training)
-    cfg = tr.checkpoint_config(problem, config_name, env_cfg, resolved_reward(env_cfg, data_dir),
-                               training.brains_per_controller, train_seed, episode)  # fmt: skip
+    cfg = tr.checkpoint_config(
+        problem,
+        config_name,
+        env_cfg,
+        resolved_reward(env_cfg, data_dir),
+        training.brains_per_controller,
+        train_seed,
+        episode,
+    )
     return cache.Cache(data_dir).key(tr.ARTIFACT_KIND, cfg)
 
 
-def policy_specs(problem: Literal["pattern", "frequency"], training: tr.TrainingConfig, train_seed: int,
-                 target_episode: int, behaviour_episode: int, mixture_weights: tuple[float, ...],
-                 data_dir: str | Path | None = None, behaviour_exploration: float | None = None,
-                 behaviour_periodic_weight: float = 0.0) -> tuple[list[PolicySpec], list[PolicySpec]]:
+def policy_specs(
+    problem: Literal["pattern", "frequency"],
+    training: tr.TrainingConfig,
+    train_seed: int,
+    target_episode: int,
+    behaviour_episode: int,
+    mixture_weights: tuple[float, ...],
+    data_dir: str | Path | None = None,
+    behaviour_exploration: float | None = None,
+    behaviour_periodic_weight: float = 0.0,
+) -> tuple[list[PolicySpec], list[PolicySpec]]:
     """(targets, behaviours): the 4 trained targets, then for each i its synthetic targets in ``mixture_weights``
     order (4 + 16 = 20 at the paper's settings); and μ_1..μ_4 (§5.1, eq. 26), μ_i with ``behaviour_exploration``
     and ``behaviour_periodic_weight``."""
     if any(not 0.0 < c < 1.0 for c in mixture_weights):
         raise ValueError(f"mixture_weights must lie strictly in (0, 1), got {mixture_weights}")
     names = tr.config_names(problem)
-    keys = {n: (checkpoint_key(problem, n, training, train_seed, target_episode, data_dir),
-                checkpoint_key(problem, n, training, train_seed, behaviour_episode, data_dir)) for n in names}
+    keys = {
+        n: (
+            checkpoint_key(problem, n, training, train_seed, target_episode, data_dir),
+            checkpoint_key(problem, n, training, train_seed, behaviour_episode, data_dir),
+        )
+        for n in names
+    }
 
     def spec(n: str, c: float) -> PolicySpec:
-        return PolicySpec(problem, training, train_seed, n, target_episode, behaviour_episode, c, *keys[n],
-                          behaviour_exploration=None if c == 1.0 else behaviour_exploration,
-                          behaviour_periodic_weight=0.0 if c == 1.0 else behaviour_periodic_weight)
+        return PolicySpec(
+            problem,
+            training,
+            train_seed,
+            n,
+            target_episode,
+            behaviour_episode,
+            c,
+            *keys[n],
+            behaviour_exploration=None if c == 1.0 else behaviour_exploration,
+            behaviour_periodic_weight=0.0 if c == 1.0 else behaviour_periodic_weight,
+        )
 
     targets = [spec(n, 1.0) for n in names] + [spec(n, c) for n in names for c in mixture_weights]
     return targets, [spec(n, 0.0) for n in names]
@@ -155,8 +191,16 @@ def build_policy(spec: PolicySpec, data_dir: str | Path | None = None) -> Policy
     root = str(paths.data_dir(data_dir))
     if spec.role == "behaviour":
         return _behaviour_policy(spec, root)
-    target = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name, spec.target_episode,
-                                spec.target_key, "target", root)  # fmt: skip
+    target = _checkpoint_policy(
+        spec.problem,
+        spec.training,
+        spec.train_seed,
+        spec.config_name,
+        spec.target_episode,
+        spec.target_key,
+        "target",
+        root,
+    )
     if spec.role == "target":
         return target
     return MixturePolicy(target, _behaviour_policy(spec, root), spec.c, name=spec.name)
@@ -164,9 +208,17 @@ def build_policy(spec: PolicySpec, data_dir: str | Path | None = None) -> Policy
 
 def _behaviour_policy(spec: PolicySpec, root: str) -> Policy:
     """μ_i: the checkpoint's behaviour form, mixed with the periodic pattern when ``behaviour_periodic_weight`` > 0."""
-    checkpoint = _checkpoint_policy(spec.problem, spec.training, spec.train_seed, spec.config_name,
-                                    spec.behaviour_episode, spec.behaviour_key, "behaviour", root,
-                                    spec.behaviour_exploration)  # fmt: skip
+    checkpoint = _checkpoint_policy(
+        spec.problem,
+        spec.training,
+        spec.train_seed,
+        spec.config_name,
+        spec.behaviour_episode,
+        spec.behaviour_key,
+        "behaviour",
+        root,
+        spec.behaviour_exploration,
+    )
     w = spec.behaviour_periodic_weight
     if w == 0:
         return checkpoint
@@ -178,14 +230,26 @@ def _behaviour_policy(spec: PolicySpec, root: str) -> Policy:
 
 
 @functools.lru_cache(maxsize=64)
-def _checkpoint_policy(problem: str, training: tr.TrainingConfig, train_seed: int, config_name: str, episode: int,
-                       key: str, form: str, data_dir: str, exploration: float | None = None) -> Policy:
+def _checkpoint_policy(
+    problem: str,
+    training: tr.TrainingConfig,
+    train_seed: int,
+    config_name: str,
+    episode: int,
+    key: str,
+    form: str,
+    data_dir: str,
+    exploration: float | None = None,
+) -> Policy:
     """One stored controller as a Policy (memoised per process: policies are stateless, randomness is passed in)."""
-    agent, art = tr.load_checkpoint(problem, config_name, episode, seed=train_seed, training=training,
-                                    data_dir=data_dir)  # fmt: skip
+    agent, art = tr.load_checkpoint(
+        problem, config_name, episode, seed=train_seed, training=training, data_dir=data_dir
+    )
     if art.key != key:
-        raise ValueError(f"checkpoint {config_name}@{episode} has key {art.key[:12]}, the spec expects {key[:12]}: "
-                         "rebuild the specs with policy_specs")  # fmt: skip
+        raise ValueError(
+            f"checkpoint {config_name}@{episode} has key {art.key[:12]}, the spec expects {key[:12]}: "
+            "rebuild the specs with policy_specs"
+        )
     pol = agent.policy(form, exploration)
     pol.name = f"{config_name}@{episode}"
     return pol
@@ -247,18 +311,29 @@ class BehaviourDataTask:
         return brain_seconds(self.env, self.n_episodes, self.env.horizon)
 
 
-def produce_behaviour_data(task: BehaviourDataTask, out: Path, *, data_dir: str | None = None,
-                           batch_size: int = 8) -> dict[str, Any]:
+def produce_behaviour_data(
+    task: BehaviourDataTask, out: Path, *, data_dir: str | None = None, batch_size: int = 8
+) -> dict[str, Any]:
     """``dbsope.parallel`` producer: the logged episodes as ``trajectories.npz`` (+ sidecar)."""
     env = make_env(task.env)
     policy = build_policy(task.policy, data_dir)
     with task_threads():
         traj = rollout(env, policy, task.n_episodes, seed=task.seed, batch_size=batch_size, policy_id=task.policy_id)
-    traj.save(out / TRAJECTORIES_FILE, config=_plain(task), units={
-        "rewards": "eq. 4/13 reward per 2-s window", "states": "running EI (1) and beta power (mV^2), 20 samples",
-        "behavior_logp": "log-probability (frequency) or log-density of the score vector (pattern)"})  # fmt: skip
-    return {"brain_seconds": task.brain_seconds, "n_episodes": task.n_episodes, "policy": task.policy.name,
-            "mean_return_discounted": float(traj.episode_returns().mean())}  # fmt: skip
+    traj.save(
+        out / TRAJECTORIES_FILE,
+        config=_plain(task),
+        units={
+            "rewards": "eq. 4/13 reward per 2-s window",
+            "states": "running EI (1) and beta power (mV^2), 20 samples",
+            "behavior_logp": "log-probability (frequency) or log-density of the score vector (pattern)",
+        },
+    )
+    return {
+        "brain_seconds": task.brain_seconds,
+        "n_episodes": task.n_episodes,
+        "policy": task.policy.name,
+        "mean_return_discounted": float(traj.episode_returns().mean()),
+    }
 
 
 def load_behaviour_data(art: cache.Artifact) -> Any:
@@ -283,22 +358,38 @@ class GroundTruthTask:
         return brain_seconds(self.env, self.n_episodes, self.n_steps)
 
 
-def produce_ground_truth(task: GroundTruthTask, out: Path, *, data_dir: str | None = None,
-                         batch_size: int = 8) -> dict[str, Any]:
+def produce_ground_truth(
+    task: GroundTruthTask, out: Path, *, data_dir: str | None = None, batch_size: int = 8
+) -> dict[str, Any]:
     """``dbsope.parallel`` producer: per-episode rewards (n, T_gt) and returns, their mean and standard error."""
     env = make_env(task.env)
     with task_threads():
-        traj = rollout(env, build_policy(task.policy, data_dir), task.n_episodes, seed=task.seed,
-                       batch_size=batch_size, n_steps=task.n_steps)  # fmt: skip
+        traj = rollout(
+            env,
+            build_policy(task.policy, data_dir),
+            task.n_episodes,
+            seed=task.seed,
+            batch_size=batch_size,
+            n_steps=task.n_steps,
+        )
     returns = traj.episode_returns()
     value, stderr = float(returns.mean()), float(returns.std(ddof=1) / math.sqrt(len(returns)))
-    cache.save_arrays(out / GROUND_TRUTH_FILE, {"rewards": traj.rewards, "returns_discounted": returns,
-                                                "brain_seeds": traj.seeds})  # fmt: skip
-    cache.save_json(out / "summary.json", {
-        "policy": task.policy.name, "role": task.policy.role, "value": value, "stderr": stderr,
-        "n_episodes": task.n_episodes, "n_steps": task.n_steps, "tail_bound": tail_bound(task.env, task.n_steps),
-        "units": "raw discounted return sum_t gamma^t r_t, gamma 0.5, truncated at n_steps (|tail| <= tail_bound)",
-    })  # fmt: skip
+    cache.save_arrays(
+        out / GROUND_TRUTH_FILE, {"rewards": traj.rewards, "returns_discounted": returns, "brain_seeds": traj.seeds}
+    )
+    cache.save_json(
+        out / "summary.json",
+        {
+            "policy": task.policy.name,
+            "role": task.policy.role,
+            "value": value,
+            "stderr": stderr,
+            "n_episodes": task.n_episodes,
+            "n_steps": task.n_steps,
+            "tail_bound": tail_bound(task.env, task.n_steps),
+            "units": "raw discounted return sum_t gamma^t r_t, gamma 0.5, truncated at n_steps (|tail| <= tail_bound)",
+        },
+    )
     return {"brain_seconds": task.brain_seconds, "value": value, "stderr": stderr}
 
 

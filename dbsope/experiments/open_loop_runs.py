@@ -107,8 +107,9 @@ def open_loop_figure_runs(
         return {"simulated_brain_s": len(RUNS) * cfg.n_brains * (cfg.n_windows + 1) * cfg.window_ms / 1000.0}
 
     version = simulated_code_version("bgm", cfg.precision)
-    art = cache.get_or_compute("open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir,
-                               code_version=version)
+    art = cache.get_or_compute(
+        "open_loop_biomarkers", cfg, compute, fresh=fresh, data_dir=data_dir, code_version=version
+    )
     a = art.arrays("runs.npz")
     return {
         key: WindowSeries(

@@ -45,7 +45,7 @@ class OpenLoopSpec:
         if self.kind not in ("frequency", "pattern"):
             raise ValueError(f"OpenLoopSpec.kind must be 'frequency' or 'pattern', got {self.kind!r}")
 
-    def build(self, env_config: "FrequencyEnvConfig | PatternEnvConfig") -> "Policy":
+    def build(self, env_config: FrequencyEnvConfig | PatternEnvConfig) -> Policy:
         from dbsope.agents.open_loop import FixedPattern, PeriodicFrequency, evenly_spaced_pattern
         from dbsope.envs.core import FrequencyEnvConfig, PatternEnvConfig
 
@@ -63,7 +63,7 @@ class OpenLoopSpec:
 class RolloutChunk:
     """Episodes [lo, hi) of run ``seed`` of an open-loop policy on ``env`` (``n_steps``: truncation, mdp.md §6)."""
 
-    env: "FrequencyEnvConfig | PatternEnvConfig"
+    env: FrequencyEnvConfig | PatternEnvConfig
     policy: OpenLoopSpec
     seed: int
     lo: int
@@ -87,18 +87,25 @@ class RolloutChunk:
         return self.n_episodes * (self.env.warmup_windows + steps) * self.env.window_ms / 1000.0
 
 
-def run_rollout_chunk(chunk: RolloutChunk) -> "Trajectories":
+def run_rollout_chunk(chunk: RolloutChunk) -> Trajectories:
     """Roll out one chunk (``dbsope.envs.rollout`` with ``first_episode=lo``)."""
     from dbsope.envs.core import make_env
     from dbsope.envs.rollout import rollout
 
     env = make_env(chunk.env)
-    return rollout(env, chunk.policy.build(chunk.env), chunk.n_episodes, seed=chunk.seed,
-                   batch_size=chunk.batch_size, n_steps=chunk.n_steps, first_episode=chunk.lo)  # fmt: skip
+    return rollout(
+        env,
+        chunk.policy.build(chunk.env),
+        chunk.n_episodes,
+        seed=chunk.seed,
+        batch_size=chunk.batch_size,
+        n_steps=chunk.n_steps,
+        first_episode=chunk.lo,
+    )
 
 
 def rollout_chunks(
-    env: "FrequencyEnvConfig | PatternEnvConfig",
+    env: FrequencyEnvConfig | PatternEnvConfig,
     policy: OpenLoopSpec,
     n_episodes: int,
     *,
@@ -111,8 +118,10 @@ def rollout_chunks(
     check_count("n_episodes", n_episodes)
     check_count("chunk_size", chunk_size)
     n_chunks = math.ceil(n_episodes / chunk_size)
-    return [RolloutChunk(env, policy, seed, k * chunk_size, min((k + 1) * chunk_size, n_episodes), n_steps,
-                         batch_size) for k in range(n_chunks)]  # fmt: skip
+    return [
+        RolloutChunk(env, policy, seed, k * chunk_size, min((k + 1) * chunk_size, n_episodes), n_steps, batch_size)
+        for k in range(n_chunks)
+    ]
 
 
 ROLLOUT_CHUNK_KIND = "rollout_chunk"
@@ -137,7 +146,7 @@ def produce_rollout_chunk(chunk: RolloutChunk, out: Path) -> dict[str, Any]:
 
 def parallel_rollout(
     executor: Executor,
-    env: "FrequencyEnvConfig | PatternEnvConfig",
+    env: FrequencyEnvConfig | PatternEnvConfig,
     policy: OpenLoopSpec,
     n_episodes: int,
     *,
@@ -148,18 +157,29 @@ def parallel_rollout(
     cached: bool = False,
     fresh: bool = False,
     data_dir: str | os.PathLike[str] | None = None,
-) -> "Trajectories":
+) -> Trajectories:
     """``rollout(make_env(env), policy, n_episodes, seed=seed)`` computed as chunk tasks on ``executor`` and
     concatenated in episode order; ``cached``: each chunk is a ``rollout_chunk`` cache artifact (resumable)."""
     from dbsope.data import Trajectories
 
-    chunks = rollout_chunks(env, policy, n_episodes, seed=seed, chunk_size=chunk_size, n_steps=n_steps,
-                            batch_size=batch_size)  # fmt: skip
+    chunks = rollout_chunks(
+        env, policy, n_episodes, seed=seed, chunk_size=chunk_size, n_steps=n_steps, batch_size=batch_size
+    )
     cost = [c.brain_seconds for c in chunks]
     if not cached:
-        return Trajectories.concatenate(executor.map(run_rollout_chunk, chunks, desc="rollout chunks", cost=cost,
-                                                     unit="brain-s"))  # fmt: skip
-    arts = map_cached(executor, ROLLOUT_CHUNK_KIND, produce_rollout_chunk, chunks, fresh=fresh, data_dir=data_dir,
-                      code_version=rollout_code_version(chunks[0]), desc="rollout chunks", cost=cost,
-                      unit="brain-s")  # fmt: skip
+        return Trajectories.concatenate(
+            executor.map(run_rollout_chunk, chunks, desc="rollout chunks", cost=cost, unit="brain-s")
+        )
+    arts = map_cached(
+        executor,
+        ROLLOUT_CHUNK_KIND,
+        produce_rollout_chunk,
+        chunks,
+        fresh=fresh,
+        data_dir=data_dir,
+        code_version=rollout_code_version(chunks[0]),
+        desc="rollout chunks",
+        cost=cost,
+        unit="brain-s",
+    )
     return Trajectories.concatenate([Trajectories.load(a.file(TRAJECTORIES_FILE)) for a in arts])

@@ -72,10 +72,14 @@ class CEMConfig:
         if self.n_iterations < 1:
             raise ValueError(f"n_iterations must be >= 1, got {self.n_iterations}")
         if not 0 < self.smoothing <= 1 or not 0 < self.p_floor < 0.5:
-            raise ValueError(f"smoothing must be in (0, 1] and p_floor in (0, 0.5), got {self.smoothing}, {self.p_floor}")
+            raise ValueError(
+                f"smoothing must be in (0, 1] and p_floor in (0, 0.5), got {self.smoothing}, {self.p_floor}"
+            )
         if not 0 <= self.init_weight < 1 or self.init_spread_slots < 1:
-            raise ValueError(f"init_weight must be in [0, 1) and init_spread_slots >= 1, got {self.init_weight}, "
-                             f"{self.init_spread_slots}")
+            raise ValueError(
+                f"init_weight must be in [0, 1) and init_spread_slots >= 1, got {self.init_weight}, "
+                f"{self.init_spread_slots}"
+            )
         if len(self.injected) > self.population:
             raise ValueError(f"at most population={self.population} injected patterns, got {len(self.injected)}")
         for name, slots in [("init_slots", self.init_slots), *(("injected", s) for s in self.injected)]:
@@ -155,15 +159,20 @@ class IterationResult:
         return float(self.elite_scores[0])
 
 
-def cem_iteration(cfg: CEMConfig, iteration: int, probs: np.ndarray, objective: Objective,
-                  prev_elite: tuple[np.ndarray, np.ndarray] | None = None, batch_size: int | None = None,
-                  ) -> IterationResult:
+def cem_iteration(
+    cfg: CEMConfig,
+    iteration: int,
+    probs: np.ndarray,
+    objective: Objective,
+    prev_elite: tuple[np.ndarray, np.ndarray] | None = None,
+    batch_size: int | None = None,
+) -> IterationResult:
     """Sample, evaluate (in chunks of ``batch_size``; the result does not depend on it), select, update."""
     patterns = sample_candidates(cfg, probs, iteration)
     step = len(patterns) if batch_size is None else batch_size
     if step < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    chunks = [objective(patterns[i:i + step]) for i in range(0, len(patterns), step)]
+    chunks = [objective(patterns[i : i + step]) for i in range(0, len(patterns), step)]
     scores = np.concatenate([c[0] for c in chunks]).astype(np.float64)
     details = {k: np.concatenate([c[1][k] for c in chunks]) for k in chunks[0][1]}
     pool_p, pool_s = patterns, scores
@@ -172,8 +181,16 @@ def cem_iteration(cfg: CEMConfig, iteration: int, probs: np.ndarray, objective: 
     order = np.argsort(pool_s, kind="stable")[: cfg.n_elite]
     elite_p, elite_s = pool_p[order], pool_s[order]
     nxt = (1 - cfg.smoothing) * np.asarray(probs) + cfg.smoothing * elite_p.mean(axis=0)
-    return IterationResult(iteration, np.asarray(probs, dtype=np.float64), patterns, scores, details, elite_p,
-                           elite_s, np.clip(nxt, cfg.p_floor, 1 - cfg.p_floor))
+    return IterationResult(
+        iteration,
+        np.asarray(probs, dtype=np.float64),
+        patterns,
+        scores,
+        details,
+        elite_p,
+        elite_s,
+        np.clip(nxt, cfg.p_floor, 1 - cfg.p_floor),
+    )
 
 
 def run_cem(cfg: CEMConfig, objective: Objective, batch_size: int | None = None) -> list[IterationResult]:
@@ -211,8 +228,9 @@ class BrainObjectiveConfig:
 
     def __post_init__(self) -> None:
         if self.beta_penalty < 0 or (self.beta_penalty > 0 and not self.xi_beta_mv2 > 0):
-            raise ValueError(f"beta_penalty must be >= 0, and > 0 needs xi_beta_mv2 > 0; got {self.beta_penalty}, "
-                             f"{self.xi_beta_mv2}")
+            raise ValueError(
+                f"beta_penalty must be >= 0, and > 0 needs xi_beta_mv2 > 0; got {self.beta_penalty}, {self.xi_beta_mv2}"
+            )
         if len(self.seeds) < 1 or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds must be at least one distinct brain seed, got {self.seeds}")
         if not 0 <= self.skip_windows < self.n_windows:
@@ -226,9 +244,15 @@ class BrainObjectiveConfig:
         return int(round(self.window_ms / self.slot_ms))
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(condition=self.condition, window_ms=self.window_ms, state_period_ms=self.state_period_ms,
-                         warmup_windows=self.warmup_windows, simulator=self.simulator, n_threads=1,
-                         precision=self.precision)
+        return EnvConfig(
+            condition=self.condition,
+            window_ms=self.window_ms,
+            state_period_ms=self.state_period_ms,
+            warmup_windows=self.warmup_windows,
+            simulator=self.simulator,
+            n_threads=1,
+            precision=self.precision,
+        )
 
 
 class BrainObjective:
@@ -243,8 +267,12 @@ class BrainObjective:
         self.n_brain_windows = 0
         """Stimulated brain-windows simulated so far (the warm-up not counted)."""
 
-    def windows(self, *, onsets_ms: np.ndarray | None = None, dbs_hz: float | None = None,
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def windows(
+        self,
+        *,
+        onsets_ms: np.ndarray | None = None,
+        dbs_hz: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """ē and β̄ (n_brains, n_windows − skip_windows) of one stimulation: pulse onsets (ms from each window's
         start, repeated every window) or periodic DBS at ``dbs_hz`` (phase continuing across windows)."""
         if (onsets_ms is None) == (dbs_hz is None):

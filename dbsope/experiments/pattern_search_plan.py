@@ -16,16 +16,24 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from dbsope import cache, versions
 from dbsope.config import KEY_NEUTRAL, Profiles, resolve
-from dbsope.experiments.pattern_search import (BrainObjective, BrainObjectiveConfig, CEMConfig, IterationResult,
-                                               burst_pattern, cem_iteration, initial_probs)
+from dbsope.experiments.pattern_search import (
+    BrainObjective,
+    BrainObjectiveConfig,
+    CEMConfig,
+    IterationResult,
+    burst_pattern,
+    cem_iteration,
+    initial_probs,
+)
 
 ITERATION_KIND = "pattern_search_iteration"
 VALIDATION_KIND = "pattern_search_validation"
@@ -73,19 +81,29 @@ class PatternSearchConfig:
 
     def __post_init__(self) -> None:
         if set(self.train_seeds) & set(self.heldout_seeds):
-            raise ValueError(f"train_seeds and heldout_seeds must be disjoint, both hold "
-                             f"{sorted(set(self.train_seeds) & set(self.heldout_seeds))}")
+            raise ValueError(
+                f"train_seeds and heldout_seeds must be disjoint, both hold "
+                f"{sorted(set(self.train_seeds) & set(self.heldout_seeds))}"
+            )
         if not self.grids_ms:
             raise ValueError("grids_ms must name at least one grid (ms)")
 
-    def objective(self, seeds: tuple[int, ...], slot_ms: float, condition: str = "pd",
-                  xi_beta_mv2: float | None = None) -> BrainObjectiveConfig:
+    def objective(
+        self, seeds: tuple[int, ...], slot_ms: float, condition: str = "pd", xi_beta_mv2: float | None = None
+    ) -> BrainObjectiveConfig:
         """Validation objectives (``xi_beta_mv2`` None) carry no penalty; the search's carry ``beta_penalty``."""
         penalty = {} if xi_beta_mv2 is None else {"xi_beta_mv2": xi_beta_mv2, "beta_penalty": self.beta_penalty}
-        return BrainObjectiveConfig(seeds=seeds, condition=condition, slot_ms=slot_ms,  # type: ignore[arg-type]
-                                    window_ms=self.window_ms, n_windows=self.n_windows,
-                                    skip_windows=self.skip_windows, simulator=self.simulator,
-                                    precision=self.precision, **penalty)
+        return BrainObjectiveConfig(
+            seeds=seeds,
+            condition=condition,
+            slot_ms=slot_ms,  # type: ignore[arg-type]
+            window_ms=self.window_ms,
+            n_windows=self.n_windows,
+            skip_windows=self.skip_windows,
+            simulator=self.simulator,
+            precision=self.precision,
+            **penalty,
+        )
 
 
 def calibrated_xi_beta(cfg: PatternSearchConfig, data_dir: str | Path | None) -> float:
@@ -97,10 +115,21 @@ def calibrated_xi_beta(cfg: PatternSearchConfig, data_dir: str | Path | None) ->
 
 
 PROFILES: Profiles = {
-    "smoke": {"simulator": "synthetic", "train_seeds": (1901, 1902), "heldout_seeds": (1911, 1912),
-              "efficiency_pulses": (120,), "population": 6, "n_elite": 2, "n_iterations": 2, "fine_population": 4,
-              "fine_n_elite": 2, "fine_n_iterations": 1, "efficiency_population": 4, "efficiency_n_elite": 2,
-              "efficiency_n_iterations": 1},
+    "smoke": {
+        "simulator": "synthetic",
+        "train_seeds": (1901, 1902),
+        "heldout_seeds": (1911, 1912),
+        "efficiency_pulses": (120,),
+        "population": 6,
+        "n_elite": 2,
+        "n_iterations": 2,
+        "fine_population": 4,
+        "fine_n_elite": 2,
+        "fine_n_iterations": 1,
+        "efficiency_population": 4,
+        "efficiency_n_elite": 2,
+        "efficiency_n_iterations": 1,
+    },
     "paper": {},
 }
 
@@ -122,22 +151,48 @@ def onsets_to_slots(onsets_ms: np.ndarray, slot_ms: float) -> tuple[int, ...]:
     return tuple(int(s) for s in np.round(np.asarray(onsets_ms) / slot_ms).astype(np.int64))
 
 
-def cem_config(cfg: PatternSearchConfig, grid_ms: float, n_pulses: int,
-               warm_onsets_ms: np.ndarray | None = None, coarse_ms: float | None = None) -> CEMConfig:
+def cem_config(
+    cfg: PatternSearchConfig,
+    grid_ms: float,
+    n_pulses: int,
+    warm_onsets_ms: np.ndarray | None = None,
+    coarse_ms: float | None = None,
+) -> CEMConfig:
     """The CEM settings of one search: uniform start with the burst family, or warm-started from a coarser best."""
     n_slots = int(round(cfg.window_ms / grid_ms))
     if warm_onsets_ms is not None and coarse_ms is not None:
         warm = onsets_to_slots(warm_onsets_ms, grid_ms)
         family = burst_family(n_slots, n_pulses)
         pairs = [family[n] for n in (f"{n_pulses // L}x{L}" for L in (2, 3)) if n in family]
-        return CEMConfig(n_slots, n_pulses, cfg.fine_population, cfg.fine_n_elite, cfg.fine_n_iterations,
-                         cfg.smoothing, seed=cfg.seed, init_slots=warm, init_weight=cfg.warm_weight,
-                         init_spread_slots=int(round(coarse_ms / grid_ms)), injected=(warm, *pairs))
+        return CEMConfig(
+            n_slots,
+            n_pulses,
+            cfg.fine_population,
+            cfg.fine_n_elite,
+            cfg.fine_n_iterations,
+            cfg.smoothing,
+            seed=cfg.seed,
+            init_slots=warm,
+            init_weight=cfg.warm_weight,
+            init_spread_slots=int(round(coarse_ms / grid_ms)),
+            injected=(warm, *pairs),
+        )
     eff = n_pulses != cfg.n_pulses
-    pop, elite, iters = ((cfg.efficiency_population, cfg.efficiency_n_elite, cfg.efficiency_n_iterations) if eff
-                         else (cfg.population, cfg.n_elite, cfg.n_iterations))
-    return CEMConfig(n_slots, n_pulses, pop, elite, iters, cfg.smoothing, seed=cfg.seed,
-                     injected=tuple(burst_family(n_slots, n_pulses).values())[:pop])
+    pop, elite, iters = (
+        (cfg.efficiency_population, cfg.efficiency_n_elite, cfg.efficiency_n_iterations)
+        if eff
+        else (cfg.population, cfg.n_elite, cfg.n_iterations)
+    )
+    return CEMConfig(
+        n_slots,
+        n_pulses,
+        pop,
+        elite,
+        iters,
+        cfg.smoothing,
+        seed=cfg.seed,
+        injected=tuple(burst_family(n_slots, n_pulses).values())[:pop],
+    )
 
 
 def _load_iteration(art: cache.Artifact, cem: CEMConfig, t: int) -> IterationResult:
@@ -148,44 +203,82 @@ def _load_iteration(art: cache.Artifact, cem: CEMConfig, t: int) -> IterationRes
         np.put_along_axis(out, slots.astype(np.int64), 1, axis=1)
         return out
 
-    return IterationResult(t, a["probs"], pats(a["slots"]), a["scores"], {"e_bar": a["e_bar"], "beta_bar": a["beta_bar"]},
-                           pats(a["elite_slots"]), a["elite_scores"], a["next_probs"])
+    return IterationResult(
+        t,
+        a["probs"],
+        pats(a["slots"]),
+        a["scores"],
+        {"e_bar": a["e_bar"], "beta_bar": a["beta_bar"]},
+        pats(a["elite_slots"]),
+        a["elite_scores"],
+        a["next_probs"],
+    )
 
 
 def _slots(patterns: np.ndarray) -> np.ndarray:
     return np.stack([np.flatnonzero(r) for r in patterns]).astype(np.int16)
 
 
-def run_search(cfg: PatternSearchConfig, cem: CEMConfig, obj_cfg: BrainObjectiveConfig, data_dir: str | Path | None,
-               log: Callable[[str], None] = lambda s: None) -> list[IterationResult]:
+def run_search(
+    cfg: PatternSearchConfig,
+    cem: CEMConfig,
+    obj_cfg: BrainObjectiveConfig,
+    data_dir: str | Path | None,
+    log: Callable[[str], None] = lambda s: None,
+) -> list[IterationResult]:
     """All iterations of one search; each is loaded if stored, else computed from the previous one and stored."""
     objective: list[BrainObjective] = []
     probs, elite, out = initial_probs(cem), None, []
     version = versions.simulated(cfg.simulator, cfg.precision)
     for t in range(cem.n_iterations):
+
         def compute(d: Path, t: int = t, probs: np.ndarray = probs, elite: Any = elite) -> dict[str, Any]:
             if not objective:
                 objective.append(BrainObjective(obj_cfg))
             c0, n0 = time.process_time(), objective[0].n_brain_windows
             res = cem_iteration(cem, t, probs, objective[0], elite)
-            cache.save_arrays(d / "iteration.npz", {
-                "probs": res.probs, "slots": _slots(res.patterns), "scores": res.scores, **res.details,
-                "elite_slots": _slots(res.elite_patterns), "elite_scores": res.elite_scores,
-                "next_probs": res.next_probs})
-            return {"cpu_s": round(time.process_time() - c0, 3),
-                    "brain_windows": objective[0].n_brain_windows - n0, "best_score": res.best_score}
-        art = cache.get_or_compute(ITERATION_KIND, {"cem": cem, "objective": obj_cfg, "iteration": t}, compute,
-                                   data_dir=data_dir, code_version=version)
+            cache.save_arrays(
+                d / "iteration.npz",
+                {
+                    "probs": res.probs,
+                    "slots": _slots(res.patterns),
+                    "scores": res.scores,
+                    **res.details,
+                    "elite_slots": _slots(res.elite_patterns),
+                    "elite_scores": res.elite_scores,
+                    "next_probs": res.next_probs,
+                },
+            )
+            return {
+                "cpu_s": round(time.process_time() - c0, 3),
+                "brain_windows": objective[0].n_brain_windows - n0,
+                "best_score": res.best_score,
+            }
+
+        art = cache.get_or_compute(
+            ITERATION_KIND,
+            {"cem": cem, "objective": obj_cfg, "iteration": t},
+            compute,
+            data_dir=data_dir,
+            code_version=version,
+        )
         res = _load_iteration(art, cem, t)
-        log(f"n_slots={cem.n_slots} k={cem.n_pulses} it={t}: best score {res.best_score:.4f}, "
-            f"population {np.min(res.scores):.4f}-{np.max(res.scores):.4f} ({art.stats.get('cpu_s', 0)} cpu-s)")
+        log(
+            f"n_slots={cem.n_slots} k={cem.n_pulses} it={t}: best score {res.best_score:.4f}, "
+            f"population {np.min(res.scores):.4f}-{np.max(res.scores):.4f} ({art.stats.get('cpu_s', 0)} cpu-s)"
+        )
         out.append(res)
         probs, elite = res.next_probs, (res.elite_patterns, res.elite_scores)
     return out
 
 
-def validate(cfg: PatternSearchConfig, stimulus: dict[str, Any], data_dir: str | Path | None,
-             condition: str = "pd", slot_ms: float = 10.0) -> dict[str, Any]:
+def validate(
+    cfg: PatternSearchConfig,
+    stimulus: dict[str, Any],
+    data_dir: str | Path | None,
+    condition: str = "pd",
+    slot_ms: float = 10.0,
+) -> dict[str, Any]:
     """Held-out ē and β̄ of one stimulation ({"onsets_ms": [...]} or {"dbs_hz": f}): per brain the mean of windows
     2..n_windows, then mean and sd (ddof 1) over the held-out brains."""
     obj_cfg = cfg.objective(cfg.heldout_seeds, slot_ms, condition)
@@ -198,13 +291,26 @@ def validate(cfg: PatternSearchConfig, stimulus: dict[str, Any], data_dir: str |
         cache.save_arrays(d / "windows.npz", {"e_bar": e, "beta_bar": b})
         return {"brain_windows": obj.n_brain_windows}
 
-    art = cache.get_or_compute(VALIDATION_KIND, {"objective": obj_cfg, "stimulus": stim}, compute,
-                               data_dir=data_dir, code_version=versions.simulated(cfg.simulator, cfg.precision))
+    art = cache.get_or_compute(
+        VALIDATION_KIND,
+        {"objective": obj_cfg, "stimulus": stim},
+        compute,
+        data_dir=data_dir,
+        code_version=versions.simulated(cfg.simulator, cfg.precision),
+    )
     w = art.arrays("windows.npz")
     e, b = w["e_bar"].mean(axis=1), w["beta_bar"].mean(axis=1)
-    sd = (lambda x: float(x.std(ddof=1)) if x.size > 1 else 0.0)
-    return {"e_bar": {"mean": float(e.mean()), "sd": sd(e)}, "beta_bar": {"mean": float(b.mean()), "sd": sd(b)},
-            "per_brain_e_bar": e, "per_brain_beta_bar": b, "brain_window_e_bar_min": float(w["e_bar"].min())}
+
+    def sd(x: np.ndarray) -> float:
+        return float(x.std(ddof=1)) if x.size > 1 else 0.0
+
+    return {
+        "e_bar": {"mean": float(e.mean()), "sd": sd(e)},
+        "beta_bar": {"mean": float(b.mean()), "sd": sd(b)},
+        "per_brain_e_bar": e,
+        "per_brain_beta_bar": b,
+        "brain_window_e_bar_min": float(w["e_bar"].min()),
+    }
 
 
 def _summary(iters: list[IterationResult], cem: CEMConfig, obj_cfg: BrainObjectiveConfig) -> dict[str, Any]:
@@ -215,33 +321,49 @@ def _summary(iters: list[IterationResult], cem: CEMConfig, obj_cfg: BrainObjecti
     n = np.cumsum([len(r.scores) for r in iters])
     best_so_far = [int(np.argmin(scores[:m])) for m in n]
     best_idx = best_so_far[-1]
-    return {"grid_ms": obj_cfg.slot_ms, "n_pulses": cem.n_pulses, "n_slots": cem.n_slots,
-            "n_patterns_evaluated": int(n[-1]),
-            "progress": {"n_evaluated": n, "best_score": np.array([r.best_score for r in iters]),
-                         "best_e_bar": e[best_so_far], "best_beta_bar": b[best_so_far],
-                         "population_median_e_bar": np.array([float(np.median(r.details["e_bar"].mean(axis=(1, 2))))
-                                                              for r in iters]),
-                         "min_e_bar_any_beta": np.minimum.accumulate(e)[n - 1]},
-            "onsets_ms": np.flatnonzero(np.concatenate([r.patterns for r in iters])[best_idx]) * obj_cfg.slot_ms,
-            "train_score": float(scores[best_idx]), "train_e_bar": float(e[best_idx]),
-            "train_beta_bar": float(b[best_idx]), "injected_train_e_bar": e[: len(cem.injected)],
-            "injected_train_beta_bar": b[: len(cem.injected)], "cem": asdict(cem)}
+    return {
+        "grid_ms": obj_cfg.slot_ms,
+        "n_pulses": cem.n_pulses,
+        "n_slots": cem.n_slots,
+        "n_patterns_evaluated": int(n[-1]),
+        "progress": {
+            "n_evaluated": n,
+            "best_score": np.array([r.best_score for r in iters]),
+            "best_e_bar": e[best_so_far],
+            "best_beta_bar": b[best_so_far],
+            "population_median_e_bar": np.array(
+                [float(np.median(r.details["e_bar"].mean(axis=(1, 2)))) for r in iters]
+            ),
+            "min_e_bar_any_beta": np.minimum.accumulate(e)[n - 1],
+        },
+        "onsets_ms": np.flatnonzero(np.concatenate([r.patterns for r in iters])[best_idx]) * obj_cfg.slot_ms,
+        "train_score": float(scores[best_idx]),
+        "train_e_bar": float(e[best_idx]),
+        "train_beta_bar": float(b[best_idx]),
+        "injected_train_e_bar": e[: len(cem.injected)],
+        "injected_train_beta_bar": b[: len(cem.injected)],
+        "cem": asdict(cem),
+    }
 
 
-def run_plan(cfg: PatternSearchConfig, data_dir: str | Path | None = None,
-             log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+def run_plan(
+    cfg: PatternSearchConfig, data_dir: str | Path | None = None, log: Callable[[str], None] = lambda s: None
+) -> dict[str, Any]:
     """Every search, in order (grids of ``n_pulses``, then the efficiency pulse counts), and the validation runs."""
     searches: dict[str, dict[str, Any]] = {}
     warm, coarse = None, None
     xi_beta = calibrated_xi_beta(cfg, data_dir)
     plan = [(g, cfg.n_pulses) for g in cfg.grids_ms] + [(cfg.grids_ms[0], k) for k in cfg.efficiency_pulses]
+
     def search(cem: CEMConfig, grid: float) -> dict[str, Any]:
         obj_cfg = cfg.objective(cfg.train_seeds, grid, xi_beta_mv2=xi_beta)
         s = _summary(run_search(cfg, cem, obj_cfg, data_dir, log), cem, obj_cfg)
         s["heldout"] = validate(cfg, {"onsets_ms": s["onsets_ms"]}, data_dir, slot_ms=grid)
-        log(f"  grid {grid:g} ms, k={cem.n_pulses}: train ē {s['train_e_bar']:.4f}; held-out ē "
+        log(
+            f"  grid {grid:g} ms, k={cem.n_pulses}: train ē {s['train_e_bar']:.4f}; held-out ē "
             f"{s['heldout']['e_bar']['mean']:.4f} ± {s['heldout']['e_bar']['sd']:.4f}, β̄ "
-            f"{s['heldout']['beta_bar']['mean']:.2f} ± {s['heldout']['beta_bar']['sd']:.2f}")
+            f"{s['heldout']['beta_bar']['mean']:.2f} ± {s['heldout']['beta_bar']['sd']:.2f}"
+        )
         return s
 
     for i, (grid, k) in enumerate(plan):
@@ -254,20 +376,37 @@ def run_plan(cfg: PatternSearchConfig, data_dir: str | Path | None = None,
         g0 = cfg.grids_ms[0]
         s0 = searches[f"g{g0:g}_k{cfg.n_pulses}"]
         start = tuple(s0["cem"]["injected"][int(np.argmin(s0["injected_train_e_bar"]))])
-        cem = CEMConfig(s0["n_slots"], cfg.n_pulses, cfg.fine_population, cfg.fine_n_elite, cfg.fine_n_iterations,
-                        cfg.smoothing, seed=cfg.seed, init_slots=start, init_weight=cfg.warm_weight,
-                        injected=(start,))
+        cem = CEMConfig(
+            s0["n_slots"],
+            cfg.n_pulses,
+            cfg.fine_population,
+            cfg.fine_n_elite,
+            cfg.fine_n_iterations,
+            cfg.smoothing,
+            seed=cfg.seed,
+            init_slots=start,
+            init_weight=cfg.warm_weight,
+            injected=(start,),
+        )
         searches[f"g{g0:g}_k{cfg.n_pulses}_local"] = {**search(cem, g0), "start_slots": start}
     n_slots0 = int(round(cfg.window_ms / cfg.grids_ms[0]))
-    periodic = {k: validate(cfg, {"dbs_hz": k * 1000.0 / cfg.window_ms}, data_dir)
-                for k in (cfg.n_pulses, *cfg.efficiency_pulses)}
-    references = {"pd_no_dbs": validate(cfg, {"dbs_hz": 0.0}, data_dir),
-                  "healthy_no_dbs": validate(cfg, {"dbs_hz": 0.0}, data_dir, condition="healthy")}
+    periodic = {
+        k: validate(cfg, {"dbs_hz": k * 1000.0 / cfg.window_ms}, data_dir)
+        for k in (cfg.n_pulses, *cfg.efficiency_pulses)
+    }
+    references = {
+        "pd_no_dbs": validate(cfg, {"dbs_hz": 0.0}, data_dir),
+        "healthy_no_dbs": validate(cfg, {"dbs_hz": 0.0}, data_dir, condition="healthy"),
+    }
     for name, slots in burst_family(n_slots0, cfg.n_pulses).items():
         references[f"bursts_{name}"] = validate(cfg, {"onsets_ms": np.asarray(slots) * cfg.grids_ms[0]}, data_dir)
     log("validation done")
-    return {"searches": searches, "periodic": periodic, "references": references,
-            "n_patterns_evaluated": int(sum(s["n_patterns_evaluated"] for s in searches.values()))}
+    return {
+        "searches": searches,
+        "periodic": periodic,
+        "references": references,
+        "n_patterns_evaluated": int(sum(s["n_patterns_evaluated"] for s in searches.values())),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -175,9 +175,18 @@ def plan(only: Sequence[str] = ()) -> tuple[list[Stage], list[Path]]:
     return [s for s in STAGES if s.name in names], [nb for nb in notebooks if nb.stem[:5] in wanted]
 
 
-def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, data_dir: str | None = None,
-              scheduler: str | None = None, workers: int | None = None, figures_dir: str | None = None,
-              out: Any = sys.stdout, precision: str = "float64") -> int:  # fmt: skip
+def reproduce(
+    profile: str,
+    *,
+    only: Sequence[str] = (),
+    fresh: bool = False,
+    data_dir: str | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    figures_dir: str | None = None,
+    out: Any = sys.stdout,
+    precision: str = "float64",
+) -> int:
     """Run the planned stages on one executor, then the notebooks; returns an exit code (0: all ok).
     ``precision``: the simulator arithmetic of every stage and figure ("float64", or the opt-in "float32", whose
     figures go to ``paths.precision_figures_dir``)."""
@@ -191,8 +200,10 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     if fresh:
         root = Path(data_dir) if data_dir else paths.default_root() / "fresh-data"
         if root.exists() and any(root.iterdir()):
-            raise ValueError(f"--fresh recomputes into an empty data directory, but {root} is not empty; "
-                             "remove it or pass another --data-dir")
+            raise ValueError(
+                f"--fresh recomputes into an empty data directory, but {root} is not empty; "
+                "remove it or pass another --data-dir"
+            )
         data_dir = str(root)
     data = str(paths.data_dir(data_dir))
     stages, notebooks = plan(only)
@@ -201,9 +212,13 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     backend = "dask" if scheduler else ("processes" if workers and workers > 1 else "inprocess")
     planned = {s.name: s.cost_brain_s(profile) for s in stages}
     total = sum(planned.values())
-    print(f"dbsope reproduce: profile {profile}, precision {precision}, data {data}, backend {backend}; stages "
-          f"{[s.name for s in stages]} ({total:,.0f} simulated brain-seconds planned at most; cached artifacts are "
-          f"loaded, not recomputed), then {len(notebooks)} notebooks into {figures}", file=out, flush=True)  # fmt: skip
+    print(
+        f"dbsope reproduce: profile {profile}, precision {precision}, data {data}, backend {backend}; stages "
+        f"{[s.name for s in stages]} ({total:,.0f} simulated brain-seconds planned at most; cached artifacts are "
+        f"loaded, not recomputed), then {len(notebooks)} notebooks into {figures}",
+        file=out,
+        flush=True,
+    )
     done_brain_s, t_start = 0.0, time.perf_counter()
     from tqdm.auto import tqdm
 
@@ -211,8 +226,12 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
     # In-process, torch's default threads on the tiny policy/agent networks cost up to a third of a stage's CPU
     # (docs/performance.md §1); one torch thread matches what every worker process gets (dbsope.parallel).
     torch_threads = task_threads(1) if backend == "inprocess" else contextlib.nullcontext()
-    with parallel.make_executor(backend, workers=workers if backend != "inprocess" else None,
-                                scheduler=scheduler) as executor, torch_threads:  # fmt: skip
+    with (
+        parallel.make_executor(
+            backend, workers=workers if backend != "inprocess" else None, scheduler=scheduler
+        ) as executor,
+        torch_threads,
+    ):
         for stage in stages:
             t0 = time.perf_counter()
             bar.set_postfix_str(stage.name)
@@ -222,26 +241,38 @@ def reproduce(profile: str, *, only: Sequence[str] = (), fresh: bool = False, da
             bar.update(planned[stage.name])
             rate = (time.perf_counter() - t_start) / done_brain_s if done_brain_s else 0.0
             eta = rate * (total - done_brain_s)
-            print(f"  stage {stage.name}: {wall:.1f} s wall (≤ {planned[stage.name]:,.0f} brain-s planned); "
-                  f"ETA of the remaining stages ≤ {eta / 60:.1f} min", file=out, flush=True)  # fmt: skip
+            print(
+                f"  stage {stage.name}: {wall:.1f} s wall (≤ {planned[stage.name]:,.0f} brain-s planned); "
+                f"ETA of the remaining stages ≤ {eta / 60:.1f} min",
+                file=out,
+                flush=True,
+            )
     bar.close()
     failures = []
     for nb in notebooks:
         try:
-            run = run_notebook(nb, profile=profile, parameters={"precision": precision}, figures_dir=notebook_figures,
-                               data_dir=data)
+            run = run_notebook(
+                nb, profile=profile, parameters={"precision": precision}, figures_dir=notebook_figures, data_dir=data
+            )
             print(f"  {nb.stem}: ok in {run.wall_s:.1f} s", file=out, flush=True)
         except NotebookError as e:
             failures.append(nb.stem)
             print(f"  {nb.stem}: FAILED: {e}", file=out, flush=True)
-    print(f"dbsope reproduce: {len(notebooks) - len(failures)}/{len(notebooks)} notebooks ok in "
-          f"{time.perf_counter() - t_start:.0f} s" + (f"; failed: {failures}" if failures else ""), file=out)
+    print(
+        f"dbsope reproduce: {len(notebooks) - len(failures)}/{len(notebooks)} notebooks ok in "
+        f"{time.perf_counter() - t_start:.0f} s" + (f"; failed: {failures}" if failures else ""),
+        file=out,
+    )
     return 1 if failures else 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = subparsers.add_parser("reproduce", help="run every stage in dependency order, then every figure notebook",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = subparsers.add_parser(
+        "reproduce",
+        help="run every stage in dependency order, then every figure notebook",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--profile", choices=PROFILE_NAMES, default="smoke")
     p.add_argument("--fresh", action="store_true", help="recompute everything into an empty data directory")
     p.add_argument("--only", nargs="+", default=[], metavar="FIG", help="figure prefixes, e.g. fig09 fig11")
@@ -261,15 +292,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def _run(args: argparse.Namespace) -> int:
     if args.scheduler and args.workers:
-        print("dbsope reproduce: give --scheduler (a cluster) or --workers (local processes), not both", file=sys.stderr)
+        print(
+            "dbsope reproduce: give --scheduler (a cluster) or --workers (local processes), not both", file=sys.stderr
+        )
         return 2
     if args.workers is not None and args.workers < 1:
         print(f"dbsope reproduce: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     try:
-        return reproduce(args.profile, only=args.only, fresh=args.fresh, data_dir=args.data_dir,
-                         scheduler=args.scheduler, workers=args.workers, figures_dir=args.figures_dir,
-                         precision=args.precision)  # fmt: skip
+        return reproduce(
+            args.profile,
+            only=args.only,
+            fresh=args.fresh,
+            data_dir=args.data_dir,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            figures_dir=args.figures_dir,
+            precision=args.precision,
+        )
     except ValueError as e:
         print(f"dbsope reproduce: {e}", file=sys.stderr)
         return 2

@@ -7,7 +7,8 @@ in their modules. Each adapter takes the settings its family declares in the reg
 from __future__ import annotations
 
 import time
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from dbsope.data import Trajectories
 from dbsope.ope.base import EstimateResult, EstimatorContext, TargetEstimate
@@ -23,7 +24,7 @@ class LoggedData:
         self.params, self.context = dict(params), context
         self._traj: Trajectories | None = None
 
-    def fit(self, trajectories: Trajectories) -> "LoggedData":
+    def fit(self, trajectories: Trajectories) -> LoggedData:
         self._traj = trajectories
         return self
 
@@ -48,8 +49,14 @@ class ImportanceSampling(LoggedData):
         for pi in policies:
             lp = target_logp(traj, pi)
             for m in self.methods:
-                res = importance_sampling(traj.rewards, traj.behavior_logp, lp, traj.gamma, m,  # type: ignore[arg-type]
-                                          log_density=traj.kind == "scores")
+                res = importance_sampling(
+                    traj.rewards,
+                    traj.behavior_logp,
+                    lp,
+                    traj.gamma,
+                    m,  # type: ignore[arg-type]
+                    log_density=traj.kind == "scores",
+                )
                 diag = {"ess_final_step": res.ess} if m == "pdwis" else {}
                 out[m].append(TargetEstimate(res.value, diagnostics=diag))
         return EstimateResult({m: tuple(v) for m, v in out.items()})
@@ -83,8 +90,12 @@ class FittedQ(LoggedData):
         from dbsope.ope.fqe import FQEConfig, fqe
 
         p = self.params
-        cfg = FQEConfig(n_iterations=p["fqe_iterations"], steps_per_iteration=p["fqe_steps_per_iteration"],
-                        batch_size=p["fqe_batch_size"], n_action_samples=p["fqe_action_samples"])  # fmt: skip
+        cfg = FQEConfig(
+            n_iterations=p["fqe_iterations"],
+            steps_per_iteration=p["fqe_steps_per_iteration"],
+            batch_size=p["fqe_batch_size"],
+            n_action_samples=p["fqe_action_samples"],
+        )
         dr_cfg, traj = DRConfig(fqe=cfg), self.trajectories
         out: dict[str, list[TargetEstimate]] = {m: [] for m in self.methods}
         for k, pi in enumerate(policies):
@@ -112,14 +123,19 @@ class LearnedModel:
         self._traj: Trajectories | None = None
         self._fit_s = 0.0
 
-    def fit(self, trajectories: Trajectories) -> "LearnedModel":
+    def fit(self, trajectories: Trajectories) -> LearnedModel:
         from dbsope.ope.dlmdp import DLMDPConfig, fit_dlmdp
         from dbsope.ope.feedforward import FeedForwardConfig, fit_feedforward
 
         p = self.params
-        common = dict(action=self.context.action, n_steps=p["dlmdp_steps"], batch_size=p["dlmdp_batch_size"],
-                      eval_every=min(p["dlmdp_eval_every"], p["dlmdp_steps"]), seed=self.context.seed,
-                      patience=p["dlmdp_patience"])  # fmt: skip
+        common = dict(
+            action=self.context.action,
+            n_steps=p["dlmdp_steps"],
+            batch_size=p["dlmdp_batch_size"],
+            eval_every=min(p["dlmdp_eval_every"], p["dlmdp_steps"]),
+            seed=self.context.seed,
+            patience=p["dlmdp_patience"],
+        )
         t0 = time.perf_counter()
         if self.model == "dlmdp":
             self._fit = fit_dlmdp(trajectories, DLMDPConfig(**common))  # type: ignore[arg-type]
@@ -135,12 +151,19 @@ class LearnedModel:
         if self._fit is None or self._traj is None:
             raise RuntimeError("LearnedModel.estimate called before fit(trajectories)")
         t0 = time.perf_counter()
-        rollout = RolloutConfig(n_episodes=self.params["model_rollouts"], horizon=self.context.horizon,
-                                seed=self.context.seed)  # fmt: skip
+        rollout = RolloutConfig(
+            n_episodes=self.params["model_rollouts"], horizon=self.context.horizon, seed=self.context.seed
+        )
         est = evaluate_policies(self._fit.model, list(policies), self._traj, rollout)
-        return EstimateResult({self.model: tuple(TargetEstimate(e.value, e.stderr) for e in est)},
-                              {"best_step": int(self._fit.best_step), "steps_run": int(self._fit.history.step[-1]),
-                               "fit_s": self._fit_s, "rollout_s": time.perf_counter() - t0})  # fmt: skip
+        return EstimateResult(
+            {self.model: tuple(TargetEstimate(e.value, e.stderr) for e in est)},
+            {
+                "best_step": int(self._fit.best_step),
+                "steps_run": int(self._fit.history.step[-1]),
+                "fit_s": self._fit_s,
+                "rollout_s": time.perf_counter() - t0,
+            },
+        )
 
 
 def dlmdp(params: Mapping[str, int], context: EstimatorContext) -> LearnedModel:
@@ -165,14 +188,19 @@ class LearnedModelPlus:
         self._pf: Any = None
         self._traj: Trajectories | None = None
 
-    def fit(self, trajectories: Trajectories) -> "LearnedModelPlus":
+    def fit(self, trajectories: Trajectories) -> LearnedModelPlus:
         from dbsope.ope.dlmdp_plus import DLMDPPlusConfig, fit_dlmdp_plus
 
         p = self.params
-        cfg = DLMDPPlusConfig(action=self.context.action, n_steps=p["plus_steps"],
-                              eval_every=min(p["plus_eval_every"], p["plus_steps"]), patience=p["plus_patience"],
-                              selection_horizon=self.context.horizon, gamma=float(trajectories.gamma),
-                              seed=self.context.seed)  # fmt: skip
+        cfg = DLMDPPlusConfig(
+            action=self.context.action,
+            n_steps=p["plus_steps"],
+            eval_every=min(p["plus_eval_every"], p["plus_steps"]),
+            patience=p["plus_patience"],
+            selection_horizon=self.context.horizon,
+            gamma=float(trajectories.gamma),
+            seed=self.context.seed,
+        )
         self._pf, self._traj = fit_dlmdp_plus(trajectories, cfg), trajectories
         return self
 
@@ -183,16 +211,28 @@ class LearnedModelPlus:
         if pf is None or traj is None:
             raise RuntimeError("LearnedModelPlus.estimate called before fit(trajectories)")
         t0 = time.perf_counter()
-        est = evaluate_policies_plus(pf.model, list(policies), traj, self.params["plus_rollouts"],
-                                     self.context.horizon, self.context.seed)  # fmt: skip
+        est = evaluate_policies_plus(
+            pf.model, list(policies), traj, self.params["plus_rollouts"], self.context.horizon, self.context.seed
+        )
         b = list(pf.kstep["step"]).index(pf.best_step)
         kstep = {k: v for k, v in pf.kstep.items() if k != "step"}
-        history = {**pf.fit.history.to_dict(), **{f"kstep_{k}": v.tolist() for k, v in kstep.items()},
-                   "kl_dims": pf.kl_dims.tolist(), "decoder_std": pf.decoder_std.tolist()}
-        return EstimateResult({"dlmdp_plus": tuple(TargetEstimate(e.value, e.stderr) for e in est)},
-                              {"best_step": int(pf.best_step), "steps_run": int(pf.fit.history.step[-1]),
-                               "fit_s": pf.fit_s, "rollout_s": time.perf_counter() - t0,
-                               "heldout_kstep": {k: float(v[b]) for k, v in kstep.items()},
-                               "heldout_elbo": float(pf.fit.history.heldout_elbo[b]),
-                               "active_latent_dims": int((pf.kl_dims[b] > 0.01).sum()),
-                               "decoder_std": pf.decoder_std[b].tolist(), "history": history})  # fmt: skip
+        history = {
+            **pf.fit.history.to_dict(),
+            **{f"kstep_{k}": v.tolist() for k, v in kstep.items()},
+            "kl_dims": pf.kl_dims.tolist(),
+            "decoder_std": pf.decoder_std.tolist(),
+        }
+        return EstimateResult(
+            {"dlmdp_plus": tuple(TargetEstimate(e.value, e.stderr) for e in est)},
+            {
+                "best_step": int(pf.best_step),
+                "steps_run": int(pf.fit.history.step[-1]),
+                "fit_s": pf.fit_s,
+                "rollout_s": time.perf_counter() - t0,
+                "heldout_kstep": {k: float(v[b]) for k, v in kstep.items()},
+                "heldout_elbo": float(pf.fit.history.heldout_elbo[b]),
+                "active_latent_dims": int((pf.kl_dims[b] > 0.01).sum()),
+                "decoder_std": pf.decoder_std[b].tolist(),
+                "history": history,
+            },
+        )

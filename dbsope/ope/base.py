@@ -9,8 +9,9 @@ PDIS, PDWIS, TIS and WIS share the importance weights), each reported under its 
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 from dbsope.data import Trajectories
 from dbsope.policy import Policy
@@ -60,8 +61,9 @@ class EstimateResult:
                 if name in diag:
                     raise ValueError(f"diagnostic {name!r} of method {m!r} is reported twice")
                 diag[name] = [e.diagnostics[name] for e in ests]
-        stderr = {m: [e.stderr for e in ests] for m, ests in self.estimates.items()
-                  if any(e.stderr is not None for e in ests)}  # fmt: skip
+        stderr = {
+            m: [e.stderr for e in ests] for m, ests in self.estimates.items() if any(e.stderr is not None for e in ests)
+        }
         return {"values": {m: self.values(m) for m in self.estimates}, "diagnostics": diag, "stderr": stderr}
 
 
@@ -87,7 +89,6 @@ class Estimator(Protocol):
 
     methods: tuple[str, ...]
 
-    def fit(self, trajectories: Trajectories) -> "Estimator": ...
+    def fit(self, trajectories: Trajectories) -> Estimator: ...
 
     def estimate(self, policies: Sequence[Policy]) -> EstimateResult: ...
-

@@ -33,8 +33,16 @@ from dbsope.ope.fqe import Standardizer, _check_positive, make_mlp, seed_streams
 from dbsope.ope.importance import flat_states, target_logp
 from dbsope.policy import Policy
 
-__all__ = ["DEISConfig", "DEISResult", "DensityRatio", "deis", "fit_density_ratio", "kernel_loss", "median_bandwidth",
-           "weight_diagnosis"]
+__all__ = [
+    "DEISConfig",
+    "DEISResult",
+    "DensityRatio",
+    "deis",
+    "fit_density_ratio",
+    "kernel_loss",
+    "median_bandwidth",
+    "weight_diagnosis",
+]
 
 
 @dataclass(frozen=True)
@@ -107,8 +115,13 @@ def median_bandwidth(x: torch.Tensor) -> float:
 
 
 def kernel_loss(
-    w: torch.Tensor, w_beta: torch.Tensor, x: torch.Tensor, x_next: torch.Tensor, x0: torch.Tensor,
-    gamma: float, bandwidth: float,
+    w: torch.Tensor,
+    w_beta: torch.Tensor,
+    x: torch.Tensor,
+    x_next: torch.Tensor,
+    x0: torch.Tensor,
+    gamma: float,
+    bandwidth: float,
 ) -> torch.Tensor:
     """D(w) on one minibatch with uniform p_i = 1/B: vᵀ K v over [x_next, x, x0] (module docstring)."""
     B, M = len(w), len(x0)
@@ -120,7 +133,11 @@ def kernel_loss(
 
 
 def fit_density_ratio(
-    traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0,
+    traj: Trajectories,
+    target: Policy,
+    cfg: DEISConfig = DEISConfig(),
+    *,
+    seed: int = 0,
     log_beta: np.ndarray | None = None,
 ) -> tuple[DensityRatio, float, np.ndarray]:
     """Train w(s) (module docstring); returns (ratio, bandwidth, loss per step). ``log_beta`` (n, T) may be passed
@@ -186,8 +203,15 @@ def deis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, 
     return DEISResult(value=value, ratio=ratio, w_logged=w, bandwidth=h, loss_history=losses)
 
 
-def weight_diagnosis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0,
-                     result: DEISResult | None = None, top: int = 3) -> dict[str, object]:
+def weight_diagnosis(
+    traj: Trajectories,
+    target: Policy,
+    cfg: DEISConfig = DEISConfig(),
+    *,
+    seed: int = 0,
+    result: DEISResult | None = None,
+    top: int = 3,
+) -> dict[str, object]:
     """Where the normalised weights q_i ∝ γ^{t_i} w(s_i) β_i of eq. 48 put their mass (docs/dlmdp_plus.md §DEIS).
 
     Returns the Kish effective sample size Σq²-normalised (``ess`` = (Σq)²/Σq², out of ``n_transitions``), the
@@ -213,12 +237,23 @@ def weight_diagnosis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISC
     rewards = traj.rewards
     levels = np.unique(rewards)
     return {
-        "value": res.value, "n_transitions": int(n * T), "ess": float(1.0 / np.square(q).sum()),
-        "ess_without_w": float(1.0 / np.square(q1).sum()), "max_share": float(q.max()),
-        "top": [{"episode": int(i // T), "step": int(i % T), "reward": float(rewards.ravel()[i]),
-                 "share": float(q.ravel()[i])} for i in order],
+        "value": res.value,
+        "n_transitions": int(n * T),
+        "ess": float(1.0 / np.square(q).sum()),
+        "ess_without_w": float(1.0 / np.square(q1).sum()),
+        "max_share": float(q.max()),
+        "top": [
+            {
+                "episode": int(i // T),
+                "step": int(i % T),
+                "reward": float(rewards.ravel()[i]),
+                "share": float(q.ravel()[i]),
+            }
+            for i in order
+        ],
         "share_t0": float(q[:, 0].sum()),
         "share_by_reward": {f"{v:g}": float(q[rewards == v].sum()) for v in levels} if len(levels) <= 10 else {},
-        "max_log_beta": float(log_beta.max()), "median_log_beta": float(np.median(log_beta)),
+        "max_log_beta": float(log_beta.max()),
+        "median_log_beta": float(np.median(log_beta)),
         "z_T": (1 - g**T) / (1 - g) if g < 1 else float(T),
-    }  # fmt: skip
+    }

@@ -38,13 +38,33 @@ import torch
 from torch import nn
 
 from dbsope.data import Trajectories
-from dbsope.ope.learned_model import (ActionEncoding, FitResult, KStepData, LearnedMDP,
-                                      RolloutConfig, TrainingHistory, ValueEstimate, gaussian_nll, rollout,
-                                      seeded_streams, stratified_split, torch_generator, transitions)
+from dbsope.ope.learned_model import (
+    ActionEncoding,
+    FitResult,
+    KStepData,
+    LearnedMDP,
+    RolloutConfig,
+    TrainingHistory,
+    ValueEstimate,
+    gaussian_nll,
+    rollout,
+    seeded_streams,
+    stratified_split,
+    torch_generator,
+    transitions,
+)
 from dbsope.policy import Policy
 
-__all__ = ["DLMDPPlusConfig", "DLMDPPlus", "PlusFit", "fit_dlmdp_plus", "evaluate_policies_plus", "kstep_error",
-           "KStepData", "stratified_split"]
+__all__ = [
+    "DLMDPPlusConfig",
+    "DLMDPPlus",
+    "PlusFit",
+    "fit_dlmdp_plus",
+    "evaluate_policies_plus",
+    "kstep_error",
+    "KStepData",
+    "stratified_split",
+]
 
 
 # ============================================================================================ 1. config
@@ -85,19 +105,29 @@ class DLMDPPlusConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.action, ActionEncoding):
             raise TypeError(f"action must be an ActionEncoding, got {type(self.action).__name__}")
-        positive = ("latent_dim", "ensemble_size", "n_steps", "batch_size", "eval_every", "selection_horizon",
-                    "window_stride")
+        positive = (
+            "latent_dim",
+            "ensemble_size",
+            "n_steps",
+            "batch_size",
+            "eval_every",
+            "selection_horizon",
+            "window_stride",
+        )
         bad = [f for f in positive if not isinstance(getattr(self, f), int) or getattr(self, f) < 1]
         if bad or not self.hidden_units or any(h < 1 for h in self.hidden_units):
             raise ValueError(f"DLMDPPlusConfig fields {bad or ['hidden_units']} must be positive ints")
         if not 0 < self.min_std < self.max_std:
             raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
         if self.kappa < 0 or self.free_bits < 0 or self.weight_decay < 0 or self.learning_rate <= 0:
-            raise ValueError("kappa, free_bits, weight_decay must be >= 0 and learning_rate > 0, got "
-                             f"{self.kappa}, {self.free_bits}, {self.weight_decay}, {self.learning_rate}")
+            raise ValueError(
+                "kappa, free_bits, weight_decay must be >= 0 and learning_rate > 0, got "
+                f"{self.kappa}, {self.free_bits}, {self.weight_decay}, {self.learning_rate}"
+            )
         if not 0.0 < self.heldout_fraction < 1.0 or not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"heldout_fraction must be in (0, 1) and gamma in [0, 1), got "
-                             f"{self.heldout_fraction}, {self.gamma}")
+            raise ValueError(
+                f"heldout_fraction must be in (0, 1) and gamma in [0, 1), got {self.heldout_fraction}, {self.gamma}"
+            )
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be None or >= 1 evaluations, got {self.patience}")
         if not 0.0 <= self.state_noise <= 1.0:
@@ -125,8 +155,16 @@ class EnsembleGaussianMLP(nn.Module):
     """x ↦ N(μ(x), diag σ²(x)) per member with PETS' soft log-σ bounds: log σ is softly capped at log max_std, then
     softly floored at log min_std, so min_std < σ < min_std + max_std."""
 
-    def __init__(self, k: int, n_in: int, hidden_units: Sequence[int], n_out: int, min_std: float, max_std: float,
-                 generator: torch.Generator):
+    def __init__(
+        self,
+        k: int,
+        n_in: int,
+        hidden_units: Sequence[int],
+        n_out: int,
+        min_std: float,
+        max_std: float,
+        generator: torch.Generator,
+    ):
         super().__init__()
         self.n_in, self.hidden_units, self.n_out = n_in, tuple(hidden_units), n_out
         layers: list[nn.Module] = []
@@ -160,13 +198,15 @@ class DLMDPPlus(LearnedMDP):
         self.n_members, self.latent_dim = K, d
         self.noise_dim = d + self.state_dim + 1
         self.encoder = EnsembleGaussianMLP(K, self.state_dim, config.hidden_units, d, 1e-3, 1e3, generator)
-        self.decoder = EnsembleGaussianMLP(K, d + self.action.dim, config.hidden_units, self.state_dim + 1,
-                                           config.min_std, config.max_std, generator)
+        self.decoder = EnsembleGaussianMLP(
+            K, d + self.action.dim, config.hidden_units, self.state_dim + 1, config.min_std, config.max_std, generator
+        )
         self.row_members: torch.Tensor | None = None
         """The member simulating each row of a rollout batch (``transition``); None outside rollouts."""
 
-    def members_forward(self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, member: int | None = None
-                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def members_forward(
+        self, s: torch.Tensor, u: torch.Tensor, noise: torch.Tensor, member: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(μ_z, σ_z, μ_y, σ_y) for (K, B, ·) inputs, or (B, ·) inputs of one ``member``; z = μ_φ + σ_φ·ε
         (eq. 24)."""
         mu_z, sd_z = self.encoder(s, member)
@@ -174,7 +214,9 @@ class DLMDPPlus(LearnedMDP):
         mu_y, sd_y = self.decoder(torch.cat([z, u], dim=-1), member)
         return mu_z, sd_z, mu_y, sd_y
 
-    def loss_terms(self, s: torch.Tensor, u: torch.Tensor, y: torch.Tensor, noise: torch.Tensor) -> dict[str, torch.Tensor]:
+    def loss_terms(
+        self, s: torch.Tensor, u: torch.Tensor, y: torch.Tensor, noise: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         """Per member and transition (K, B): ``kl`` = KL(q_φ(z|s) ‖ p(z)) (eq. 21), its per-dimension terms
         ``kl_dims`` (K, B, d), and ``nll`` = one-sample −log p_ψ(y | z, u) with z reparameterised (eq. 24)."""
         mu_z, sd_z, mu_y, sd_y = self.members_forward(s, u, noise)
@@ -185,16 +227,18 @@ class DLMDPPlus(LearnedMDP):
         """z ~ q_φ(z|s) (eqs. 16, 24), then [s', r] ~ p_ψ(·|z, u) (eqs. 17, 25), row i through member
         ``self.row_members[i]`` (set by ``evaluate_policies_plus``)."""
         if self.row_members is None or len(self.row_members) != len(s):
-            raise RuntimeError("DLMDPPlus.transition needs row_members (one member per row; evaluate_policies_plus "
-                               "sets them)")
+            raise RuntimeError(
+                "DLMDPPlus.transition needs row_members (one member per row; evaluate_policies_plus sets them)"
+            )
         K = self.n_members
         x = lambda t: t.unsqueeze(0).expand(K, *t.shape)  # noqa: E731
         _, _, mu_y, sd_y = self.members_forward(x(s), x(u), x(noise))
         rows = torch.arange(len(s))
         mu_y, sd_y = mu_y[self.row_members, rows], sd_y[self.row_members, rows]
-        eps = noise[:, self.latent_dim:]
-        eps = torch.cat([self.config.state_noise * eps[:, :-1], eps[:, -1:] if sample_reward else 0 * eps[:, -1:]],
-                        dim=-1)
+        eps = noise[:, self.latent_dim :]
+        eps = torch.cat(
+            [self.config.state_noise * eps[:, :-1], eps[:, -1:] if sample_reward else 0 * eps[:, -1:]], dim=-1
+        )
         return mu_y + sd_y * eps
 
     def architecture(self) -> dict[str, Any]:
@@ -202,19 +246,38 @@ class DLMDPPlus(LearnedMDP):
         widths = lambda net: [net.n_in, *net.hidden_units, 2 * net.n_out]  # noqa: E731
         cfg = self.config
         return {
-            "model": self.model_name, "ensemble_size": K,
+            "model": self.model_name,
+            "ensemble_size": K,
             "blocks": [
-                {"name": "prior", "symbol": "p(z_j)", "distribution": f"N(0, I_{d})", "inputs": [], "output": "z_j",
-                 "layers": []},
-                {"name": "encoder", "symbol": "q_φ(z_j | s_j)", "distribution": f"N(μ_φ, diag σ_φ²), dim {d}",
-                 "inputs": [f"s_j ({S})"], "output": "z_j", "layers": widths(self.encoder)},
-                {"name": "decoder", "symbol": "p_ψ(s_{j+1}, r_j | z_j, u_j)",
-                 "distribution": f"N(μ_ψ, diag σ_ψ²), σ_ψ in [{cfg.min_std}, {cfg.max_std}], dim {S + 1}",
-                 "inputs": [f"z_j ({d})", f"u_j ({A})"], "output": "s_{j+1}, r_j", "layers": widths(self.decoder)},
+                {
+                    "name": "prior",
+                    "symbol": "p(z_j)",
+                    "distribution": f"N(0, I_{d})",
+                    "inputs": [],
+                    "output": "z_j",
+                    "layers": [],
+                },
+                {
+                    "name": "encoder",
+                    "symbol": "q_φ(z_j | s_j)",
+                    "distribution": f"N(μ_φ, diag σ_φ²), dim {d}",
+                    "inputs": [f"s_j ({S})"],
+                    "output": "z_j",
+                    "layers": widths(self.encoder),
+                },
+                {
+                    "name": "decoder",
+                    "symbol": "p_ψ(s_{j+1}, r_j | z_j, u_j)",
+                    "distribution": f"N(μ_ψ, diag σ_ψ²), σ_ψ in [{cfg.min_std}, {cfg.max_std}], dim {S + 1}",
+                    "inputs": [f"z_j ({d})", f"u_j ({A})"],
+                    "output": "s_{j+1}, r_j",
+                    "layers": widths(self.decoder),
+                },
             ],
-            "action_encoding": dataclasses.asdict(self.action), "state_shape": list(self.state_shape),
+            "action_encoding": dataclasses.asdict(self.action),
+            "state_shape": list(self.state_shape),
             "n_parameters": int(sum(p.numel() for p in self.parameters())),
-        }  # fmt: skip
+        }
 
 
 # ============================================================================================ 4. k-step error
@@ -235,7 +298,7 @@ def kstep_error(model: DLMDPPlus, data: KStepData, gamma: float, noise: torch.Te
         u = model.action_norm(torch.as_tensor(data.actions[:, j])).unsqueeze(0).expand(K, W, -1)
         eps = noise[j].unsqueeze(0).expand(K, W, -1)
         _, _, mu_y, sd_y = model.members_forward(s, u, eps)
-        e = eps[..., model.latent_dim:] * model.config.state_noise
+        e = eps[..., model.latent_dim :] * model.config.state_noise
         e[..., -1] = 0.0
         y = model.target_norm.inverse(mu_y + sd_y * e)
         rhat[:, :, j] = y[..., -1].numpy()
@@ -244,12 +307,14 @@ def kstep_error(model: DLMDPPlus, data: KStepData, gamma: float, noise: torch.Te
         s = model.state_norm(nxt)
     disc = gamma ** np.arange(k)
     scale = data.biomarkers.reshape(-1, 2).std(0) + 1e-12
-    return {"return_mse": float(((rhat.mean(0) @ disc - data.rewards @ disc) ** 2).mean()),
-            "return_mse_members": float(((rhat @ disc - data.rewards @ disc) ** 2).mean()),
-            "reward_mse": float(((rhat - data.rewards) ** 2).mean()),
-            "reward_mse_first": float(((rhat[:, :, 0] - data.rewards[:, 0]) ** 2).mean()),
-            "ei_mse": float((((bhat[..., 0] - data.biomarkers[..., 0]) / scale[0]) ** 2).mean()),
-            "beta_mse": float((((bhat[..., 1] - data.biomarkers[..., 1]) / scale[1]) ** 2).mean())}
+    return {
+        "return_mse": float(((rhat.mean(0) @ disc - data.rewards @ disc) ** 2).mean()),
+        "return_mse_members": float(((rhat @ disc - data.rewards @ disc) ** 2).mean()),
+        "reward_mse": float(((rhat - data.rewards) ** 2).mean()),
+        "reward_mse_first": float(((rhat[:, :, 0] - data.rewards[:, 0]) ** 2).mean()),
+        "ei_mse": float((((bhat[..., 0] - data.biomarkers[..., 0]) / scale[0]) ** 2).mean()),
+        "beta_mse": float((((bhat[..., 1] - data.biomarkers[..., 1]) / scale[1]) ** 2).mean()),
+    }
 
 
 # ============================================================================================ 5. training
@@ -280,7 +345,11 @@ def _group_means(v: torch.Tensor, state_shape: tuple[int, ...]) -> list[float]:
     flat = v.reshape(-1, v.shape[-1])
     S = flat.shape[1] - 1
     half = S // 2 if len(state_shape) == 2 and state_shape[0] == 2 else S
-    return [float(flat[:, :half].mean()), float(flat[:, S - half if half < S else 0:S].mean()), float(flat[:, S].mean())]
+    return [
+        float(flat[:, :half].mean()),
+        float(flat[:, S - half if half < S else 0 : S].mean()),
+        float(flat[:, S].mean()),
+    ]
 
 
 def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
@@ -297,10 +366,16 @@ def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
     s_ho, u_ho, y_ho = transitions(traj.select(held_ep), cfg.action)
     model.fit_normalisers(s_tr, u_tr, y_tr)
     with torch.no_grad():
-        S_tr, U_tr, Y_tr = (model.state_norm(torch.as_tensor(s_tr)), model.action_norm(torch.as_tensor(u_tr)),
-                            model.target_norm(torch.as_tensor(y_tr)))
-        S_ho, U_ho, Y_ho = (model.state_norm(torch.as_tensor(s_ho)), model.action_norm(torch.as_tensor(u_ho)),
-                            model.target_norm(torch.as_tensor(y_ho)))
+        S_tr, U_tr, Y_tr = (
+            model.state_norm(torch.as_tensor(s_tr)),
+            model.action_norm(torch.as_tensor(u_tr)),
+            model.target_norm(torch.as_tensor(y_tr)),
+        )
+        S_ho, U_ho, Y_ho = (
+            model.state_norm(torch.as_tensor(s_ho)),
+            model.action_norm(torch.as_tensor(u_ho)),
+            model.target_norm(torch.as_tensor(y_ho)),
+        )
     K = cfg.ensemble_size
     gen, held_gen = torch_generator(streams[2]), torch_generator(streams[3])
     noise_ho = torch.randn(len(S_ho), model.noise_dim, generator=held_gen)
@@ -317,8 +392,13 @@ def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
             _, sd_y = model.decoder(torch.cat([mu_z, ex(U_ho)], -1))
         err = kstep_error(model, windows, cfg.gamma, noise_k)
         model.train()
-        return (err, float(terms["kl"].mean()), float(terms["nll"].mean()),
-                terms["kl_dims"].mean(dim=(0, 1)).numpy(), _group_means(sd_y, model.state_shape))
+        return (
+            err,
+            float(terms["kl"].mean()),
+            float(terms["nll"].mean()),
+            terms["kl_dims"].mean(dim=(0, 1)).numpy(),
+            _group_means(sd_y, model.state_shape),
+        )
 
     rows: list[tuple[float, ...]] = []
     kstep: dict[str, list[float]] = {"step": []}
@@ -365,13 +445,19 @@ def fit_dlmdp_plus(traj: Trajectories, config: DLMDPPlusConfig) -> PlusFit:
     cols = np.asarray(rows, dtype=np.float64).T
     history = TrainingHistory(cols[0].astype(np.int64), *cols[1:])
     fit = FitResult(model, history, best_step, train_ep, held_ep)
-    return PlusFit(fit, {k: np.asarray(v) for k, v in kstep.items()}, np.asarray(kl_dims), np.asarray(dec_std),
-                   time.perf_counter() - t0)
+    return PlusFit(
+        fit,
+        {k: np.asarray(v) for k, v in kstep.items()},
+        np.asarray(kl_dims),
+        np.asarray(dec_std),
+        time.perf_counter() - t0,
+    )
 
 
 # ============================================================================================ 6. evaluation
-def evaluate_policies_plus(model: DLMDPPlus, policies: Sequence[Policy], traj: Trajectories, n_episodes: int,
-                           horizon: int, seed: int) -> list[ValueEstimate]:
+def evaluate_policies_plus(
+    model: DLMDPPlus, policies: Sequence[Policy], traj: Trajectories, n_episodes: int, horizon: int, seed: int
+) -> list[ValueEstimate]:
     """Model-based OPE (§4.1, eqs. 16–17) with one ensemble member per episode (PETS "TS-∞"): episode e of every
     target is simulated by member e mod K from the same logged initial state and noise (common random numbers,
     ``dbsope.ope.learned_model.rollout``), with the decoder's mean reward; V̂ is the mean over the episodes, its standard
@@ -381,8 +467,13 @@ def evaluate_policies_plus(model: DLMDPPlus, policies: Sequence[Policy], traj: T
         raise ValueError(f"n_episodes must be >= 2 * ensemble_size = {2 * K}, got {n_episodes}")
     model.row_members = torch.arange(len(policies) * n_episodes) % n_episodes % K
     try:
-        ro = rollout(model, policies, traj.states[:, 0], traj.gamma,
-                     RolloutConfig(n_episodes=n_episodes, horizon=horizon, sample_reward=False, seed=seed))
+        ro = rollout(
+            model,
+            policies,
+            traj.states[:, 0],
+            traj.gamma,
+            RolloutConfig(n_episodes=n_episodes, horizon=horizon, sample_reward=False, seed=seed),
+        )
     finally:
         model.row_members = None
     return [ValueEstimate(float(g.mean()), float(g.std(ddof=1) / math.sqrt(len(g))), g, horizon) for g in ro.returns]

@@ -65,25 +65,45 @@ def doubly_robust(
     return float(disc @ per_step)
 
 
-def _estimate(traj: Trajectories, target: Policy, cfg: DRConfig, seed: int, fqe_result: FQEResult | None,
-              weighted: bool) -> DRResult:
+def _estimate(
+    traj: Trajectories, target: Policy, cfg: DRConfig, seed: int, fqe_result: FQEResult | None, weighted: bool
+) -> DRResult:
     fit = fqe(traj, target, cfg.fqe, seed=seed) if fqe_result is None else fqe_result
     if fit.q_logged.shape != traj.rewards.shape:
         raise ValueError(f"fqe_result was fitted on data of shape {fit.q_logged.shape}, not {traj.rewards.shape}")
     value = doubly_robust(
-        traj.rewards, traj.behavior_logp, target_logp(traj, target), fit.q_logged, fit.v_logged, traj.gamma,
-        weighted=weighted, log_ratio_clip=cfg.log_ratio_clip, log_density=traj.kind == "scores",
+        traj.rewards,
+        traj.behavior_logp,
+        target_logp(traj, target),
+        fit.q_logged,
+        fit.v_logged,
+        traj.gamma,
+        weighted=weighted,
+        log_ratio_clip=cfg.log_ratio_clip,
+        log_density=traj.kind == "scores",
     )
     return DRResult(value=value, weighted=weighted, fqe_value=fit.value, fqe_result=fit)
 
 
-def dr(traj: Trajectories, target: Policy, cfg: DRConfig = DRConfig(), *, seed: int = 0,
-       fqe_result: FQEResult | None = None) -> DRResult:
+def dr(
+    traj: Trajectories,
+    target: Policy,
+    cfg: DRConfig = DRConfig(),
+    *,
+    seed: int = 0,
+    fqe_result: FQEResult | None = None,
+) -> DRResult:
     """Doubly robust estimate of V_π with an FQE model (fitted with ``seed`` unless ``fqe_result`` is given)."""
     return _estimate(traj, target, cfg, seed, fqe_result, weighted=False)
 
 
-def wdr(traj: Trajectories, target: Policy, cfg: DRConfig = DRConfig(), *, seed: int = 0,
-        fqe_result: FQEResult | None = None) -> DRResult:
+def wdr(
+    traj: Trajectories,
+    target: Policy,
+    cfg: DRConfig = DRConfig(),
+    *,
+    seed: int = 0,
+    fqe_result: FQEResult | None = None,
+) -> DRResult:
     """Weighted doubly robust estimate (PDWIS weights) with an FQE model."""
     return _estimate(traj, target, cfg, seed, fqe_result, weighted=True)

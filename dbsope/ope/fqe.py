@@ -65,7 +65,7 @@ class Standardizer:
     std: np.ndarray
 
     @staticmethod
-    def fit(x: np.ndarray) -> "Standardizer":
+    def fit(x: np.ndarray) -> Standardizer:
         x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
         std = x.std(0)
         return Standardizer(x.mean(0), np.where(std > 1e-8, std, 1.0))
@@ -124,8 +124,9 @@ class FQEResult:
 class _QModel:
     """Q(s, ·) for discrete actions, or Q(s, a) on action features for score actions."""
 
-    def __init__(self, traj: Trajectories, policy: Policy, cfg: FQEConfig, gen: torch.Generator,
-                 rng: np.random.Generator) -> None:
+    def __init__(
+        self, traj: Trajectories, policy: Policy, cfg: FQEConfig, gen: torch.Generator, rng: np.random.Generator
+    ) -> None:
         self.discrete = traj.kind == "discrete"
         n, T = traj.n_episodes, traj.horizon
         s, s_next = flat_states(traj.states), flat_states(traj.next_states)
@@ -167,12 +168,12 @@ class _QModel:
         x = self.x_next if nxt else self.x
         out = []
         for lo in range(0, len(x), 4096):
-            xs = x[lo:lo + 4096]
+            xs = x[lo : lo + 4096]
             if self.discrete:
-                pi = (self.pi_next if nxt else self.pi)[lo:lo + 4096]
+                pi = (self.pi_next if nxt else self.pi)[lo : lo + 4096]
                 out.append((self.net(xs) * pi).sum(1))
             else:
-                smp = (self.samples_next if nxt else self.samples)[lo:lo + 4096]
+                smp = (self.samples_next if nxt else self.samples)[lo : lo + 4096]
                 # first layer split into state and action parts: the state part is computed once, not K times
                 first, d_s = self.net[0], xs.shape[1]
                 h = (xs @ first.weight[:, :d_s].T + first.bias)[:, None] + smp @ first.weight[:, d_s:].T
@@ -180,8 +181,9 @@ class _QModel:
         return torch.cat(out)
 
 
-def fqe(traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0,
-        horizon: int | None = None) -> FQEResult:
+def fqe(
+    traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0, horizon: int | None = None
+) -> FQEResult:
     """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5); deterministic under ``seed``.
 
     ``horizon=None``: the γ-discounted (infinite-horizon) value, every transition bootstrapping. ``horizon=H`` (a

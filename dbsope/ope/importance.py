@@ -69,8 +69,12 @@ LOGP_TOLERANCE = 1e-6
 
 
 def validate_is_inputs(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_density: bool = False,
+    rewards: np.ndarray,
+    behavior_logp: np.ndarray,
+    target_logp: np.ndarray,
+    gamma: float,
+    *,
+    log_density: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """float64 copies of the three (n, T) arrays after checking shapes, finiteness and γ ∈ [0, 1].
 
@@ -93,9 +97,11 @@ def validate_is_inputs(
     if not log_density:
         for name, a in (("behavior_logp", b), ("target_logp", p)):
             if (a > LOGP_TOLERANCE).any():
-                raise ValueError(f"{name} must be log-probabilities <= 0 (probabilities <= 1), got a maximum of "
-                                 f"{float(a.max()):.6g}; pass log_density=True for log-densities of continuous "
-                                 "actions")  # fmt: skip
+                raise ValueError(
+                    f"{name} must be log-probabilities <= 0 (probabilities <= 1), got a maximum of "
+                    f"{float(a.max()):.6g}; pass log_density=True for log-densities of continuous "
+                    "actions"
+                )
     try:
         ok = not isinstance(gamma, bool) and 0.0 <= float(gamma) <= 1.0
     except (TypeError, ValueError):
@@ -184,39 +190,63 @@ def importance_sampling(
 
 
 def pdis(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None, log_density: bool = False,
+    rewards: np.ndarray,
+    behavior_logp: np.ndarray,
+    target_logp: np.ndarray,
+    gamma: float,
+    *,
+    log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> float:
     """Per-decision IS (ope.md §3): (1/n) Σ_i Σ_t γ^t ρ_{0:t} r_t."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdis", log_ratio_clip=log_ratio_clip,
-                               log_density=log_density).value
+    return importance_sampling(
+        rewards, behavior_logp, target_logp, gamma, "pdis", log_ratio_clip=log_ratio_clip, log_density=log_density
+    ).value
 
 
 def pdwis(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None, log_density: bool = False,
+    rewards: np.ndarray,
+    behavior_logp: np.ndarray,
+    target_logp: np.ndarray,
+    gamma: float,
+    *,
+    log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> float:
     """Per-decision (step-wise) weighted IS, the paper's baseline (ope.md §3, [40]; eq. 45 in the paper's form)."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "pdwis", log_ratio_clip=log_ratio_clip,
-                               log_density=log_density).value
+    return importance_sampling(
+        rewards, behavior_logp, target_logp, gamma, "pdwis", log_ratio_clip=log_ratio_clip, log_density=log_density
+    ).value
 
 
 def tis(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None, log_density: bool = False,
+    rewards: np.ndarray,
+    behavior_logp: np.ndarray,
+    target_logp: np.ndarray,
+    gamma: float,
+    *,
+    log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> float:
     """Trajectory IS (paper eq. 43): (1/n) Σ_i ρ_{0:T−1} G_i."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "tis", log_ratio_clip=log_ratio_clip,
-                               log_density=log_density).value
+    return importance_sampling(
+        rewards, behavior_logp, target_logp, gamma, "tis", log_ratio_clip=log_ratio_clip, log_density=log_density
+    ).value
 
 
 def wis(
-    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-    *, log_ratio_clip: float | None = None, log_density: bool = False,
+    rewards: np.ndarray,
+    behavior_logp: np.ndarray,
+    target_logp: np.ndarray,
+    gamma: float,
+    *,
+    log_ratio_clip: float | None = None,
+    log_density: bool = False,
 ) -> float:
     """Weighted trajectory IS (paper eq. 44): Σ_i ρ_{0:T−1} G_i / Σ_i ρ_{0:T−1}."""
-    return importance_sampling(rewards, behavior_logp, target_logp, gamma, "wis", log_ratio_clip=log_ratio_clip,
-                               log_density=log_density).value
+    return importance_sampling(
+        rewards, behavior_logp, target_logp, gamma, "wis", log_ratio_clip=log_ratio_clip, log_density=log_density
+    ).value
 
 
 # ------------------------------------------------------------------ policies on logged data

@@ -83,19 +83,19 @@ class LinearGaussianMDP:
         else:
             self.action_encoding = ActionEncoding.top_k(c.k, c.action_dim)
             w = np.random.default_rng(np.random.SeedSequence(c.seed)).gamma(2.0, size=(2, c.action_dim))
-            best = np.sort(w, axis=1)[:, -c.k:].sum(axis=1, keepdims=True)
+            best = np.sort(w, axis=1)[:, -c.k :].sum(axis=1, keepdims=True)
             self.strength = w / best  # φ_b(u) = strength_b · u, maximal (= 1) on the top-k slots of w_b
         self.A, self.B, self.c, self.cov = self.matrices()
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, c, Σ) of s' = A s + B enc(u) + c + N(0, Σ) on flattened states (row-major (2, l))."""
-        cfg, l = self.config, self.config.n_samples
-        rows = np.repeat(np.arange(2), l)
+        cfg, n = self.config, self.config.n_samples
+        rows = np.repeat(np.arange(2), n)
         same = (rows[:, None] == rows[None, :]).astype(float)
-        A = cfg.persistence * same / l
+        A = cfg.persistence * same / n
         B = -np.asarray(cfg.effect)[rows, None] * self.strength[rows]
         c = (1.0 - cfg.persistence) * np.asarray(cfg.pd_level)[rows]
-        cov = cfg.level_noise_std**2 * same + cfg.sample_noise_std**2 * np.eye(2 * l)
+        cov = cfg.level_noise_std**2 * same + cfg.sample_noise_std**2 * np.eye(2 * n)
         return A, B, c, cov
 
     @property
@@ -107,7 +107,9 @@ class LinearGaussianMDP:
     def initial_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         cfg = self.config
         level = np.asarray(cfg.initial_level) + cfg.initial_std * rng.standard_normal((n, 2))
-        return (level[:, :, None] + cfg.sample_noise_std * rng.standard_normal((n, 2, cfg.n_samples))).astype(np.float32)
+        return (level[:, :, None] + cfg.sample_noise_std * rng.standard_normal((n, 2, cfg.n_samples))).astype(
+            np.float32
+        )
 
     def step(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(s', r) for policy actions (indices or score vectors) at states of shape (n, 2, l)."""
@@ -200,8 +202,10 @@ class MixturePolicy:
         return self.target.kind
 
     def log_prob(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return np.logaddexp(math.log(self.c) + self.target.log_prob(states, actions),
-                            math.log(1.0 - self.c) + self.behaviour.log_prob(states, actions))
+        return np.logaddexp(
+            math.log(self.c) + self.target.log_prob(states, actions),
+            math.log(1.0 - self.c) + self.behaviour.log_prob(states, actions),
+        )
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         pick = rng.random(len(states)) < self.c
@@ -223,8 +227,9 @@ def frequency_policy(mdp: LinearGaussianMDP, offset: float, gain: float, width: 
     return LinearSoftmaxPolicy(weights, bias)
 
 
-def pattern_policy(mdp: LinearGaussianMDP, alignment: float, gain: float, sigma: float = 0.1,
-                   seed: int = 1) -> LinearGaussianScoresPolicy:
+def pattern_policy(
+    mdp: LinearGaussianMDP, alignment: float, gain: float, sigma: float = 0.1, seed: int = 1
+) -> LinearGaussianScoresPolicy:
     """Scores = alignment·(w_e + w_β)/2 + (1 − alignment)·v + gain·(m_e(s) − m_β(s))·(w_e − w_β), v a fixed random
     direction: larger ``alignment`` stimulates the effective slots, ``gain`` trades EI against β by state."""
     cfg = mdp.config
@@ -239,8 +244,9 @@ def pattern_policy(mdp: LinearGaussianMDP, alignment: float, gain: float, sigma:
 
 
 # ============================================================================================ data and truth
-def sample(mdp: LinearGaussianMDP, policies: Sequence[Policy], n_episodes_per_policy: int, horizon: int,
-           seed: int) -> Trajectories:
+def sample(
+    mdp: LinearGaussianMDP, policies: Sequence[Policy], n_episodes_per_policy: int, horizon: int, seed: int
+) -> Trajectories:
     """Behaviour data: ``n_episodes_per_policy`` episodes of length ``horizon`` from each policy, batched per policy.
 
     Each policy i runs on its own SeedSequence child stream; ``seeds`` records that stream's integer seed.
@@ -259,19 +265,32 @@ def sample(mdp: LinearGaussianMDP, policies: Sequence[Policy], n_episodes_per_po
             states.append(s), actions.append(a), rewards.append(r), nexts.append(s_next), logps.append(logp)
             s = s_next
         acts = np.stack(actions, axis=1)
-        parts.append(Trajectories(
-            states=np.stack(states, axis=1), actions=acts if pi.kind == "scores" else acts.astype(np.int64),
-            rewards=np.stack(rewards, axis=1), next_states=np.stack(nexts, axis=1),
-            behavior_logp=np.stack(logps, axis=1).astype(np.float64), policy_ids=np.full(n, i, dtype=np.int64),
-            seeds=np.full(n, int(stream.generate_state(1)[0]), dtype=np.int64), gamma=mdp.config.gamma,
-            kind=pi.kind, env_actions=project_scores(acts, mdp.config.k) if pi.kind == "scores" else None,
-            meta={"source": "linear_gaussian"},
-        ))
+        parts.append(
+            Trajectories(
+                states=np.stack(states, axis=1),
+                actions=acts if pi.kind == "scores" else acts.astype(np.int64),
+                rewards=np.stack(rewards, axis=1),
+                next_states=np.stack(nexts, axis=1),
+                behavior_logp=np.stack(logps, axis=1).astype(np.float64),
+                policy_ids=np.full(n, i, dtype=np.int64),
+                seeds=np.full(n, int(stream.generate_state(1)[0]), dtype=np.int64),
+                gamma=mdp.config.gamma,
+                kind=pi.kind,
+                env_actions=project_scores(acts, mdp.config.k) if pi.kind == "scores" else None,
+                meta={"source": "linear_gaussian"},
+            )
+        )
     return Trajectories.concatenate(parts)
 
 
-def monte_carlo_values(mdp: LinearGaussianMDP, policies: Sequence[Policy], n_episodes: int, seed: int,
-                       horizon: int | None = None, tolerance: float = 1e-4) -> tuple[np.ndarray, np.ndarray, int]:
+def monte_carlo_values(
+    mdp: LinearGaussianMDP,
+    policies: Sequence[Policy],
+    n_episodes: int,
+    seed: int,
+    horizon: int | None = None,
+    tolerance: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """True values J(π) (eq. 6) by ``n_episodes`` rollouts each in the true MDP: (values, standard errors, horizon).
 
     ``horizon=None``: the truncation rule of mdp.md §6 with ``mdp.reward_bound`` (bias ≤ ``tolerance``).

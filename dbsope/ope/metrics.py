@@ -15,7 +15,7 @@ All take ``estimates`` V̂_k and ``truths`` V_k as 1-D arrays of equal length K 
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy import stats

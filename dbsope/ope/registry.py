@@ -16,8 +16,9 @@ the legends.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 from dbsope.ope.base import Estimator, EstimatorContext
 
@@ -67,24 +68,52 @@ class Family:
 
 
 FAMILIES: tuple[Family, ...] = (
-    Family("dlmdp", (Method("dlmdp", "DL-MDP (ours, paper)", "paper", 0),), _MODEL_SETTINGS,
-           "dbsope.ope.adapters:dlmdp", needs_action=True),
-    Family("is", (Method("pdis", "PDIS", "extra", 7), Method("pdwis", "PDWIS", "paper", 2),
-                  Method("tis", "trajectory IS", "reference", 9), Method("wis", "WIS", "extra", 8)), (),
-           "dbsope.ope.adapters:ImportanceSampling"),
-    Family("deis", (Method("deis", "DEIS [32]", "paper", 1),), ("deis_steps", "deis_batch_size"),
-           "dbsope.ope.adapters:DensityRatioIS"),
-    Family("fqe", (Method("fqe", "FQE", "extra", 3), Method("dr", "DR", "extra", 4), Method("wdr", "WDR", "extra", 5)),
-           ("fqe_iterations", "fqe_steps_per_iteration", "fqe_batch_size", "fqe_action_samples"),
-           "dbsope.ope.adapters:FittedQ"),
-    Family("feedforward", (Method("feedforward", "feed-forward model", "extra", 6),), _MODEL_SETTINGS,
-           "dbsope.ope.adapters:feedforward", needs_action=True),
-    Family("tpdis", (Method("tpdis", "TPDIS", "extra", 10),), (),
-           "dbsope.ope.truncated:TruncatedPDIS"),
-    Family("dlmdp_plus", (Method("dlmdp_plus", "DL-MDP+", "extra", 11),),
-           ("plus_steps", "plus_eval_every", "plus_patience", "plus_rollouts"),
-           "dbsope.ope.adapters:LearnedModelPlus", needs_action=True),
-)  # fmt: skip
+    Family(
+        "dlmdp",
+        (Method("dlmdp", "DL-MDP (ours, paper)", "paper", 0),),
+        _MODEL_SETTINGS,
+        "dbsope.ope.adapters:dlmdp",
+        needs_action=True,
+    ),
+    Family(
+        "is",
+        (
+            Method("pdis", "PDIS", "extra", 7),
+            Method("pdwis", "PDWIS", "paper", 2),
+            Method("tis", "trajectory IS", "reference", 9),
+            Method("wis", "WIS", "extra", 8),
+        ),
+        (),
+        "dbsope.ope.adapters:ImportanceSampling",
+    ),
+    Family(
+        "deis",
+        (Method("deis", "DEIS [32]", "paper", 1),),
+        ("deis_steps", "deis_batch_size"),
+        "dbsope.ope.adapters:DensityRatioIS",
+    ),
+    Family(
+        "fqe",
+        (Method("fqe", "FQE", "extra", 3), Method("dr", "DR", "extra", 4), Method("wdr", "WDR", "extra", 5)),
+        ("fqe_iterations", "fqe_steps_per_iteration", "fqe_batch_size", "fqe_action_samples"),
+        "dbsope.ope.adapters:FittedQ",
+    ),
+    Family(
+        "feedforward",
+        (Method("feedforward", "feed-forward model", "extra", 6),),
+        _MODEL_SETTINGS,
+        "dbsope.ope.adapters:feedforward",
+        needs_action=True,
+    ),
+    Family("tpdis", (Method("tpdis", "TPDIS", "extra", 10),), (), "dbsope.ope.truncated:TruncatedPDIS"),
+    Family(
+        "dlmdp_plus",
+        (Method("dlmdp_plus", "DL-MDP+", "extra", 11),),
+        ("plus_steps", "plus_eval_every", "plus_patience", "plus_rollouts"),
+        "dbsope.ope.adapters:LearnedModelPlus",
+        needs_action=True,
+    ),
+)
 """Every family, in the order of the stored plan (the order of a run's estimate artifacts enters the metric
 table's key: append new families at the end)."""
 
@@ -125,8 +154,11 @@ def check_unique() -> None:
 
 def describe() -> list[dict[str, Any]]:
     """The registry as rows (family, method, label, role, settings) for a README table or a sidecar."""
-    return [{"family": f.name, "method": m.name, "label": m.label, "role": m.role, "settings": list(f.settings)}
-            for f in FAMILIES for m in f.methods]  # fmt: skip
+    return [
+        {"family": f.name, "method": m.name, "label": m.label, "role": m.role, "settings": list(f.settings)}
+        for f in FAMILIES
+        for m in f.methods
+    ]
 
 
 check_unique()

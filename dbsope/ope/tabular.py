@@ -15,8 +15,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -46,7 +46,8 @@ __all__ = [
 class TabularMDP:
     """A finite MDP: ``P[s, a, s']`` transition probabilities, ``R[s, a]`` mean rewards, ``d0[s]`` start distribution.
 
-    Observed rewards are ``R[s, a] + reward_noise_std · N(0, 1)``; values are raw discounted sums over ``horizon`` steps.
+    Observed rewards are ``R[s, a] + reward_noise_std · N(0, 1)``; values are raw discounted sums over ``horizon``
+    steps.
     """
 
     P: np.ndarray

@@ -16,8 +16,8 @@ Weights are formed in log space (``dbsope.ope.importance``).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.special import logsumexp
@@ -45,8 +45,9 @@ def truncation_caps(log_w: np.ndarray) -> np.ndarray:
         return logsumexp(log_w, axis=0) - 0.5 * math.log(n)
 
 
-def truncated_pdis(rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float,
-                   *, log_density: bool = False) -> TPDISResult:
+def truncated_pdis(
+    rewards: np.ndarray, behavior_logp: np.ndarray, target_logp: np.ndarray, gamma: float, *, log_density: bool = False
+) -> TPDISResult:
     """TPDIS of the module docstring from (n, T) arrays of rewards, log μ and log π of the logged actions
     (``log_density``: log-densities of score actions, which may be positive; ``importance.validate_is_inputs``)."""
     r, b, p = validate_is_inputs(rewards, behavior_logp, target_logp, gamma, log_density=log_density)
@@ -67,7 +68,8 @@ class TruncatedPDIS(LoggedData):
         traj = self.trajectories
         ests = []
         for pi in policies:
-            res = truncated_pdis(traj.rewards, traj.behavior_logp, target_logp(traj, pi), traj.gamma,
-                                 log_density=traj.kind == "scores")
+            res = truncated_pdis(
+                traj.rewards, traj.behavior_logp, target_logp(traj, pi), traj.gamma, log_density=traj.kind == "scores"
+            )
             ests.append(TargetEstimate(res.value, diagnostics={"tpdis_truncated_fraction": res.truncated_fraction}))
         return EstimateResult({"tpdis": tuple(ests)})
