@@ -11,9 +11,10 @@ import torch
 
 from dbsope import cache
 from dbsope.envs.core import EnvConfig
-from dbsope.envs.openloop_runs import OpenLoopFigConfig, run_open_loop
+from dbsope.envs.open_loop import run_open_loop
 from dbsope.experiments import controlled_activity as ca
 from dbsope.experiments.controller_runs import ARTIFACT_KIND, controller_rows, controller_series
+from dbsope.experiments.open_loop_runs import OpenLoopFigConfig
 
 torch.set_num_threads(1)
 FIG = OpenLoopFigConfig(n_brains=2, n_windows=1)
@@ -50,8 +51,9 @@ def test_fig07_draws_the_rows_it_has(tmp_path: Path) -> None:
     from dbsope.agents import training as tr
 
     tr.train_controllers("frequency", "dqn_aq1e-4", "smoke", data_dir=tmp_path)
-    cfg = ca.ControlledActivityConfig(training_profile="smoke", train_if_missing=False, duration_ms=2000.0,
-                                      frequency_config="dqn_aq1e-4")
+    cfg = ca.ControlledActivityConfig(
+        training_profile="smoke", train_if_missing=False, duration_ms=2000.0, frequency_config="dqn_aq1e-4"
+    )
     rows, missing = ca.simulate_controlled_activity(cfg, data_dir=str(tmp_path))
     assert set(rows) == {"frequency"} and set(missing) == {"pattern"}
     assert rows["frequency"]["config_name"] == "dqn_aq1e-4" and len(rows["frequency"]["window_e_bar"]) == 1

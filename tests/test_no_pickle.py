@@ -75,10 +75,16 @@ def test_cache_artifact_refuses_object_npz() -> None:
 def test_trajectories_refuse_object_npz(tmp_path: Path) -> None:
     """A dataset whose payload needs pickle, with a sidecar recording its true sha256."""
     good = Trajectories(
-        states=np.zeros((1, 2, 2), np.float32), actions=np.zeros((1, 2), np.int64), rewards=np.zeros((1, 2)),
-        next_states=np.zeros((1, 2, 2), np.float32), behavior_logp=np.zeros((1, 2)), policy_ids=np.zeros(1, np.int64),
-        seeds=np.zeros(1, np.int64), gamma=0.9, kind="discrete",
-    )  # fmt: skip
+        states=np.zeros((1, 2, 2), np.float32),
+        actions=np.zeros((1, 2), np.int64),
+        rewards=np.zeros((1, 2)),
+        next_states=np.zeros((1, 2, 2), np.float32),
+        behavior_logp=np.zeros((1, 2)),
+        policy_ids=np.zeros(1, np.int64),
+        seeds=np.zeros(1, np.int64),
+        gamma=0.9,
+        kind="discrete",
+    )
     path = good.save(tmp_path / "d.npz")
     buf = io.BytesIO()
     with np.load(path) as z:
@@ -101,7 +107,7 @@ def test_policy_weights_refuse_custom_class() -> None:
     art = _artifact("policy.pt", _torch_bytes({"w": torch.zeros(2), "evil": Payload("policy.pt")}))
     assert art.read_bytes("policy.pt")
     with pytest.raises(pickle.UnpicklingError):
-        tr._load_weights(art)
+        tr.load_weights(art)
 
 
 def test_torch_loads_of_checkpoints_refuse_custom_class(tmp_path: Path) -> None:
@@ -114,7 +120,7 @@ def test_torch_loads_of_checkpoints_refuse_custom_class(tmp_path: Path) -> None:
     with pytest.raises(pickle.UnpicklingError):
         dlmdp.load_checkpoint(path)
     with pytest.raises(pickle.UnpicklingError):
-        ope_rl._load_resume(path, None)  # type: ignore[arg-type]
+        ope_rl.load_resume(path, None)  # type: ignore[arg-type]
 
 
 def test_plain_tensors_still_load() -> None:
@@ -122,4 +128,4 @@ def test_plain_tensors_still_load() -> None:
     from dbsope.agents import training as tr
 
     art = _artifact("policy.pt", _torch_bytes({"w": torch.arange(3.0)}))
-    assert torch.equal(tr._load_weights(art)["w"], torch.arange(3.0))
+    assert torch.equal(tr.load_weights(art)["w"], torch.arange(3.0))

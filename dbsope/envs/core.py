@@ -8,15 +8,19 @@ s_0 is the state of the last warm-up window. ``step(actions)`` stimulates every 
 
 from __future__ import annotations
 
-import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, Protocol, Sequence
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.state import RecordingLike, StateTracker, stack_onsets
-from dbsope.policy import ActionKind
+from dbsope.policy import ActionKind, project_scores
+
+PRECISIONS: tuple[str, ...] = ("float64", "float32")
+"""The simulator precisions an environment config accepts (``EnvConfig.precision``)."""
 
 
 @dataclass(frozen=True)
@@ -34,12 +38,17 @@ class EnvConfig:
     gamma: float = 0.5
     reward: RewardConfig = field(default_factory=RewardConfig)
     """ξ_β NaN means "the calibrated value": the pipeline edge resolves it once, with its data directory
-    (``resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the environment; an
-    environment never calibrates by itself."""
+    (``dbsope.envs.calibration.resolved_reward(config, data_dir)``), and hands the finite ``RewardConfig`` to the
+    environment; an environment never calibrates by itself."""
     simulator: Literal["bgm", "synthetic"] = "bgm"
     """"bgm": ``dbsope.bgm.BrainBatch``; "synthetic": ``dbsope.envs.synthetic`` (fast stand-in for tests)."""
     impl: Literal["kernel", "reference"] = "kernel"
     n_threads: int | None = None
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic (``dbsope.bgm.BrainBatch(precision=...)``, docs/simulator.md §Speed): "float64"
+    (default, the stored paper data) or the opt-in "float32" (≈ 2.9× faster, validated against the original's
+    standard errors, not bit-compatible: its artifacts carry another simulator version). The synthetic stand-in
+    computes in float64 either way; a float32 config of it still keys and versions its artifacts apart."""
 
     def __post_init__(self) -> None:
         if self.condition not in ("healthy", "pd"):
@@ -65,6 +74,12 @@ class EnvConfig:
             )
         if self.simulator not in ("bgm", "synthetic"):
             raise ValueError(f"simulator must be 'bgm' or 'synthetic', got {self.simulator!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        if self.precision != "float64" and self.impl != "kernel":
+            raise ValueError(
+                f"precision={self.precision!r} needs impl='kernel' (the reference is float64 only), got {self.impl!r}"
+            )
 
     @property
     def n_state_samples(self) -> int:
@@ -108,8 +123,11 @@ def _is_int(value: object) -> bool:
 
 
 def _is_real(value: object) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)) \
+    return (
+        isinstance(value, (int, float, np.integer, np.floating))
+        and not isinstance(value, (bool, np.bool_))
         and bool(np.isfinite(value))
+    )
 
 
 def _check_real(name: str, value: object, low: float, high: float | None, low_open: bool = False) -> None:
@@ -135,11 +153,16 @@ class FrequencyEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        ok = isinstance(self.freqs_hz, (tuple, list)) and len(self.freqs_hz) >= 1 and all(
-            _is_real(f) and 0 <= f < MAX_FREQ_HZ for f in self.freqs_hz)  # fmt: skip
+        ok = (
+            isinstance(self.freqs_hz, (tuple, list))
+            and len(self.freqs_hz) >= 1
+            and all(_is_real(f) and 0 <= f < MAX_FREQ_HZ for f in self.freqs_hz)
+        )
         if not ok:
-            raise ValueError(f"freqs_hz must be a non-empty sequence of frequencies in [0, {MAX_FREQ_HZ:g}) Hz, "
-                             f"got {self.freqs_hz!r}")  # fmt: skip
+            raise ValueError(
+                f"freqs_hz must be a non-empty sequence of frequencies in [0, {MAX_FREQ_HZ:g}) Hz, "
+                f"got {self.freqs_hz!r}"
+            )
         _check_real("cost_per_hz", self.cost_per_hz, 0.0, None)
 
 
@@ -163,17 +186,8 @@ def make_simulator(config: EnvConfig, seeds: Sequence[int], condition: str | Non
         return SyntheticBrainBatch(cond, [int(s) for s in seeds])
     from dbsope.bgm import BrainBatch
 
-    return BrainBatch(cond, [int(s) for s in seeds], impl=config.impl, n_threads=config.n_threads)
-
-
-def resolved_reward(config: EnvConfig, data_dir: str | os.PathLike[str] | None) -> RewardConfig:
-    """The config's reward settings with ξ_β filled in from the calibration artifact in ``data_dir`` (None: the
-    default, ``dbsope.paths.data_dir``) when it is NaN; computed and stored there when missing (mdp.md §4)."""
-    if np.isfinite(config.reward.xi_beta_mv2):
-        return config.reward
-    from dbsope.envs.calibration import calibrated_xi_beta
-
-    return replace(config.reward, xi_beta_mv2=calibrated_xi_beta(config, data_dir))
+    seed_list = [int(s) for s in seeds]
+    return BrainBatch(cond, seed_list, impl=config.impl, n_threads=config.n_threads, precision=config.precision)
 
 
 def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConfig:
@@ -182,13 +196,16 @@ def checked_reward(config: EnvConfig, reward: RewardConfig | None) -> RewardConf
     own = config.reward
     if reward is None:
         if not np.isfinite(own.xi_beta_mv2):
-            raise ValueError("config.reward.xi_beta_mv2 is NaN (\"calibrate\"): resolve it where the data directory "
-                             "is known and pass reward=resolved_reward(config, data_dir)")
+            raise ValueError(
+                'config.reward.xi_beta_mv2 is NaN ("calibrate"): resolve it where the data directory '
+                "is known and pass reward=dbsope.envs.calibration.resolved_reward(config, data_dir)"
+            )
         return own
     if not np.isfinite(reward.xi_beta_mv2):
         raise ValueError(f"reward.xi_beta_mv2 must be finite, got {reward.xi_beta_mv2}")
     if replace(reward, xi_beta_mv2=1.0) != replace(own, xi_beta_mv2=1.0) or (
-            np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2):
+        np.isfinite(own.xi_beta_mv2) and own.xi_beta_mv2 != reward.xi_beta_mv2
+    ):
         raise ValueError(f"reward {reward} is not config.reward {own} with its ξ_β resolved")
     return reward
 
@@ -207,6 +224,10 @@ class DBSEnv:
     """Base of the two batched environments; subclasses define the action space and the reward."""
 
     kind: ActionKind
+    problem: str
+    """The control problem's name (``dbsope.problems.control_problem``)."""
+    action_dtype: type[np.generic]
+    """dtype of the policy actions a rollout logs (eq. 2 score vectors or eq. 12 frequency indices)."""
 
     def __init__(self, config: EnvConfig, reward: RewardConfig | None = None) -> None:
         self.config = config
@@ -258,11 +279,27 @@ class DBSEnv:
         info.update(e_bar=e_bar, beta_bar=beta_bar, n_pulses=np.array([len(o) for o in rec.dbs_onsets_ms]))
         return StepResult(states, rewards, self.t >= self.config.horizon, info)
 
+    def execute(self, actions: np.ndarray) -> np.ndarray:
+        """The actions ``step`` executes for a batch of policy actions (``executed_actions``)."""
+        return self.executed_actions(self.config, actions)
+
+    @staticmethod
+    def executed_actions(config: Any, actions: np.ndarray) -> np.ndarray:
+        """What the environment of ``config`` executes of a batch of policy actions (no validation)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def stimulus_of(config: Any, executed: np.ndarray) -> dict[str, Any]:
+        """The ``Simulator.run`` keywords that deliver a batch of executed actions."""
+        raise NotImplementedError
+
     def reward(self, next_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """R(s_j, u_j, s_{j+1}) for a batch (eqs. 4 / 13): next_states (B, 2, l), actions as ``step`` takes them."""
         s = np.asarray(next_states)
         if s.ndim != 3 or s.shape[1:] != self.state_shape:
-            raise ValueError(f"next_states must have shape (B, {self.state_shape[0]}, {self.state_shape[1]}), got {s.shape}")
+            raise ValueError(
+                f"next_states must have shape (B, {self.state_shape[0]}, {self.state_shape[1]}), got {s.shape}"
+            )
         _, info = self._stimulus(actions, n_brains=s.shape[0])
         return self._reward(*window_means(s), info)
 
@@ -277,6 +314,8 @@ class PatternEnv(DBSEnv):
     """Pattern control (paper §3.1): actions are binary slot vectors (B, n_slots) with exactly n_pulses ones."""
 
     kind: ActionKind = "scores"
+    problem = "pattern"
+    action_dtype = np.float32
     config: PatternEnvConfig
 
     def __init__(self, config: PatternEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -287,6 +326,12 @@ class PatternEnv(DBSEnv):
     @property
     def action_dim(self) -> int:
         return self.config.n_slots
+
+    @staticmethod
+    def executed_actions(config: PatternEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """The pulses a batch of score vectors (B, n_slots) delivers: their top-``n_pulses`` projection (eq. 2,
+        ``dbsope.policy.project_scores``), int8."""
+        return project_scores(actions, config.n_pulses)
 
     def check_pattern(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         """``actions`` as an int8 (B, n_slots) array, or a ValueError naming what is wrong."""
@@ -306,9 +351,13 @@ class PatternEnv(DBSEnv):
             )
         return a.astype(np.int8)
 
+    @staticmethod
+    def stimulus_of(config: PatternEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed slot patterns (B, n_slots): a pulse at each 1-slot's start."""
+        return {"pulse_onsets_ms": stack_onsets(executed, config.slot_ms)}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        slots = self.check_pattern(actions, n_brains)
-        return {"pulse_onsets_ms": stack_onsets(slots, self.config.slot_ms)}, {}
+        return self.stimulus_of(self.config, self.check_pattern(actions, n_brains)), {}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return qoc_reward(e_bar, beta_bar, self.reward_config)
@@ -318,6 +367,8 @@ class FrequencyEnv(DBSEnv):
     """Frequency control (paper §3.2): actions are indices into ``config.freqs_hz`` (B,) int."""
 
     kind: ActionKind = "discrete"
+    problem = "frequency"
+    action_dtype = np.int64
     config: FrequencyEnvConfig
 
     def __init__(self, config: FrequencyEnvConfig | None = None, reward: RewardConfig | None = None) -> None:
@@ -334,6 +385,11 @@ class FrequencyEnv(DBSEnv):
         """The action index of ``freq_hz``; a ValueError for a frequency not in ``freqs_hz``."""
         return frequency_action(freq_hz, self.config.freqs_hz)
 
+    @staticmethod
+    def executed_actions(config: FrequencyEnvConfig, actions: np.ndarray) -> np.ndarray:
+        """Frequency indices execute as they are (eq. 12), as int64."""
+        return np.asarray(actions).astype(np.int64)
+
     def check_actions(self, actions: np.ndarray, n_brains: int | None = None) -> np.ndarray:
         a = np.asarray(actions)
         B = self.n_brains if n_brains is None else n_brains
@@ -346,9 +402,14 @@ class FrequencyEnv(DBSEnv):
             )
         return a.astype(np.int64)
 
+    @staticmethod
+    def stimulus_of(config: FrequencyEnvConfig, executed: np.ndarray) -> dict[str, Any]:
+        """The simulator's stimulus for executed frequency indices (B,): periodic DBS at ``freqs_hz[index]``."""
+        return {"dbs_hz": np.asarray(config.freqs_hz, dtype=np.float64)[np.asarray(executed)]}
+
     def _stimulus(self, actions: np.ndarray, n_brains: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        freq = self.freqs_hz[self.check_actions(actions, n_brains)]
-        return {"dbs_hz": freq}, {"freq_hz": freq}
+        stimulus = self.stimulus_of(self.config, self.check_actions(actions, n_brains))
+        return stimulus, {"freq_hz": stimulus["dbs_hz"]}
 
     def _reward(self, e_bar: np.ndarray, beta_bar: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return frequency_reward(e_bar, beta_bar, info["freq_hz"], self.reward_config, self.config.cost_per_hz)
@@ -359,7 +420,9 @@ def frequency_action(freq_hz: float, freqs_hz: Sequence[float] = FREQUENCIES_HZ)
     matches = [i for i, f in enumerate(freqs_hz) if f == freq_hz]
     if not matches:
         allowed = ", ".join(f"{f:g}" for f in freqs_hz)
-        raise ValueError(f"freq_hz must be one of the {len(freqs_hz)} allowed frequencies ({allowed}) Hz, got {freq_hz}")
+        raise ValueError(
+            f"freq_hz must be one of the {len(freqs_hz)} allowed frequencies ({allowed}) Hz, got {freq_hz}"
+        )
     return matches[0]
 
 

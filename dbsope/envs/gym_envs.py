@@ -23,9 +23,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig, resolved_reward
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import DBSEnv, FrequencyEnv, FrequencyEnvConfig, PatternEnv, PatternEnvConfig
 from dbsope.envs.rewards import RewardConfig
-from dbsope.policy import project_scores
 
 
 def _config(cls: type, config: Any, fields: dict[str, Any]) -> Any:
@@ -50,7 +50,11 @@ class _DBSGymEnv(gym.Env):
         options = options or {}
         if "brain_seed" in options:
             brain_seed = options["brain_seed"]
-            if isinstance(brain_seed, (bool, np.bool_)) or not isinstance(brain_seed, (int, np.integer)) or brain_seed < 0:
+            if (
+                isinstance(brain_seed, (bool, np.bool_))
+                or not isinstance(brain_seed, (int, np.integer))
+                or brain_seed < 0
+            ):
                 raise ValueError(f"options['brain_seed'] must be an integer >= 0, got {brain_seed!r}")
             brain_seed = int(brain_seed)
         else:
@@ -77,14 +81,16 @@ class PatternGymEnv(_DBSGymEnv):
         try:
             a = np.asarray(action, dtype=np.float32)
         except (TypeError, ValueError):
-            raise ValueError(f"action must be a score vector of shape {self.action_space.shape} in [0, 1], got "
-                             f"{type(action).__name__}") from None  # fmt: skip
+            raise ValueError(
+                f"action must be a score vector of shape {self.action_space.shape} in [0, 1], got "
+                f"{type(action).__name__}"
+            ) from None
         if a.shape != self.action_space.shape:
             raise ValueError(f"action must be a score vector of shape {self.action_space.shape}, got {a.shape}")
         bad = np.flatnonzero(~(np.isfinite(a) & (a >= 0.0) & (a <= 1.0)))
         if bad.size:
             raise ValueError(f"action must hold scores in [0, 1] (no NaN); slot {int(bad[0])} is {float(a[bad[0]])!r}")
-        return self._finish(project_scores(a[None, :], self._env.config.n_pulses))
+        return self._finish(self._env.execute(a[None, :]))
 
 
 class FrequencyGymEnv(_DBSGymEnv):
@@ -98,10 +104,16 @@ class FrequencyGymEnv(_DBSGymEnv):
 
     def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.asarray(action)
-        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions:
-            raise ValueError(f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
-                             f"{self._env.config.freqs_hz}, got {action!r}")  # fmt: skip
-        return self._finish(a.astype(np.int64).reshape(1))
+        if (
+            a.size != 1
+            or not np.issubdtype(a.dtype, np.integer)
+            or not 0 <= int(a.reshape(-1)[0]) < self._env.n_actions
+        ):
+            raise ValueError(
+                f"action must be an integer index in [0, {self._env.n_actions}) into freqs_hz="
+                f"{self._env.config.freqs_hz}, got {action!r}"
+            )
+        return self._finish(self._env.execute(a.reshape(1)))
 
 
 ENV_IDS: dict[str, str] = {"dbsope/Pattern-v0": "PatternGymEnv", "dbsope/Frequency-v0": "FrequencyGymEnv"}

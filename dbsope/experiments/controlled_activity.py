@@ -10,20 +10,23 @@ warm-up window without DBS and ``duration_ms`` of closed-loop control, window by
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from dbsope import cache
 from dbsope.agents import training as tr
-from dbsope.envs.core import PatternEnvConfig, make_simulator, resolved_reward
+from dbsope.config import KEY_NEUTRAL
+from dbsope.envs.calibration import resolved_reward
+from dbsope.envs.core import PRECISIONS, make_simulator
 from dbsope.envs.rewards import window_means
-from dbsope.envs.state import StateTracker, stack_onsets
-from dbsope.policy import Policy, project_scores
+from dbsope.envs.state import StateTracker
+from dbsope.policy import Policy
+from dbsope.problems import PROBLEMS, control_problem
 
-ROWS: tuple[tuple[str, str], ...] = (("pattern", "RL pattern controller"), ("frequency", "RL frequency controller"))
+ROWS: tuple[tuple[str, str], ...] = tuple((p.name, p.controller_label) for p in PROBLEMS.values())
 
 
 @dataclass(frozen=True)
@@ -50,8 +53,13 @@ class ControlledActivityConfig:
     gpi_cell: int = 0
     trace_decimation: int = 100
     """Sidecar traces keep every 100th sample (1 ms)."""
+    precision: Literal["float64", "float32"] = field(default="float64", metadata=KEY_NEUTRAL)
+    """The BGM kernel's arithmetic of the brain shown and of the training run whose controllers are loaded
+    (``TrainingConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
         if self.training_profile not in tr.PROFILES:
             raise ValueError(f"training_profile must be one of {sorted(tr.PROFILES)}, got {self.training_profile!r}")
         for name in ("th_cell", "gpi_cell"):
@@ -67,33 +75,54 @@ PROFILES = {
 }
 
 
-def load_controllers(cfg: ControlledActivityConfig, data_dir: str | None = None
-                     ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+def training_config(cfg: ControlledActivityConfig) -> tr.TrainingConfig:
+    """The training run whose controllers Fig. 7 shows: ``cfg.training_profile`` at ``cfg.precision``."""
+    return tr.training_config(cfg.training_profile, precision=cfg.precision)
+
+
+def load_controllers(
+    cfg: ControlledActivityConfig, data_dir: str | None = None
+) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
     """The controllers of Fig. 7 as target-form Policies, with their checkpoint keys and last curve rows, and for
     each problem whose controller is not stored (and not trained here) the reason, so a figure drawn from a partial
     ``data/`` keeps the rows it has."""
     out: dict[str, dict[str, Any]] = {}
     missing: dict[str, str] = {}
+    training = training_config(cfg)
     for problem, name in (("pattern", cfg.pattern_config), ("frequency", cfg.frequency_config)):
         try:
-            agent, art = tr.resolve_controller(problem, name, cfg.training_profile, cfg.train_seed, cfg.episode,
-                                               data_dir=data_dir, train_if_missing=cfg.train_if_missing)  # fmt: skip
+            agent, art = tr.resolve_controller(
+                problem,
+                name,
+                cfg.training_profile,
+                cfg.train_seed,
+                cfg.episode,
+                training=training,
+                data_dir=data_dir,
+                train_if_missing=cfg.train_if_missing,
+            )
         except (cache.CacheMiss, cache.ArtifactMissing) as e:
-            missing[problem] = (f"not stored ({type(e).__name__}); train with "
-                                f"`{tr.train_command(problem, cfg.training_profile)}`")
+            missing[problem] = (
+                f"not stored ({type(e).__name__}); train with `{tr.train_command(problem, cfg.training_profile)}`"
+            )
             continue
-        out[problem] = {"policy": agent.policy("target"), "config_name": art.config["config_name"],
-                        "checkpoint_key": art.key, "episode": art.config["episode"],
-                        "curve": art.arrays("curve.npz")}  # fmt: skip
+        out[problem] = {
+            "policy": agent.policy("target"),
+            "config_name": art.config["config_name"],
+            "checkpoint_key": art.key,
+            "episode": art.config["episode"],
+            "curve": art.arrays("curve.npz"),
+        }
     return out, missing
 
 
-def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityConfig,
-                        data_dir: str | Path | None) -> dict[str, Any]:
+def simulate_controlled(
+    problem: str, policy: Policy, cfg: ControlledActivityConfig, data_dir: str | Path | None
+) -> dict[str, Any]:
     """One PD brain under ``policy``: warm-up window, then closed loop for ``duration_ms`` (whole windows); the
     reward in force is recorded with ξ_β from the calibration in ``data_dir``."""
-    training = tr.training_config(cfg.training_profile)
-    env_cfg = tr.env_config(problem, training)
+    env_cfg = tr.env_config(problem, training_config(cfg))
+    control = control_problem(problem)
     window_ms = env_cfg.window_ms
     n_windows = int(np.ceil(cfg.duration_ms / window_ms))
     sim = make_simulator(env_cfg, [cfg.brain_seed])
@@ -106,12 +135,8 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
     e_bars, beta_bars, freqs = [], [], []
     for _ in range(n_windows):
         a, _ = policy.act(s, rng)
-        if isinstance(env_cfg, PatternEnvConfig):
-            slots = project_scores(a, env_cfg.n_pulses)
-            rec = sim.run(window_ms, pulse_onsets_ms=stack_onsets(slots, env_cfg.slot_ms), record_voltages=cells)
-        else:
-            f = float(np.asarray(env_cfg.freqs_hz)[int(a[0])])  # type: ignore[attr-defined]
-            rec = sim.run(window_ms, dbs_hz=f, record_voltages=cells)
+        stimulus = control.stimulus(env_cfg, control.executed_actions(env_cfg, a))
+        rec = sim.run(window_ms, **stimulus, record_voltages=cells)
         s = tracker.update(rec)
         e, b = window_means(s)
         e_bars.append(float(e[0]))
@@ -133,16 +158,23 @@ def simulate_controlled(problem: str, policy: Policy, cfg: ControlledActivityCon
         return x[x <= t_end]
 
     return {
-        "t_ms": t[keep], "th_v_mv": np.concatenate(parts["th"])[keep], "gpi_v_mv": np.concatenate(parts["gpi"])[keep],
-        "smc_onsets_ms": clip(np.concatenate(parts["smc"])), "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
-        "th_spikes_ms": clip(np.concatenate(parts["spk"])), "window_e_bar": e_bars,
-        "window_beta_bar_mv2": beta_bars, "window_pulse_hz": freqs, "window_ms": window_ms,
+        "t_ms": t[keep],
+        "th_v_mv": np.concatenate(parts["th"])[keep],
+        "gpi_v_mv": np.concatenate(parts["gpi"])[keep],
+        "smc_onsets_ms": clip(np.concatenate(parts["smc"])),
+        "dbs_onsets_ms": clip(np.concatenate(parts["dbs"])),
+        "th_spikes_ms": clip(np.concatenate(parts["spk"])),
+        "window_e_bar": e_bars,
+        "window_beta_bar_mv2": beta_bars,
+        "window_pulse_hz": freqs,
+        "window_ms": window_ms,
         "reward_in_force": dataclasses.asdict(resolved_reward(env_cfg, data_dir)),
-    }  # fmt: skip
+    }
 
 
-def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | None = None
-                                 ) -> tuple[dict[str, Any], dict[str, str]]:
+def simulate_controlled_activity(
+    cfg: ControlledActivityConfig, data_dir: str | None = None
+) -> tuple[dict[str, Any], dict[str, str]]:
     """Per row of Fig. 7 (pattern, frequency) whose controller is stored: the controller's identity and its
     simulated activity; and the rows left out, with why. Raises ``CacheMiss`` when neither controller is stored."""
     ctrls, missing = load_controllers(cfg, data_dir)
@@ -154,6 +186,12 @@ def simulate_controlled_activity(cfg: ControlledActivityConfig, data_dir: str | 
             continue
         c = ctrls[problem]
         sim = simulate_controlled(problem, c["policy"], cfg, data_dir)
-        out[problem] = {"label": label, "config_name": c["config_name"], "episode": c["episode"],
-                        "checkpoint_key": c["checkpoint_key"], "curve": c["curve"], **sim}  # fmt: skip
+        out[problem] = {
+            "label": label,
+            "config_name": c["config_name"],
+            "episode": c["episode"],
+            "checkpoint_key": c["checkpoint_key"],
+            "curve": c["curve"],
+            **sim,
+        }
     return out, missing

@@ -27,7 +27,7 @@ from torch import nn
 
 from dbsope.data import Trajectories
 from dbsope.ope.importance import flat_states
-from dbsope.policy import Policy, project_scores
+from dbsope.policy import Policy, action_sampler, top_k
 
 __all__ = ["FQEConfig", "FQEResult", "fqe", "Standardizer", "make_mlp", "seed_streams"]
 
@@ -65,7 +65,7 @@ class Standardizer:
     std: np.ndarray
 
     @staticmethod
-    def fit(x: np.ndarray) -> "Standardizer":
+    def fit(x: np.ndarray) -> Standardizer:
         x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
         std = x.std(0)
         return Standardizer(x.mean(0), np.where(std > 1e-8, std, 1.0))
@@ -124,8 +124,9 @@ class FQEResult:
 class _QModel:
     """Q(s, ·) for discrete actions, or Q(s, a) on action features for score actions."""
 
-    def __init__(self, traj: Trajectories, policy: Policy, cfg: FQEConfig, gen: torch.Generator,
-                 rng: np.random.Generator) -> None:
+    def __init__(
+        self, traj: Trajectories, policy: Policy, cfg: FQEConfig, gen: torch.Generator, rng: np.random.Generator
+    ) -> None:
         self.discrete = traj.kind == "discrete"
         n, T = traj.n_episodes, traj.horizon
         s, s_next = flat_states(traj.states), flat_states(traj.next_states)
@@ -149,10 +150,11 @@ class _QModel:
 
     @staticmethod
     def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> torch.Tensor:
+        draw = action_sampler(policy, states)
         draws = []
         for _ in range(K):
-            a, _ = policy.act(states, rng)
-            draws.append(project_scores(a, k) if k is not None else a)
+            a = draw(rng)
+            draws.append(top_k(a, k) if k is not None else a)
         return torch.as_tensor(np.stack(draws, 1).astype(np.float32))  # (N, K, D)
 
     def q_taken(self, idx: torch.Tensor) -> torch.Tensor:
@@ -166,12 +168,12 @@ class _QModel:
         x = self.x_next if nxt else self.x
         out = []
         for lo in range(0, len(x), 4096):
-            xs = x[lo:lo + 4096]
+            xs = x[lo : lo + 4096]
             if self.discrete:
-                pi = (self.pi_next if nxt else self.pi)[lo:lo + 4096]
+                pi = (self.pi_next if nxt else self.pi)[lo : lo + 4096]
                 out.append((self.net(xs) * pi).sum(1))
             else:
-                smp = (self.samples_next if nxt else self.samples)[lo:lo + 4096]
+                smp = (self.samples_next if nxt else self.samples)[lo : lo + 4096]
                 # first layer split into state and action parts: the state part is computed once, not K times
                 first, d_s = self.net[0], xs.shape[1]
                 h = (xs @ first.weight[:, :d_s].T + first.bias)[:, None] + smp @ first.weight[:, d_s:].T
@@ -179,8 +181,9 @@ class _QModel:
         return torch.cat(out)
 
 
-def fqe(traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0,
-        horizon: int | None = None) -> FQEResult:
+def fqe(
+    traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0, horizon: int | None = None
+) -> FQEResult:
     """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5); deterministic under ``seed``.
 
     ``horizon=None``: the γ-discounted (infinite-horizon) value, every transition bootstrapping. ``horizon=H`` (a
