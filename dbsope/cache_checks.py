@@ -62,11 +62,16 @@ def parse_manifest(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ManifestError(f"{path}: not valid JSON ({e}); {REBUILD_HINT}") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("artifacts"), dict):
-        raise ManifestError(f"{path}: must be a JSON object with an 'artifacts' mapping, got "
-                            f"{type(manifest).__name__} {_head(manifest)}; {REBUILD_HINT}")  # fmt: skip
+        raise ManifestError(
+            f"{path}: must be a JSON object with an 'artifacts' mapping, got "
+            f"{type(manifest).__name__} {_head(manifest)}; {REBUILD_HINT}"
+        )
     for name, entry in manifest["artifacts"].items():
-        problem = (f"entry must be an object with 'code_version' and 'files', got {type(entry).__name__}"
-                   if not isinstance(entry, dict) else _file_table_problem(entry.get("files")))  # fmt: skip
+        problem = (
+            f"entry must be an object with 'code_version' and 'files', got {type(entry).__name__}"
+            if not isinstance(entry, dict)
+            else _file_table_problem(entry.get("files"))
+        )
         if problem is None and not isinstance(entry.get("code_version"), str):
             problem = f"'code_version' must be a string, got {entry.get('code_version')!r}"
         if problem is None and any(not f.startswith(f"{name}/") for f in entry["files"]):

@@ -42,7 +42,20 @@ INFRASTRUCTURE: tuple[str, ...] = ("dbsope.parallel",)
 """Packages that must not reach ``UPPER_LAYERS``, not even through the modules they import."""
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("paths", "io", "config", "versions", "policy", "data", "cache_checks", "cache", "plotting", "verdicts"),
+    (
+        "paths",
+        "io",
+        "config",
+        "versions",
+        "policy",
+        "data",
+        "cache_checks",
+        "cache",
+        "cache_artifact",
+        "cache_manifest",
+        "plotting",
+        "verdicts",
+    ),
     ("bgm", "parallel", "notebooks"),
     ("envs", "ope"),
     ("agents", "problems"),
@@ -54,9 +67,7 @@ Foundation (paths, files, configs, versions, data schema, cache, plotting); the 
 (executors, notebook runner); the MDPs and the estimators; the controllers; the experiment pipelines; the front
 ends (``dbsope evaluate`` and the command line)."""
 
-PENDING_UNTIL_MERGE: dict[str, str] = {
-    "size: dbsope/cache.py": "split on another branch (issue 17)",
-}
+PENDING_UNTIL_MERGE: dict[str, str] = {}
 """Offender → the branch that removes it. The lead deletes each entry when that branch is merged."""
 
 

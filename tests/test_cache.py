@@ -57,7 +57,10 @@ def test_round_trip_and_manifest(tmp_path: Path) -> None:
     assert again.config == to_dict(cfg) and again.meta["kind"] == "toy"
     assert again.stats["n_draws"] == 5 and again.stats["wall_s"] >= 0.0
     meta = json.loads((art.path / "meta.json").read_text())
-    assert meta["files"]["x.npz"] == {"sha256": sha256_file(art.path / "x.npz"), "size": (art.path / "x.npz").stat().st_size}
+    assert meta["files"]["x.npz"] == {
+        "sha256": sha256_file(art.path / "x.npz"),
+        "size": (art.path / "x.npz").stat().st_size,
+    }
     manifest = json.loads(store.manifest_path.read_text())
     files = manifest["artifacts"][f"toy/{art.key}"]["files"]
     assert sorted(files) == sorted(f"toy/{art.key}/{n}" for n in ["meta.json", "sub/note.txt", "summary.json", "x.npz"])
@@ -71,8 +74,12 @@ def test_round_trip_and_manifest(tmp_path: Path) -> None:
 def test_keys_depend_on_kind_config_and_code_version(tmp_path: Path) -> None:
     store = Cache(tmp_path)
     cfg = ToyConfig(n=3)
-    keys = {store.key("toy", cfg), store.key("toy2", cfg), store.key("toy", ToyConfig(n=3, seed=1)),
-            store.key("toy", cfg, code_version="0.0.9")}
+    keys = {
+        store.key("toy", cfg),
+        store.key("toy2", cfg),
+        store.key("toy", ToyConfig(n=3, seed=1)),
+        store.key("toy", cfg, code_version="0.0.9"),
+    }
     assert len(keys) == 4
     assert store.key("toy", cfg) == store.key("toy", {"seed": 0, "n": 3})
     with pytest.raises(ValueError, match="artifact kind"):
@@ -164,7 +171,9 @@ def test_fresh_recomputes_and_replaces(tmp_path: Path) -> None:
     assert len(calls) == 2 and second.key == first.key
     assert store.load("toy", cfg).files == ["summary.json"] and store.load("toy", cfg).json("summary.json") == {"n": -1}
     assert sorted(store.manifest()["artifacts"][f"toy/{first.key}"]["files"]) == [
-        f"toy/{first.key}/meta.json", f"toy/{first.key}/summary.json"]
+        f"toy/{first.key}/meta.json",
+        f"toy/{first.key}/summary.json",
+    ]
     assert store.verify() == []
 
 
@@ -267,7 +276,7 @@ def test_cached_only_mode_refuses_to_compute(tmp_path, monkeypatch) -> None:  # 
     assert calls == [1] and not store.exists("demo", {"a": 2})
 
 
-def _train_once(data: str, start: "mp.synchronize.Barrier", out: "mp.Queue") -> None:
+def _train_once(data: str, start: mp.synchronize.Barrier, out: mp.Queue) -> None:
     import torch
 
     from dbsope.agents import training as tr

@@ -50,7 +50,8 @@ def test_verify_reports_a_manifest_entry_whose_file_is_gone(tmp_path: Path) -> N
     store.manifest_path.write_text(json.dumps(manifest))
     problems = store.verify()
     assert len(problems) == 1 and problems[0].startswith(
-        f"MANIFEST lists manifest_probe/{art.key}/extra.bin, which does not exist"), problems
+        f"MANIFEST lists manifest_probe/{art.key}/extra.bin, which does not exist"
+    ), problems
 
 
 def test_shipped_data_verifies() -> None:

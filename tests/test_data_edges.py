@@ -21,10 +21,18 @@ def _traj(n: int = 6, T: int = 4, kind: str = "discrete") -> Trajectories:
     actions = rng.integers(0, 5, (n, T)) if kind == "discrete" else rng.normal(size=(n, T, 8)).astype(np.float32)
     env = None if kind == "discrete" else (rng.random((n, T, 8)) < 0.5).astype(np.int8)
     return Trajectories(
-        states=s[:, :-1], actions=actions, rewards=rng.normal(size=(n, T)), next_states=s[:, 1:],
-        behavior_logp=np.log(rng.uniform(0.1, 1, (n, T))), policy_ids=np.array([0, 0, 1, 1, 1, 0])[:n],
-        seeds=np.arange(100, 100 + n), gamma=0.5, kind=kind, env_actions=env, meta={"note": "edge"},
-    )  # fmt: skip
+        states=s[:, :-1],
+        actions=actions,
+        rewards=rng.normal(size=(n, T)),
+        next_states=s[:, 1:],
+        behavior_logp=np.log(rng.uniform(0.1, 1, (n, T))),
+        policy_ids=np.array([0, 0, 1, 1, 1, 0])[:n],
+        seeds=np.arange(100, 100 + n),
+        gamma=0.5,
+        kind=kind,
+        env_actions=env,
+        meta={"note": "edge"},
+    )
 
 
 def _raises(msg: str, **changes) -> None:
@@ -91,8 +99,11 @@ def test_concatenate() -> None:
     assert Trajectories.concatenate([a]).n_episodes == 6
     with pytest.raises(ValueError, match=r"^parts must hold at least one Trajectories$"):
         Trajectories.concatenate([])
-    for other in (dataclasses.replace(a, gamma=0.9), _traj(T=3), dataclasses.replace(
-            a, states=a.states[..., :2], next_states=a.next_states[..., :2])):
+    for other in (
+        dataclasses.replace(a, gamma=0.9),
+        _traj(T=3),
+        dataclasses.replace(a, states=a.states[..., :2], next_states=a.next_states[..., :2]),
+    ):
         with pytest.raises(ValueError, match=r"^all parts must share horizon, gamma, kind and state shape$"):
             Trajectories.concatenate([a, other])
     s = _traj(kind="scores")

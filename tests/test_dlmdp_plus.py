@@ -23,13 +23,13 @@ from dbsope.ope.dlmdp import ActionEncoding
 from dbsope.ope.dlmdp_plus import (
     DLMDPPlus,
     DLMDPPlusConfig,
-    EnsembleLinear,
     KStepData,
     evaluate_policies_plus,
     fit_dlmdp_plus,
     kstep_error,
     stratified_split,
 )
+from dbsope.ope.dlmdp_plus_model import EnsembleLinear
 
 torch.set_num_threads(1)
 REPO_DATA = paths.repo_root() / "data"

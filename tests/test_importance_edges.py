@@ -40,7 +40,9 @@ def test_smallest_inputs_and_gamma_bounds_are_accepted() -> None:
 @pytest.mark.parametrize(("shape", "msg"), [((0, 3), "(0, 3)"), ((3, 0), "(3, 0)"), ((3,), "(3,)")])
 def test_empty_or_flat_rewards_are_refused(shape: tuple, msg: str) -> None:
     z = np.zeros(shape)
-    with pytest.raises(ValueError, match=re.escape(f"rewards must have shape (n_episodes, T) with n, T >= 1, got {msg}")):
+    with pytest.raises(
+        ValueError, match=re.escape(f"rewards must have shape (n_episodes, T) with n, T >= 1, got {msg}")
+    ):
         imp.validate_is_inputs(z, z, z, 0.5)
 
 
@@ -52,16 +54,23 @@ def test_error_messages_name_the_parameter() -> None:
         imp.validate_is_inputs(r, np.zeros((1, 2)), r, 0.5)
     with pytest.raises(ValueError, match=r"^rewards must be finite$"):
         imp.validate_is_inputs(r + np.nan, r, r, 0.5)
-    with pytest.raises(ValueError, match="^" + re.escape("behavior_logp must be finite (μ(u|s) > 0 for every logged action)") + "$"):
+    with pytest.raises(
+        ValueError, match="^" + re.escape("behavior_logp must be finite (μ(u|s) > 0 for every logged action)") + "$"
+    ):
         imp.validate_is_inputs(r, r - np.inf, r, 0.5)
-    with pytest.raises(ValueError, match="^" + re.escape("target_logp must be a log-probability: finite or -inf, never nan or +inf") + "$"):
+    with pytest.raises(
+        ValueError,
+        match="^" + re.escape("target_logp must be a log-probability: finite or -inf, never nan or +inf") + "$",
+    ):
         imp.validate_is_inputs(r, r, r + np.inf, 0.5)
     with pytest.raises(ValueError, match=r"^gamma must be a number in \[0, 1\], got -0.1$"):
         imp.validate_is_inputs(r, r, r, -0.1)
 
 
 def test_outputs_are_float64_whatever_the_input_dtype() -> None:
-    r, b, p = imp.validate_is_inputs(np.ones((2, 2), np.int64), np.zeros((2, 2), np.int32), np.zeros((2, 2), np.int8), 1)
+    r, b, p = imp.validate_is_inputs(
+        np.ones((2, 2), np.int64), np.zeros((2, 2), np.int32), np.zeros((2, 2), np.int8), 1
+    )
     assert r.dtype == b.dtype == p.dtype == np.float64
     lp32 = np.full((1, 4000), np.float32(-1.1))
     log_w = imp.log_cumulative_ratios(np.zeros((1, 4000), np.float32), lp32)
@@ -127,11 +136,16 @@ def test_target_logp_of_score_vectors() -> None:
     rng = np.random.default_rng(0)
     n, T = 2, 3
     traj = Trajectories(
-        states=rng.random((n, T, 2)).astype(np.float32), actions=rng.random((n, T, 3)).astype(np.float32),
-        rewards=np.zeros((n, T)), next_states=rng.random((n, T, 2)).astype(np.float32),
-        behavior_logp=np.zeros((n, T)), policy_ids=np.zeros(n, np.int64), seeds=np.zeros(n, np.int64), gamma=0.5,
+        states=rng.random((n, T, 2)).astype(np.float32),
+        actions=rng.random((n, T, 3)).astype(np.float32),
+        rewards=np.zeros((n, T)),
+        next_states=rng.random((n, T, 2)).astype(np.float32),
+        behavior_logp=np.zeros((n, T)),
+        policy_ids=np.zeros(n, np.int64),
+        seeds=np.zeros(n, np.int64),
+        gamma=0.5,
         kind="scores",
-    )  # fmt: skip
+    )
     lp = imp.target_logp(traj, _ScorePolicy())
     assert lp.shape == (n, T) and lp.dtype == np.float64
     want = -(traj.actions.astype(np.float64) ** 2).sum(axis=2) - traj.states.astype(np.float64).sum(axis=2)

@@ -38,8 +38,9 @@ def test_bootstrap_ci_resamples_every_target() -> None:
 
 
 def test_bootstrap_ci_of_an_always_nan_metric() -> None:
-    lo, hi = m.bootstrap_ci(lambda e, t: m.spearman(e, t)[0], np.ones(4), np.arange(4.0),
-                            rng=np.random.default_rng(0), n_boot=20)  # fmt: skip
+    lo, hi = m.bootstrap_ci(
+        lambda e, t: m.spearman(e, t)[0], np.ones(4), np.arange(4.0), rng=np.random.default_rng(0), n_boot=20
+    )
     assert np.isnan(lo) and np.isnan(hi)
 
 
@@ -117,8 +118,15 @@ def test_bootstrap_coverage_over_many_seeds() -> None:
     covered = 0
     for s in range(n_sets):
         traj = tb.sample_trajectories(mdp, [pi], 100, seed=s)
-        lo, hi = m.bootstrap_ci_episodes(lambda d: float(d.episode_returns().mean()), traj,
-                                         rng=np.random.default_rng(1000 + s), n_boot=200, level=level)  # fmt: skip
+        lo, hi = m.bootstrap_ci_episodes(
+            lambda d: float(d.episode_returns().mean()),
+            traj,
+            rng=np.random.default_rng(1000 + s),
+            n_boot=200,
+            level=level,
+        )
         covered += lo <= truth <= hi
     tol = 3 * np.sqrt(n_sets * level * (1 - level))
-    assert abs(covered - n_sets * level) <= tol, f"coverage {covered}/{n_sets}, expected {n_sets * level:.0f} ± {tol:.1f}"
+    assert abs(covered - n_sets * level) <= tol, (
+        f"coverage {covered}/{n_sets}, expected {n_sets * level:.0f} ± {tol:.1f}"
+    )

@@ -26,7 +26,9 @@ def test_thresholds_are_strict() -> None:
 
 def test_custom_reward_levels_are_used() -> None:
     cfg = RewardConfig(xi_e=0.1, xi_beta_mv2=5.0, r_a=3.0, r_b=0.5, r_c=-2.0)
-    np.testing.assert_array_equal(qoc_reward(np.array([0.0, 0.0, 1.0]), np.array([0.0, 9.0, 9.0]), cfg), [3.0, 0.5, -2.0])
+    np.testing.assert_array_equal(
+        qoc_reward(np.array([0.0, 0.0, 1.0]), np.array([0.0, 9.0, 9.0]), cfg), [3.0, 0.5, -2.0]
+    )
     got = frequency_reward(np.array([0.0]), np.array([0.0]), np.array([100], dtype=np.int64), cfg, 0.002)
     assert got.dtype == np.float64 and got[0] == pytest.approx(3.0 - 0.2)
     f32 = frequency_reward(np.zeros(2), np.zeros(2), np.array([130.0, 45.0], dtype=np.float32), cfg, 0.002)
@@ -36,7 +38,9 @@ def test_custom_reward_levels_are_used() -> None:
 @pytest.mark.parametrize("levels", [(1.0, 1.0, -1.0), (1.0, 0.0, -1.0), (1.0, 0.1, 0.0), (0.1, 1.0, -1.0)])
 def test_reward_ordering_bounds(levels: tuple[float, float, float]) -> None:
     r_a, r_b, r_c = levels
-    with pytest.raises(ValueError, match=re.escape(f"rewards must satisfy r_a > r_b > 0 > r_c, got {r_a}, {r_b}, {r_c}")):
+    with pytest.raises(
+        ValueError, match=re.escape(f"rewards must satisfy r_a > r_b > 0 > r_c, got {r_a}, {r_b}, {r_c}")
+    ):
         RewardConfig(r_a=r_a, r_b=r_b, r_c=r_c)
     RewardConfig(r_a=1.0, r_b=1e-9, r_c=-1e-9)
 
@@ -45,7 +49,9 @@ def test_unset_or_infinite_beta_threshold_is_refused() -> None:
     msg = "RewardConfig.xi_beta_mv2 is not set: pass the calibrated ξ_β (dbsope.envs.calibration)"
     with pytest.raises(ValueError, match="^" + re.escape(msg) + "$"):
         qoc_reward(np.zeros(1), np.zeros(1), RewardConfig(xi_beta_mv2=float("nan")))
-    with pytest.raises(ValueError, match=r"^xi_beta_mv2 must be NaN \(use the calibrated value\) or a finite number > 0"):
+    with pytest.raises(
+        ValueError, match=r"^xi_beta_mv2 must be NaN \(use the calibrated value\) or a finite number > 0"
+    ):
         RewardConfig(xi_beta_mv2=float("inf"))
 
 
@@ -63,7 +69,9 @@ def test_window_means_rows_and_messages() -> None:
     np.testing.assert_array_equal(e, 2.5)
     np.testing.assert_array_equal(b, 11.0)
     for bad in (np.zeros(4), np.zeros((3, 4))):
-        with pytest.raises(ValueError, match=re.escape(f"states must have shape (..., 2, l) (EI row, beta row), got {bad.shape}")):
+        with pytest.raises(
+            ValueError, match=re.escape(f"states must have shape (..., 2, l) (EI row, beta row), got {bad.shape}")
+        ):
             window_means(bad)
 
 
@@ -72,12 +80,17 @@ def test_state_tracker_arguments() -> None:
         StateTracker(0)
     StateTracker(1, state_period_ms=1.0)
     for period in (0.0, -100.0, 100.5):
-        with pytest.raises(ValueError, match=re.escape(f"state_period_ms must be a positive whole number of ms, got {period}")):
+        with pytest.raises(
+            ValueError, match=re.escape(f"state_period_ms must be a positive whole number of ms, got {period}")
+        ):
             StateTracker(1, state_period_ms=period)
     tracker = StateTracker(1)
     assert tracker.n_samples(100.0) == 1 and tracker.n_samples(2000.0) == 20
     for duration in (50.0, 150.0, 0.0):
-        with pytest.raises(ValueError, match=re.escape(f"the window ({duration} ms) must be a whole number of state periods (100.0 ms)")):
+        with pytest.raises(
+            ValueError,
+            match=re.escape(f"the window ({duration} ms) must be a whole number of state periods (100.0 ms)"),
+        ):
             tracker.n_samples(duration)
 
 
@@ -88,7 +101,9 @@ def test_state_tracker_checks_the_recording() -> None:
     tracker = StateTracker(2)
     tracker.update(sim.run(200.0))
     sim.run(100.0)
-    with pytest.raises(ValueError, match=re.escape("recording starts at 400.0 ms, expected 300.0 ms (windows must abut)")):
+    with pytest.raises(
+        ValueError, match=re.escape("recording starts at 400.0 ms, expected 300.0 ms (windows must abut)")
+    ):
         tracker.update(sim.run(100.0))
 
 
@@ -119,14 +134,18 @@ class _FakeRecording:
 
     def __init__(self, t_start_ms: float, duration_ms: float, smc: list[float], spikes: list[tuple[float, int]]):
         self.t_start_ms, self.duration_ms = t_start_ms, duration_ms
-        self.gpi_v_1khz = np.random.default_rng(int(t_start_ms)).normal(size=(1, int(duration_ms), 3)).astype(np.float32)
+        self.gpi_v_1khz = (
+            np.random.default_rng(int(t_start_ms)).normal(size=(1, int(duration_ms), 3)).astype(np.float32)
+        )
         self.smc_onsets_ms = [np.array(smc, dtype=np.float64)]
         self.dbs_onsets_ms = [np.zeros(0)]
         self._spikes = spikes
 
     def spike_times(self, nucleus: str, brain: int) -> tuple[np.ndarray, np.ndarray]:
         assert nucleus == "th" and brain == 0
-        return np.array([t for t, _ in self._spikes], dtype=np.float64), np.array([c for _, c in self._spikes], np.int64)
+        return np.array([t for t, _ in self._spikes], dtype=np.float64), np.array(
+            [c for _, c in self._spikes], np.int64
+        )
 
 
 def test_state_tracker_carries_the_last_ei_into_a_window_without_scored_pulses() -> None:

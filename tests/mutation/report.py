@@ -16,8 +16,10 @@ def _load(files: list[str]) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for f in files:
         for e in json.loads(Path(f).read_text()):
-            m = out.setdefault(e["module"], {"n_mutants": e["n_mutants"], "killed": 0, "n_run": 0, "survived": [],
-                                             "diffs": {}, "samples": []})  # fmt: skip
+            m = out.setdefault(
+                e["module"],
+                {"n_mutants": e["n_mutants"], "killed": 0, "n_run": 0, "survived": [], "diffs": {}, "samples": []},
+            )
             m["killed"] += e["killed"]
             m["n_run"] += e["n_run"]
             m["survived"] += e["survived"]
@@ -43,9 +45,11 @@ def main() -> None:
     for mod, b in before.items():
         x = after.get(mod, {})
         run = "all" if None in b["samples"] else "sample of " + " + ".join(str(n) for n in b["samples"])
-        print(f"| `{mod}` | {b['n_mutants']} | {run} | {b['killed']}/{b['n_run']} | {b['score']:.2f} | "
-              f"{x.get('killed', '–')}/{x.get('n_run', '–')} | {x.get('score', float('nan')):.2f} | "
-              f"{len(x.get('survived', []))} |")
+        print(
+            f"| `{mod}` | {b['n_mutants']} | {run} | {b['killed']}/{b['n_run']} | {b['score']:.2f} | "
+            f"{x.get('killed', '–')}/{x.get('n_run', '–')} | {x.get('score', float('nan')):.2f} | "
+            f"{len(x.get('survived', []))} |"
+        )
     print()
     for mod, x in after.items():
         if x.get("survived"):

@@ -109,8 +109,15 @@ def _stage(module: str, tests: list[str]) -> Path:
 def _env() -> dict[str, str]:
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)  # mutmut puts its mutants/ copy first on sys.path
-    env.update(DBSOPE_QUIET="1", TQDM_DISABLE="1", MPLBACKEND="Agg", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               OPENBLAS_NUM_THREADS="1", NUMBA_NUM_THREADS="1")  # fmt: skip
+    env.update(
+        DBSOPE_QUIET="1",
+        TQDM_DISABLE="1",
+        MPLBACKEND="Agg",
+        OMP_NUM_THREADS="1",
+        MKL_NUM_THREADS="1",
+        OPENBLAS_NUM_THREADS="1",
+        NUMBA_NUM_THREADS="1",
+    )
     return env
 
 
@@ -185,14 +192,25 @@ def run_module(
     killed = sum(v in ("killed", "timeout", "caught by type check", "segfault") for v in ran.values())
     survived = sorted(k for k, v in ran.items() if v in ("survived", "no tests"))
     killed += carried
-    return {"module": module, "tests": tests, "n_mutants": len(res), "n_run": len(ran) + carried, "killed": killed,
-            "survived": survived, "other": sorted(f"{k}: {v}" for k, v in ran.items()
-                                                 if v not in ("killed", "timeout", "survived", "no tests",
-                                                              "caught by type check", "segfault")),
-            "diffs": _diffs(d, module, survived),
-            "mutants_run": sorted(ran), "sample": sample,
-            "score": killed / (len(ran) + carried) if ran or carried else float("nan"),
-            "seed": seed, "rerun_of_survivors": previous is not None}  # fmt: skip
+    return {
+        "module": module,
+        "tests": tests,
+        "n_mutants": len(res),
+        "n_run": len(ran) + carried,
+        "killed": killed,
+        "survived": survived,
+        "other": sorted(
+            f"{k}: {v}"
+            for k, v in ran.items()
+            if v not in ("killed", "timeout", "survived", "no tests", "caught by type check", "segfault")
+        ),
+        "diffs": _diffs(d, module, survived),
+        "mutants_run": sorted(ran),
+        "sample": sample,
+        "score": killed / (len(ran) + carried) if ran or carried else float("nan"),
+        "seed": seed,
+        "rerun_of_survivors": previous is not None,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,8 +251,11 @@ def main(argv: list[str] | None = None) -> int:
             continue
         s = run_module(module, a.sample, a.seed, previous.get(module), frozenset(excluded.get(module, ())))
         scores.append(s)
-        print(f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
-              f"{len(s['survived'])} survived", flush=True)  # fmt: skip
+        print(
+            f"{module}: {s['killed']}/{s['n_run']} killed (score {s['score']:.2f}; {s['n_mutants']} mutants), "
+            f"{len(s['survived'])} survived",
+            flush=True,
+        )
         out = Path(a.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(scores, indent=1))
