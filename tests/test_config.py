@@ -95,7 +95,7 @@ def test_safe_coercions() -> None:
         ({"freqs_hz": 15.0}, TypeError, ["freqs_hz", "tuple"]),
         ({"freqs_hz": [15.0, "x"]}, TypeError, ["freqs_hz[1]", "float"]),
         ({"pair": [1]}, TypeError, ["pair", "2 items"]),
-        ({"limit": "7"}, TypeError, ["limit", "Optional[int]"]),
+        ({"limit": "7"}, TypeError, ["limit", "int | None"]),
         ({"inner": {"kk": 1}}, ValueError, ["Inner", "kk", "width_ms"]),
         ({"inner": 3}, TypeError, ["inner", "Inner"]),
     ],

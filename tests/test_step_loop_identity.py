@@ -116,8 +116,17 @@ def trajectories_dict(data: Trajectories) -> dict[str, Any]:
         "arrays": {f: getattr(data, f) for f in fields},
         "gamma": data.gamma,
         "kind": data.kind,
-        "meta": json.dumps(data.meta, sort_keys=True, default=str),
+        "meta": json.dumps(_recorded_meta(data.meta), sort_keys=True, default=str),
     }
+
+
+def _recorded_meta(meta: dict[str, Any]) -> dict[str, Any]:
+    """The sidecar meta as recorded: ``EnvConfig.precision`` came after the recording (issue 21; key-neutral at its
+    float64 default), so at float64 it is left out; any other field, or float32, still changes the digest."""
+    env = dict(meta.get("env", {}))
+    if env.get("precision") == "float64":
+        del env["precision"]
+    return {**meta, "env": env} if "env" in meta else meta
 
 
 def train(problem: str, data_dir: Path) -> dict[str, tr.TrainingRun]:
