@@ -45,7 +45,6 @@ from typing import Any
 from dbsope import parallel, paths
 from dbsope.config import PROFILE_NAMES
 from dbsope.envs.core import PRECISIONS
-from dbsope.experiments.ope_targets import task_threads
 from dbsope.problems import PROBLEM_NAMES
 
 WINDOW_S = 2.0
@@ -225,6 +224,8 @@ def reproduce(
     bar = tqdm(total=total or None, unit="brain-s", desc="stages", disable=quiet(), file=out)
     # In-process, torch's default threads on the tiny policy/agent networks cost up to a third of a stage's CPU
     # (docs/performance.md §1); one torch thread matches what every worker process gets (dbsope.parallel).
+    from dbsope.experiments.ope_targets import task_threads  # imports torch: only when stages run
+
     torch_threads = task_threads(1) if backend == "inprocess" else contextlib.nullcontext()
     with (
         parallel.make_executor(
