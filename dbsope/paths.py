@@ -96,10 +96,9 @@ def precision_figures_dir(
 ) -> Path:
     """Where a run at simulator ``precision`` writes its figures: ``override`` if given, else
     ``figures_dir(None, profile)`` for "float64" and its ``float32/`` subfolder for "float32"."""
-    from dbsope.versions import PRECISIONS
+    from dbsope.versions import check_precision
 
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     if override is not None and str(override) != "":
         return figures_dir(override)
     base = figures_dir(None, profile)

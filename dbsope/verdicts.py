@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from dbsope.versions import PRECISIONS
+from dbsope.versions import check_precision
 
 HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED = "holds", "partly", "does not hold", "undetermined"
 STATUSES: tuple[str, ...] = (HOLDS, PARTLY, DOES_NOT_HOLD, UNDETERMINED)
@@ -67,8 +67,7 @@ def level_status(value: float, healthy_limit: float, threshold: float) -> str:
 def precision_note(precision: str) -> str:
     """The sentence a figure's verdict and closing note carry when its artifacts are the opt-in float32 kernel's
     (docs/reproduction.md §Fast reproduction); "" for the float64 default."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     if precision == "float64":
         return ""
     return (

@@ -42,6 +42,8 @@ SIMULATOR_SOURCES_DIGEST: dict[str, dict[str, tuple[str, ...]]] = {
             "23cac6746352af2a20e4ae4c104f97f80952282bbde42e3cfc8ed3c890d3d08c",
             # ruff format of the Python sources and two renamed locals (issue 17): no code change
             "fdc1479bec8b378efc8de4374c5c13c09e23d98a949423c6f988f8a757458c84",
+            # one precision check and constant, in versions.py (no code path changed)
+            "1e18e3130fc0221ef7e78a996f092d78b3bfaa58ac1240799f343cf86be31117",
         )
     },
     "synthetic": {
@@ -61,6 +63,14 @@ FLOAT32 = "f32.1"
 never share a code version. The float64 default has no suffix, so every stored artifact keeps its version."""
 
 PRECISIONS: tuple[str, ...] = ("float64", "float32")
+
+
+def check_precision(precision: object) -> str:
+    """``precision`` itself if it is one of ``PRECISIONS``, else a ValueError naming it and the allowed values."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    return str(precision)
+
 
 OPE_SIMULATION_STAGE = "ope1"
 """Experiment 5.1's simulated stages (behaviour data, ground truth), on top of the simulator's version."""
@@ -92,8 +102,7 @@ def simulated(simulator: str, precision: str = "float64") -> str:
     ("float64", the default, or "float32": ``+FLOAT32`` appended)."""
     if simulator not in SIMULATOR:
         raise ValueError(f"simulator must be one of {sorted(SIMULATOR)}, got {simulator!r}")
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     suffix = f"+{FLOAT32}" if precision == "float32" else ""
     return f"{BASE}+sim.{SIMULATOR[simulator]}{suffix}"
 

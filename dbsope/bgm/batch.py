@@ -34,6 +34,7 @@ from dbsope.bgm.params import (
     bias_currents_uA_cm2,
 )
 from dbsope.bgm.stimulus import NEVER, PeriodicDBS, SMCTrain, as_csr, pattern_onsets
+from dbsope.versions import check_precision
 
 Impl = Literal["kernel", "reference"]
 IMPLS: tuple[str, ...] = ("kernel", "reference")
@@ -210,7 +211,7 @@ class BrainBatch:
         stimulus: StimulusParams = StimulusParams(),
         precision: str = "float64",
     ) -> None:
-        kernel.check_precision(precision)
+        check_precision(precision)
         if precision != "float64" and impl != "kernel":
             raise ValueError(
                 f"precision={precision!r} needs impl='kernel' (the reference is float64 only), got impl={impl!r}"

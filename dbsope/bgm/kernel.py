@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dbsope.versions import FLOAT32, check_precision
+
 SOURCE = Path(__file__).with_name("kernel.c")
 ERR_OK = -1
 ERR_SPIKE_OVERFLOW = -2
@@ -57,16 +59,9 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
-PRECISIONS: tuple[str, ...] = ("float64", "float32")
-FLOAT32_VERSION = "f32.1"
+FLOAT32_VERSION = FLOAT32
 """Simulator-version suffix for artifacts simulated with ``precision="float32"`` (``versions.SIMULATOR["bgm"]`` is
 the float64 kernel's): a float32 run never shares a cache key with a float64 one."""
-
-
-def check_precision(precision: object) -> str:
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-    return str(precision)
 
 
 def compile_flags(precision: str = "float64") -> list[str]:

@@ -18,8 +18,8 @@ from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.rewards import RewardConfig, frequency_reward, qoc_reward, window_means
 from dbsope.envs.state import RecordingLike, StateTracker, stack_onsets
 from dbsope.policy import ActionKind, project_scores
+from dbsope.versions import check_precision
 
-PRECISIONS: tuple[str, ...] = ("float64", "float32")
 """The simulator precisions an environment config accepts (``EnvConfig.precision``)."""
 
 
@@ -74,8 +74,7 @@ class EnvConfig:
             )
         if self.simulator not in ("bgm", "synthetic"):
             raise ValueError(f"simulator must be 'bgm' or 'synthetic', got {self.simulator!r}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
         if self.precision != "float64" and self.impl != "kernel":
             raise ValueError(
                 f"precision={self.precision!r} needs impl='kernel' (the reference is float64 only), got {self.impl!r}"

@@ -20,11 +20,12 @@ from dbsope import cache
 from dbsope.agents import training as tr
 from dbsope.config import KEY_NEUTRAL
 from dbsope.envs.calibration import resolved_reward
-from dbsope.envs.core import PRECISIONS, make_simulator
+from dbsope.envs.core import make_simulator
 from dbsope.envs.rewards import window_means
 from dbsope.envs.state import StateTracker
 from dbsope.policy import Policy
 from dbsope.problems import PROBLEMS, control_problem
+from dbsope.versions import check_precision
 
 ROWS: tuple[tuple[str, str], ...] = tuple((p.name, p.controller_label) for p in PROBLEMS.values())
 
@@ -58,8 +59,7 @@ class ControlledActivityConfig:
     (``TrainingConfig.precision``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
         if self.training_profile not in tr.PROFILES:
             raise ValueError(f"training_profile must be one of {sorted(tr.PROFILES)}, got {self.training_profile!r}")
         for name in ("th_cell", "gpi_cell"):

@@ -16,7 +16,7 @@ import numpy as np
 from dbsope.bgm import BrainBatch
 from dbsope.bgm.biomarkers import beta_power, error_index
 from dbsope.config import KEY_NEUTRAL
-from dbsope.envs.core import PRECISIONS
+from dbsope.versions import check_precision
 
 PANELS: tuple[tuple[str, str, float], ...] = (
     ("healthy", "healthy", 0.0),
@@ -41,8 +41,7 @@ class NeuronActivityConfig:
     """The BGM kernel's arithmetic (``BrainBatch(precision=...)``; float32 is the opt-in fast kernel)."""
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
 
 
 PROFILES = {

@@ -27,11 +27,11 @@ import torch
 
 from dbsope import cache, paths, versions
 from dbsope.config import KEY_NEUTRAL
-from dbsope.envs.core import PRECISIONS
 from dbsope.experiments import ope_benchmark as ob
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
 from dbsope.problems import control_problem
+from dbsope.versions import check_precision
 
 DIAGNOSIS_KIND = "dlmdp_diagnosis"
 DIAGNOSIS_FILE = "diagnosis.json"
@@ -53,8 +53,7 @@ class DiagnosisTask:
 
     def __post_init__(self) -> None:
         control_problem(self.problem)
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
         if min(self.n_steps, self.eval_every, self.episodes_per_behaviour) < 1 or self.repetition < 0:
             raise ValueError("n_steps, eval_every, episodes_per_behaviour must be >= 1 and repetition >= 0")
 

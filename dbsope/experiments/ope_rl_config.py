@@ -15,9 +15,10 @@ import numpy as np
 from dbsope.agents import training as tr
 from dbsope.config import KEY_NEUTRAL, resolve
 from dbsope.envs.calibration import resolved_reward
-from dbsope.envs.core import PRECISIONS, DBSEnv, make_env
+from dbsope.envs.core import DBSEnv, make_env
 from dbsope.envs.rewards import RewardConfig
 from dbsope.problems import PROBLEM_NAMES, control_problem, problem_of
+from dbsope.versions import check_precision
 
 ARTIFACT_KIND = "ope_rl_run"
 METHODS: tuple[str, ...] = ("ope", "random")
@@ -107,8 +108,7 @@ class OpeRLConfig:
             raise ValueError(f"seeds must be distinct integers (at least one), got {list(self.seeds)}")
         if self.simulator not in ("bgm", "synthetic"):
             raise ValueError(f"simulator must be 'bgm' or 'synthetic', got {self.simulator!r}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
         if not 1 <= self.dlmdp_chunk_steps <= self.horizon or self.horizon % self.dlmdp_chunk_steps:
             raise ValueError(f"dlmdp_chunk_steps must divide horizon={self.horizon}, got {self.dlmdp_chunk_steps}")
         for name in (

@@ -44,8 +44,8 @@ from typing import Any
 
 from dbsope import parallel, paths
 from dbsope.config import PROFILE_NAMES
-from dbsope.envs.core import PRECISIONS
 from dbsope.problems import PROBLEM_NAMES
+from dbsope.versions import PRECISIONS, check_precision
 
 WINDOW_S = 2.0
 
@@ -194,8 +194,7 @@ def reproduce(
 
     if profile not in PROFILE_NAMES:
         raise ValueError(f"profile must be one of {list(PROFILE_NAMES)}, got {profile!r}")
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     if fresh:
         root = Path(data_dir) if data_dir else paths.default_root() / "fresh-data"
         if root.exists() and any(root.iterdir()):

@@ -11,10 +11,10 @@ from typing import Any
 
 from dbsope import cache, parallel
 from dbsope.agents import training as tr
-from dbsope.envs.core import PRECISIONS
 from dbsope.experiments.ope_benchmark.config import PROFILES, benchmark_config, with_precision
 from dbsope.experiments.ope_benchmark.run import run_benchmark
 from dbsope.experiments.ope_benchmark.tables import verdict
+from dbsope.versions import PRECISIONS
 
 PROG = "python -m dbsope.experiments.ope_benchmark"
 

@@ -9,9 +9,9 @@ from typing import Any, Literal
 from dbsope.agents import training as tr
 from dbsope.agents.mixture import MIXTURE_WEIGHTS
 from dbsope.config import KEY_NEUTRAL, resolve
-from dbsope.envs.core import PRECISIONS
 from dbsope.experiments import ope_estimates as est
 from dbsope.experiments import ope_targets as tg
+from dbsope.versions import check_precision
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,5 @@ def benchmark_config(problem: str, profile: str = "smoke", **overrides: Any) -> 
 def with_precision(cfg: OPEBenchmarkConfig, precision: str) -> OPEBenchmarkConfig:
     """``cfg`` with every simulating stage (its controllers' training, behaviour data, ground truth, ξ_β) on the
     kernel of ``precision`` ("float64" or the opt-in "float32", ``dbsope.envs.core.EnvConfig.precision``)."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    check_precision(precision)
     return replace(cfg, training=replace(cfg.training, precision=precision))
