@@ -33,6 +33,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reproduce_cost_fits as fits  # noqa: E402
+from reproduce_cost_fits import parse_speedups, stored_fit_cpu  # noqa: E402, F401
+
+GOAL_WALL_S = 3 * 3600.0
+"""Issue 21's goal: the paper profile in 3 h wall on this 2-core machine."""
+
 WINDOW_KEYS = (
     "training",
     "behaviour",
@@ -338,10 +345,10 @@ class Rates:
         over = sum(bs * self.overhead_cpu_per_brain_s.get(_base(k), 0.0) for k, _, bs in t.sim) * self.overhead_scale
         setup = max((self.setup_cpu_per_task.get(_base(k), 0.0) for k, _, _ in t.sim), default=0.0)
         upd = sum(n * self.update_cpu.get(a, 0.0) for a, n in t.updates) / self.agent_speedup
-        dl = t.dlmdp_steps * self.dlmdp_step_cpu / self.estimator_speedup.get("dlmdp", 1.0)
+        dl = t.dlmdp_steps * self.dlmdp_step_cpu / self.estimator_speedup.get("alg1_dlmdp", 1.0)
         fit = 0.0
         if t.fit is not None:
-            fit = self.fit_cpu.get(t.fit, 0.0) / self.estimator_speedup.get(t.fit[1], 1.0)
+            fit = self.fit_cpu.get(t.fit, 0.0) / fits.speedup_of(self.estimator_speedup, t.fit[0], t.fit[1])
         return {
             "kernel": kern,
             "sim_overhead": over,
@@ -469,15 +476,22 @@ def predict(tasks: Sequence[Task], rates: Rates, workers: Sequence[int] = (2, 8,
 
 
 # ---------------------------------------------------------------------------------------------------- measuring
-def measured_rates(throughput: Mapping[str, Any] | None, quick: bool = True) -> Rates:
+def measured_rates(
+    throughput: Mapping[str, Any] | None, quick: bool = True, precision: str = "float64", fit_cpu: str = "stored"
+) -> Rates:
     """Kernel and overhead rates from a ``stage_throughput`` JSON (or measured now), updates and DL-MDP steps
-    measured now, estimator fits from the shipped artifacts."""
+    measured now, estimator fits from ``fit_cpu`` (``reproduce_cost_fits.load_fit_cpu``). At float32 the kernel's
+    rates are measured now on the float32 kernel; each stage's overhead beyond the kernel (CPU s per brain-s,
+    measured on float64 stages) is kept: it is Python, policies and I/O, which the kernel's precision does not
+    change (``--validate --precision float32`` checks it on real stages)."""
     import stage_throughput as st
 
     if throughput is None:
         throughput = _run_throughput(quick)
     kernel = {int(b): float(v) for b, v in throughput["kernel_cpu_per_brain_s_by_batch"].items()}
-    for b in (1, 2, 3, 4, 7, 8, 10):
+    if precision == "float32":
+        kernel = {b: kernel_cpu_per_brain_s(b, "float32") for b in sorted({*kernel, *KERNEL_BATCHES})}
+    for b in KERNEL_BATCHES:
         kernel.setdefault(b, st.kernel_cpu_per_brain_s(b))
     s = throughput["stages"]
 
@@ -504,7 +518,29 @@ def measured_rates(throughput: Mapping[str, Any] | None, quick: bool = True) -> 
         "pattern_search": over("pattern_search"),
     }
     setups = {"behaviour": setup("behaviour_pattern", "behaviour_frequency"), "gt": setup("gt_pattern", "gt_frequency")}
-    return Rates(kernel, overhead, setups, measure_update_cpu(), measure_dlmdp_step_cpu(), stored_fit_cpu())
+    return Rates(kernel, overhead, setups, measure_update_cpu(), measure_dlmdp_step_cpu(), fits.load_fit_cpu(fit_cpu))
+
+
+KERNEL_BATCHES = (1, 2, 3, 4, 7, 8, 10)
+"""The batch sizes the paper plan simulates at."""
+
+
+def kernel_cpu_per_brain_s(n_brains: int, precision: str, n_windows: int = 2, repeats: int = 2) -> float:
+    """CPU s per simulated brain-s of ``BrainBatch.run`` at ``precision`` (1 thread), best of ``repeats`` runs of
+    ``n_windows`` 2-s windows after a warm-up window (PD, 130-Hz DBS): ``stage_throughput``'s reference."""
+    import time
+
+    from dbsope.bgm import BrainBatch
+
+    sim = BrainBatch("pd", list(range(1000, 1000 + n_brains)), impl="kernel", n_threads=1, precision=precision)
+    sim.run(2000.0, dbs_hz=130.0)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for _ in range(n_windows):
+            sim.run(2000.0, dbs_hz=130.0)
+        best = min(best, time.process_time() - t0)
+    return best / (n_brains * n_windows * 2.0)
 
 
 def _run_throughput(quick: bool) -> dict[str, Any]:
@@ -596,27 +632,15 @@ def measure_dlmdp_step_cpu(n_steps: int = 100) -> float:
     return (time.process_time() - t0) / n_steps
 
 
-def stored_fit_cpu(data_dir: str | None = None) -> dict[tuple[str, str, int], float]:
-    """(problem, family, k) → mean producer seconds of the shipped paper-profile estimate artifacts (one thread)."""
-    from dbsope import paths
-
-    root = Path(paths.data_dir(data_dir)) / "ope_estimates"
-    acc: dict[tuple[str, str, int], list[float]] = {}
-    for meta in root.glob("*/meta.json"):
-        d = json.loads(meta.read_text())
-        c = d["config"]
-        wall = d.get("stats", {}).get("wall_s")
-        if wall is None or c["env"].get("simulator") != "bgm":
-            continue
-        acc.setdefault((c["targets"][0]["problem"], c["family"], int(c["episodes_per_behaviour"])), []).append(wall)
-    return {k: sum(v) / len(v) for k, v in acc.items()}
-
-
 # ---------------------------------------------------------------------------------------------------- validation
-def validate(rates: Rates) -> list[dict[str, Any]]:
-    """Real paper-profile stages end to end (1 thread) into a temporary data directory, the controllers read from
-    the shipped data: the ξ_β calibration, Figs. 5-6's open-loop runs, the first pattern behaviour-data task and a
-    frequency ground-truth task (a synthetic target); predicted vs measured CPU s."""
+def validate(rates: Rates, precision: str = "float64", scratch: str | None = None) -> list[dict[str, Any]]:
+    """Real paper-profile stages end to end (1 thread), predicted vs measured CPU s. float64: into a temporary data
+    directory, the controllers read from the shipped data: the ξ_β calibration, Figs. 5-6's open-loop runs, the
+    first pattern behaviour-data task and a frequency ground-truth task (a synthetic target). float32: the tasks of
+    ``float32_stages.py`` (computed once into ``scratch``, their producer CPU in the artifacts), each also checked
+    against the stored float64 artifact's statistics."""
+    if precision == "float32":
+        return _validate_float32(rates, scratch)
     import functools
     import os
     import tempfile
@@ -676,21 +700,40 @@ def validate(rates: Rates) -> list[dict[str, Any]]:
     return rows
 
 
+def _validate_float32(rates: Rates, scratch: str | None) -> list[dict[str, Any]]:
+    import float32_stages as f32
+
+    rows = []
+    for r in f32.run_stages(list(f32.STAGES), scratch or f32.DEFAULT_SCRATCH):
+        task = f32.STAGES[r["stage"]].task()
+        p = r["float32_producer"]
+        rows.append(
+            {
+                "stage": f"{r['stage']} (float32)",
+                "brain_s": task.brain_s,
+                "predicted_cpu_s": sum(rates.task_cpu(task).values()),
+                "measured_cpu_s": p["cpu_s"],
+                "measured_wall_s": p["wall_s"],
+                "statistics_within_tolerance": r["all_pass"],
+            }
+        )
+    return rows
+
+
+def goal_line(pred: Mapping[str, Any], n_workers: str = "2") -> str:
+    """Whether the prediction on ``n_workers`` meets issue 21's 3-h goal, on the code's schedule and the DAG's."""
+    b, d = pred["wall_s"]["barrier"].get(n_workers), pred["wall_s"]["dag"].get(n_workers)
+    if b is None:
+        return f"3-h goal: no prediction for {n_workers} workers (pass --workers {n_workers})"
+    verdict = "MEETS" if b <= GOAL_WALL_S else "misses"
+    return (
+        f"3-h goal on {n_workers} workers: {b / 3600:.2f} h on the code's schedule ({verdict} the goal"
+        f"{'' if b <= GOAL_WALL_S else f' by {(b - GOAL_WALL_S) / 60:.0f} min'}), {d / 3600:.2f} h with data "
+        "dependencies only"
+    )
+
+
 # ---------------------------------------------------------------------------------------------------- output
-def parse_speedups(items: Sequence[str]) -> dict[str, float]:
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            factor = float(value)
-        except ValueError:
-            factor = float("nan")
-        if not sep or not name or not factor > 0:
-            raise ValueError(f"--estimator-speedup takes FAMILY=FACTOR with FACTOR > 0 (e.g. fqe=3), got {item!r}")
-        out[name] = factor
-    return out
-
-
 def report(pred: dict[str, Any], rates: Rates) -> str:
     lines = [
         "| stage | tasks | brain-s | kernel CPU-s | sim overhead | setup | agent updates | DL-MDP | estimators "
@@ -718,10 +761,12 @@ def report(pred: dict[str, Any], rates: Rates) -> str:
             f"critical path ({schedule}): {cp['s']:,.0f} s = {cp['s'] / 3600:.2f} h through "
             f"{len(cp['tasks'])} tasks, longest: {max(cp['tasks'], key=pred['task_cpu_s'].get)}"
         )
+    lines.append(goal_line(pred))
     lines.append(
         f"rates: kernel CPU s/brain-s {_fmt(rates.kernel_cpu_per_brain_s)} / {rates.kernel_speedup:g}; "
         f"overhead CPU s/brain-s {_fmt(rates.overhead_cpu_per_brain_s)}; update CPU s "
-        f"{_fmt(rates.update_cpu)}; DL-MDP step {rates.dlmdp_step_cpu * 1e3:.2f} ms"
+        f"{_fmt(rates.update_cpu)}; DL-MDP step {rates.dlmdp_step_cpu * 1e3:.2f} ms; estimator speed-ups "
+        f"{rates.estimator_speedup or 'none'}"
     )
     return "\n".join(lines)
 
@@ -741,12 +786,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         nargs="*",
         default=[],
         metavar="FAMILY=X",
-        help="e.g. fqe=3 deis=3 dlmdp=3 (dlmdp also scales Alg. 1's refits)",
+        help='e.g. fqe=3 pattern/deis=6.2 dlmdp=3 feedforward=3 alg1_dlmdp=1, or a JSON file {"estimator_speedup": '
+        "{...}}; applied to the --fit-cpu baseline (alg1_dlmdp: Alg. 1's fixed-step DL-MDP refits)",
     )
+    ap.add_argument(
+        "--fit-cpu",
+        default=str(fits.DEFAULT_BASELINE) if fits.DEFAULT_BASELINE.is_file() else "stored",
+        help="estimator fit costs: a baseline JSON of reproduce_cost_fits.py (default: the shipped one) or 'stored' "
+        "(the artifacts' producer wall seconds)",
+    )
+    ap.add_argument("--precision", choices=("float64", "float32"), default="float64", help="the kernel's")
+    ap.add_argument("--scratch", default=None, help="--validate --precision float32: the float32 data directory")
     ap.add_argument("--workers", type=int, nargs="+", default=[2, 8, 64])
     ap.add_argument("--split-training", action="store_true", help="the proposed one training task per controller")
     ap.add_argument("--profile", default="paper")
-    ap.add_argument("--validate", action="store_true", help="run real paper-profile stages (≈ 8 CPU-min) and compare")
+    ap.add_argument(
+        "--validate",
+        action="store_true",
+        help="run real paper-profile stages (float64 ≈ 8 CPU-min, float32 ≈ 5 CPU-min) and compare",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     for name in ("kernel_speedup", "agent_speedup", "overhead_scale"):
@@ -754,18 +812,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     if any(n < 1 for n in args.workers):
         ap.error(f"--workers must be >= 1, got {args.workers}")
-    try:
-        speedups = parse_speedups(args.estimator_speedup)
-    except ValueError as e:
-        ap.error(str(e))
+    from dbsope.agents.training import PROBLEMS
     from dbsope.experiments.ope_estimates import FAMILIES
 
-    unknown = sorted(set(speedups) - set(FAMILIES))
-    if unknown:
-        ap.error(f"--estimator-speedup: unknown families {unknown}; families: {list(FAMILIES)}")
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    try:
+        speedups = parse_speedups(args.estimator_speedup)
+        fits.check_speedup_keys(speedups, list(FAMILIES), list(PROBLEMS))
+        fits.load_fit_cpu(args.fit_cpu)
+    except ValueError as e:
+        ap.error(str(e))
     throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
-    rates = measured_rates(throughput)
+    rates = measured_rates(throughput, precision=args.precision, fit_cpu=args.fit_cpu)
     rates.kernel_speedup, rates.agent_speedup, rates.overhead_scale = (
         args.kernel_speedup,
         args.agent_speedup,
@@ -775,7 +832,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     tasks = paper_plan(args.profile, args.split_training)
     pred = predict(tasks, rates, args.workers)
     if args.validate:
-        pred["validation"] = validate(rates)
+        pred["validation"] = validate(rates, args.precision, args.scratch)
+    pred["goal"] = {"wall_s": GOAL_WALL_S, "line": goal_line(pred)}
+    pred["inputs"] = {"precision": args.precision, "fit_cpu": args.fit_cpu, "throughput": args.throughput}
     if args.json:
         print(json.dumps({**pred, "rates": _jsonable(dataclasses.asdict(rates))}, indent=1))
     else:

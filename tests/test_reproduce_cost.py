@@ -4,6 +4,7 @@ with known answers, the work amounts equal to the ones ``dbsope reproduce`` and 
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import reproduce_cost as rc  # noqa: E402
+import reproduce_cost_fits as fits  # noqa: E402
 
 
 def test_list_schedule_independent_tasks_greedy_in_order() -> None:
@@ -68,7 +70,7 @@ def test_toy_prediction_uses_rates() -> None:
     assert part["kernel"] == pytest.approx(100 * 0.04 + 10 * 0.05)
     assert part["sim_overhead"] == pytest.approx(110 * 0.01)
     assert part["setup"] == 2.0 and part["agent_updates"] == pytest.approx(3.0) and part["dlmdp"] == pytest.approx(1)
-    rates.kernel_speedup, rates.estimator_speedup = 2.0, {"fqe": 4.0, "dlmdp": 2.0}
+    rates.kernel_speedup, rates.estimator_speedup = 2.0, {"fqe": 4.0, "dlmdp": 8.0, "alg1_dlmdp": 2.0}
     assert rates.task_cpu(sim)["kernel"] == pytest.approx(2.25) and rates.task_cpu(sim)["dlmdp"] == pytest.approx(0.5)
     assert rates.task_cpu(fit)["estimator"] == pytest.approx(2.5)
     pred = rc.predict([sim, fit], rates, workers=(1, 2))
@@ -133,11 +135,77 @@ def test_task_counts_follow_the_configs() -> None:
     assert sum(t.dlmdp_steps for t in runs) == len(alg.seeds) * len(alg.selection_episodes) * alg.dlmdp_steps
 
 
-def test_speedup_parsing() -> None:
+def test_speedup_parsing(tmp_path: Path) -> None:
     assert rc.parse_speedups(["fqe=3", "deis=1.5"]) == {"fqe": 3.0, "deis": 1.5}
-    for bad in ("fqe", "fqe=0", "=2", "fqe=x"):
+    for bad in ("fqe", "fqe=0", "=2", "fqe=x", "fqe=inf"):
         with pytest.raises(ValueError, match="FAMILY=FACTOR"):
             rc.parse_speedups([bad])
+    doc = tmp_path / "speedups.json"
+    doc.write_text(json.dumps({"estimator_speedup": {"pattern/deis": 6.2, "fqe": 3.1}, "source": "ope_speed"}))
+    assert rc.parse_speedups([str(doc), "dlmdp=3"]) == {"pattern/deis": 6.2, "fqe": 3.1, "dlmdp": 3.0}
+    doc.write_text(json.dumps([1, 2]))
+    with pytest.raises(ValueError, match="JSON object"):
+        rc.parse_speedups([str(doc)])
+
+
+def test_speedup_keys_and_lookup() -> None:
+    families, problems = ["fqe", "deis"], ["pattern", "frequency"]
+    fits.check_speedup_keys({"fqe": 3.0, "pattern/deis": 6.0, "alg1_dlmdp": 1.0}, families, problems)
+    for bad in ("dr", "pattern/dr", "cartpole/fqe"):
+        with pytest.raises(ValueError, match="unknown keys"):
+            fits.check_speedup_keys({bad: 2.0}, families, problems)
+    s = {"fqe": 3.0, "pattern/fqe": 2.0}
+    assert fits.speedup_of(s, "pattern", "fqe") == 2.0
+    assert fits.speedup_of(s, "frequency", "fqe") == 3.0
+    assert fits.speedup_of(s, "frequency", "deis") == 1.0
+    rates = rc.Rates({1: 0.05}, {}, fit_cpu={("pattern", "fqe", 3): 12.0, ("frequency", "fqe", 3): 12.0})
+    rates.estimator_speedup = s
+    assert rates.task_cpu(rc.Task("a", "s", "g", fit=("pattern", "fqe", 3)))["estimator"] == pytest.approx(6.0)
+    assert rates.task_cpu(rc.Task("b", "s", "g", fit=("frequency", "fqe", 3)))["estimator"] == pytest.approx(4.0)
+
+
+def _fake_estimate(root: Path, name: str, problem: str, family: str, k: int, wall_s: float) -> None:
+    d = root / "ope_estimates" / name
+    d.mkdir(parents=True)
+    config = {"env": {"simulator": "bgm"}, "targets": [{"problem": problem}], "family": family}
+    meta = {"config": {**config, "episodes_per_behaviour": k}, "stats": {"wall_s": wall_s}, "code_version": "v1"}
+    (d / "meta.json").write_text(json.dumps(meta))
+
+
+def test_fit_cpu_baseline_scales_each_family_by_its_measured_ratio(tmp_path: Path) -> None:
+    _fake_estimate(tmp_path, "a", "pattern", "fqe", 3, 100.0)
+    _fake_estimate(tmp_path, "b", "pattern", "fqe", 3, 300.0)
+    _fake_estimate(tmp_path, "c", "pattern", "fqe", 15, 400.0)
+    _fake_estimate(tmp_path, "d", "pattern", "deis", 3, 50.0)
+    assert fits.stored_fit_cpu(str(tmp_path)) == {
+        ("pattern", "fqe", 3): 200.0,
+        ("pattern", "fqe", 15): 400.0,
+        ("pattern", "deis", 3): 50.0,
+    }
+    measured = [{"cell": "pattern/fqe/3", "cpu_s": 40.0, "stored_wall_s": 100.0}]
+    doc = fits.baseline(measured, str(tmp_path))
+    assert doc["cpu_over_stored_wall"] == {"pattern/fqe": pytest.approx(0.4)}
+    assert doc["cells"]["pattern/fqe/15"]["cpu_s"] == pytest.approx(160.0)
+    assert doc["cells"]["pattern/deis/3"] == {
+        "cpu_s": 50.0,
+        "stored_wall_s": 50.0,
+        "source": "unmeasured",
+        "versions": ["v1"],
+    }
+    path = tmp_path / "fits.json"
+    path.write_text(json.dumps(doc))
+    loaded = fits.load_fit_cpu(str(path))
+    assert loaded[("pattern", "fqe", 3)] == pytest.approx(80.0) and loaded[("pattern", "deis", 3)] == 50.0
+    with pytest.raises(ValueError, match="--fit-cpu takes 'stored'"):
+        fits.load_fit_cpu(str(tmp_path / "missing.json"))
+
+
+def test_goal_line_says_whether_two_workers_meet_three_hours() -> None:
+    pred = {"wall_s": {"barrier": {"2": 3.5 * 3600}, "dag": {"2": 2.9 * 3600}}}
+    assert "misses the goal by 30 min" in rc.goal_line(pred)
+    pred["wall_s"]["barrier"]["2"] = 2.5 * 3600
+    assert "MEETS the goal" in rc.goal_line(pred) and "2.90 h with data dependencies only" in rc.goal_line(pred)
+    assert "no prediction" in rc.goal_line({"wall_s": {"barrier": {}, "dag": {}}})
 
 
 def test_split_training_keeps_the_work() -> None:
