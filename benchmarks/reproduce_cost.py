@@ -550,6 +550,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="estimator fit costs: a baseline JSON of reproduce_cost_fits.py (default: the shipped one) or 'stored' "
         "(the artifacts' producer wall seconds)",
     )
+    ap.add_argument(
+        "--rates",
+        default="",
+        help="the measured rates of an earlier --json output (no measuring; --throughput, --precision and "
+        "--fit-cpu are then those of that run, the speed-up factors apply anew)",
+    )
     ap.add_argument("--precision", choices=("float64", "float32"), default="float64", help="the kernel's")
     ap.add_argument("--scratch", default=None, help="--validate --precision float32: the float32 data directory")
     ap.add_argument("--workers", type=int, nargs="+", default=[2, 8, 64])
@@ -578,8 +584,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(str(e))
     from reproduce_cost_measure import measured_rates, validate
 
-    throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
-    rates = measured_rates(throughput, precision=args.precision, fit_cpu=args.fit_cpu)
+    if args.rates:
+        rates = rates_from_json(json.loads(Path(args.rates).read_text())["rates"])
+    else:
+        throughput = json.loads(Path(args.throughput).read_text()) if args.throughput else None
+        rates = measured_rates(throughput, precision=args.precision, fit_cpu=args.fit_cpu)
     rates.kernel_speedup, rates.agent_speedup, rates.overhead_scale = (
         args.kernel_speedup,
         args.agent_speedup,
@@ -603,6 +612,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"wall {row['measured_wall_s']:.1f} s"
             )
     return 0
+
+
+def rates_from_json(d: Mapping[str, Any]) -> Rates:
+    """The ``Rates`` of an earlier ``--json`` output (its measured rates; the speed-up factors are reset to 1)."""
+    return Rates(
+        kernel_cpu_per_brain_s={int(b): float(v) for b, v in d["kernel_cpu_per_brain_s"].items()},
+        overhead_cpu_per_brain_s=dict(d["overhead_cpu_per_brain_s"]),
+        setup_cpu_per_task=dict(d["setup_cpu_per_task"]),
+        update_cpu=dict(d["update_cpu"]),
+        dlmdp_step_cpu=float(d["dlmdp_step_cpu"]),
+        fit_cpu={fits.parse_cell(k): float(v) for k, v in d["fit_cpu"].items()},
+    )
 
 
 def _jsonable(x: Any) -> Any:

@@ -217,3 +217,11 @@ def test_split_training_keeps_the_work() -> None:
     evaluation = [i for i, t in enumerate(split) if t.group == "controllers/evaluation"]
     preds = rc.predecessors([rc.calibration_task(), *split], "dag")
     assert all(set(preds[i + 1]) >= set(range(1, 9)) for i in evaluation)
+
+
+def test_rates_round_trip_through_the_json_output() -> None:
+    rates = rc.Rates({1: 0.05, 8: 0.04}, {"gt": 0.01}, {"gt": 2.0}, {"dqn": 0.003}, 0.01, {("p", "fqe", 3): 10.0})
+    rates.kernel_speedup, rates.estimator_speedup = 2.0, {"fqe": 4.0}
+    doc = json.loads(json.dumps(rc._jsonable(dataclasses.asdict(rates))))
+    back = rc.rates_from_json(doc)
+    assert back == dataclasses.replace(rates, kernel_speedup=1.0, estimator_speedup={})
