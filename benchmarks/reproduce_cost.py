@@ -6,19 +6,22 @@ batch size, agent gradient updates, DL-MDP steps, estimator fits; the DAG as ``d
 in the main process) or only its data dependencies (``--schedule dag``: the lower bound a task-level scheduler
 could reach).
 
-Rates (CPU s, one thread), measured in this run unless given: the kernel's CPU s per brain-s at each batch size
-(``stage_throughput.kernel_cpu_per_brain_s``), each simulating stage's overhead CPU per brain-s beyond the kernel
-and its per-task setup (from ``benchmarks/stage_throughput.py --out FILE``, passed as ``--throughput FILE``, else
-a quick measurement here), one agent gradient update per agent type, one Alg. 1 DL-MDP step; the estimator fits
-from the shipped paper-profile ``ope_estimates`` artifacts' producer times (full-size fits on this machine's
-profile, one thread; scaled by ``--estimator-speedup``).
+Rates (CPU s, one thread), measured in this run unless given (``reproduce_cost_measure``): the kernel's CPU s per
+brain-s at each batch size and ``--precision`` (float32: measured now on the float32 kernel), each simulating stage's
+overhead CPU per brain-s beyond the kernel and its per-task setup (from ``benchmarks/stage_throughput.py --out
+FILE``, passed as ``--throughput FILE``, else a quick measurement here), one agent gradient update per agent type,
+one Alg. 1 DL-MDP step; the estimator fits from ``--fit-cpu`` (``reproduce_cost_fits``: by default the shipped
+baseline, the stored artifacts' producer wall seconds scaled to CPU seconds by cells re-run on today's code; or
+``stored``), divided by ``--estimator-speedup`` (a family, ``problem/family``, ``alg1_dlmdp``, or a JSON file).
 
 Prediction: list scheduling of the tasks, in submission order, on N single-thread workers (N = 2, 8, 64), the
-critical path (infinitely many workers), the per-stage table. Speed-ups from other work plug in as factors::
+critical path (infinitely many workers), the per-stage table, and whether 2 workers meet issue 21's 3 h::
 
-    python benchmarks/reproduce_cost.py [--throughput st.json] [--kernel-speedup 1.5]
-        [--estimator-speedup fqe=3 deis=3 dlmdp=3] [--agent-speedup 1] [--json]
-    python benchmarks/reproduce_cost.py --validate     # real paper-profile stages end to end, predicted vs measured
+    python benchmarks/reproduce_cost.py [--throughput st.json] [--precision float32] [--kernel-speedup 1.5]
+        [--estimator-speedup fqe=3 pattern/deis=6.2 dlmdp=3 feedforward=3 | speedups.json] [--json]
+    python benchmarks/reproduce_cost.py --rates earlier.json --estimator-speedup ...   # no measuring
+    python benchmarks/reproduce_cost.py --validate [--precision float32]   # real paper-size stages, predicted vs
+                                                                          # measured CPU
 """
 
 from __future__ import annotations
@@ -601,6 +604,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         pred["validation"] = validate(rates, args.precision, args.scratch)
     pred["goal"] = {"wall_s": GOAL_WALL_S, "line": goal_line(pred)}
     pred["inputs"] = {"precision": args.precision, "fit_cpu": args.fit_cpu, "throughput": args.throughput}
+    drift = fits.version_drift(args.fit_cpu) if not args.rates else []
+    if drift:
+        pred["inputs"]["fit_cpu_version_drift"] = drift
+        print(
+            f"note: data/ holds estimate artifacts of other code versions than the --fit-cpu baseline for {drift}: "
+            "their --estimator-speedup must be measured against the baseline's code",
+            file=sys.stderr,
+        )
     if args.json:
         print(json.dumps({**pred, "rates": _jsonable(dataclasses.asdict(rates))}, indent=1))
     else:

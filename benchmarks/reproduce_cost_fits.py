@@ -140,6 +140,23 @@ def load_fit_cpu(source: str, data_dir: str | None = None) -> dict[Cell, float]:
     return {parse_cell(k): float(v["cpu_s"]) for k, v in doc["cells"].items()}
 
 
+def version_drift(source: str, data_dir: str | None = None) -> list[str]:
+    """(problem, family) cells whose stored artifacts' code versions differ from those the baseline ``source`` was
+    measured against: their estimators changed since, so a speed-up for them must be measured against the
+    baseline's code (e.g. ``ope_speed.py --baseline``), never read off the new artifacts' times as well."""
+    if source == "stored" or not Path(source).is_file():
+        return []
+    doc = json.loads(Path(source).read_text())
+    then: dict[str, set[str]] = {}
+    for k, v in doc["cells"].items():
+        p, f, _ = parse_cell(k)
+        then.setdefault(f"{p}/{f}", set()).update(v.get("versions", []))
+    now: dict[str, set[str]] = {}
+    for (p, f, _), v in stored_fits(data_dir).items():
+        now.setdefault(f"{p}/{f}", set()).update(v["versions"])
+    return sorted(pf for pf in then.keys() | now.keys() if then.get(pf, set()) != now.get(pf, set()))
+
+
 def parse_speedups(items: Sequence[str]) -> dict[str, float]:
     """``FAMILY=X``, ``PROBLEM/FAMILY=X`` or ``alg1_dlmdp=X`` items, or a JSON file ``{"estimator_speedup": {...}}``
     (a path without ``=``); every factor > 0."""

@@ -196,6 +196,11 @@ def test_fit_cpu_baseline_scales_each_family_by_its_measured_ratio(tmp_path: Pat
     path.write_text(json.dumps(doc))
     loaded = fits.load_fit_cpu(str(path))
     assert loaded[("pattern", "fqe", 3)] == pytest.approx(80.0) and loaded[("pattern", "deis", 3)] == 50.0
+    assert fits.version_drift(str(path), str(tmp_path)) == []
+    _fake_estimate(tmp_path, "e", "pattern", "deis", 6, 70.0)
+    meta = tmp_path / "ope_estimates" / "e" / "meta.json"
+    meta.write_text(meta.read_text().replace('"v1"', '"v2"'))
+    assert fits.version_drift(str(path), str(tmp_path)) == ["pattern/deis"]
     with pytest.raises(ValueError, match="--fit-cpu takes 'stored'"):
         fits.load_fit_cpu(str(tmp_path / "missing.json"))
 
