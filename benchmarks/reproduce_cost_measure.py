@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import reproduce_cost_fits as fits
-from reproduce_cost import Rates, benchmark_tasks, calibration_task, notebook_tasks
+from reproduce_cost import Rates
+from reproduce_cost_plan import benchmark_tasks, calibration_task, notebook_tasks
 
 
 def measured_rates(
