@@ -288,6 +288,10 @@ class ActorCriticAgent:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.alpha_c)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.state_dim, (cfg.n_slots,), np.float32)
         self.n_updates = 0
+        self._params = {
+            name: list(getattr(self, name).parameters())
+            for name in ("actor", "critic", "actor_target", "critic_target")
+        }
 
     # -- acting
     def policy(self, form: str = "behaviour", exploration: float | None = None) -> ScoresPolicy:
@@ -326,17 +330,23 @@ class ActorCriticAgent:
         self.critic_opt.zero_grad()
         critic_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
-        self.critic_opt.step()
+            nn.utils.clip_grad_norm_(self._params["critic"], cfg.grad_clip)
+        foreach_step(self.critic_opt)
 
-        actor_loss = -self.critic(s, self.actor(s)).mean()
+        for p in self._params["critic"]:  # eq. (10) needs dQ/da only: no critic weight gradients
+            p.requires_grad_(False)
+        try:
+            actor_loss = -self.critic(s, self.actor(s)).mean()
+        finally:
+            for p in self._params["critic"]:
+                p.requires_grad_(True)
         self.actor_opt.zero_grad()
         actor_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
-        self.actor_opt.step()
-        polyak(self.actor_target, self.actor, cfg.tau)
-        polyak(self.critic_target, self.critic, cfg.tau)
+            nn.utils.clip_grad_norm_(self._params["actor"], cfg.grad_clip)
+        foreach_step(self.actor_opt)
+        polyak_params(self._params["actor_target"], self._params["actor"], cfg.tau)
+        polyak_params(self._params["critic_target"], self._params["critic"], cfg.tau)
         self.n_updates += 1
         return {"critic_loss": critic_loss.item(), "actor_objective": -actor_loss.item()}
 
@@ -371,9 +381,28 @@ class ActorCriticAgent:
 
 def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
     """θ' ← (1 − τ) θ' + τ θ."""
+    polyak_params(list(target.parameters()), list(source.parameters()), tau)
+
+
+def polyak_params(targets: list[torch.Tensor], sources: list[torch.Tensor], tau: float) -> None:
+    """``polyak`` on parameter lists: one foreach call per operation (on CPU the same per-tensor kernels)."""
     with torch.no_grad():
-        for pt, p in zip(target.parameters(), source.parameters()):
-            pt.mul_(1.0 - tau).add_(p, alpha=tau)
+        torch._foreach_mul_(targets, 1.0 - tau)
+        torch._foreach_add_(targets, sources, alpha=tau)
+
+
+def foreach_step(opt: torch.optim.Optimizer) -> None:
+    """``opt.step()`` on the multi-tensor (foreach) path: on CPU the same per-tensor kernels in the same order as the
+    default single-tensor path (bit-identical), with less Python per parameter. The flag is set for the step only,
+    so the optimiser's ``state_dict`` (the stored learner state) keeps its default ``foreach=None``."""
+    saved = [g["foreach"] for g in opt.param_groups]
+    for g in opt.param_groups:
+        g["foreach"] = True
+    try:
+        opt.step()
+    finally:
+        for g, f in zip(opt.param_groups, saved, strict=True):
+            g["foreach"] = f
 
 
 def make_agent(
