@@ -433,10 +433,12 @@ def warm_imports() -> None:
     """Import what every stage imports (a once-per-worker-process cost, reported apart as
     ``import_cpu_s_per_process``) and load the kernel library, so no stage is charged for them."""
     import scipy.stats  # noqa: F401
+    import torch
 
     from dbsope.agents import training  # noqa: F401
     from dbsope.experiments import ope_benchmark, ope_rl, pattern_search_plan  # noqa: F401
 
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # the first optimiser imports torch._dynamo (~1.4 CPU-s)
     _kernel_rates(1, n_windows=1, repeats=1)
 
 
