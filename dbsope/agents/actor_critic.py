@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dbsope.agents.optim_steps import clip_grad_norm, foreach_step, polyak_params
 from dbsope.policy import ActionKind
 
 # ---------------------------------------------------------------------------------------------------- config
@@ -330,7 +331,7 @@ class ActorCriticAgent:
         self.critic_opt.zero_grad()
         critic_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self._params["critic"], cfg.grad_clip)
+            clip_grad_norm(self._params["critic"], cfg.grad_clip)
         foreach_step(self.critic_opt)
 
         for p in self._params["critic"]:  # eq. (10) needs dQ/da only: no critic weight gradients
@@ -343,7 +344,7 @@ class ActorCriticAgent:
         self.actor_opt.zero_grad()
         actor_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self._params["actor"], cfg.grad_clip)
+            clip_grad_norm(self._params["actor"], cfg.grad_clip)
         foreach_step(self.actor_opt)
         polyak_params(self._params["actor_target"], self._params["actor"], cfg.tau)
         polyak_params(self._params["critic_target"], self._params["critic"], cfg.tau)
@@ -377,32 +378,6 @@ class ActorCriticAgent:
 
     def load_weights(self, weights: dict[str, Any]) -> None:
         self.actor.load_state_dict(weights["actor"])
-
-
-def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """θ' ← (1 − τ) θ' + τ θ."""
-    polyak_params(list(target.parameters()), list(source.parameters()), tau)
-
-
-def polyak_params(targets: list[torch.Tensor], sources: list[torch.Tensor], tau: float) -> None:
-    """``polyak`` on parameter lists: one foreach call per operation (on CPU the same per-tensor kernels)."""
-    with torch.no_grad():
-        torch._foreach_mul_(targets, 1.0 - tau)
-        torch._foreach_add_(targets, sources, alpha=tau)
-
-
-def foreach_step(opt: torch.optim.Optimizer) -> None:
-    """``opt.step()`` on the multi-tensor (foreach) path: on CPU the same per-tensor kernels in the same order as the
-    default single-tensor path (bit-identical), with less Python per parameter. The flag is set for the step only,
-    so the optimiser's ``state_dict`` (the stored learner state) keeps its default ``foreach=None``."""
-    saved = [g["foreach"] for g in opt.param_groups]
-    for g in opt.param_groups:
-        g["foreach"] = True
-    try:
-        opt.step()
-    finally:
-        for g, f in zip(opt.param_groups, saved, strict=True):
-            g["foreach"] = f
 
 
 def make_agent(

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from dbsope.agents.actor_critic import ReplayBuffer, init_weights, mlp, polyak, scale_states
+from dbsope.agents.actor_critic import ReplayBuffer, init_weights, mlp, scale_states
+from dbsope.agents.optim_steps import clip_grad_norm, foreach_step, polyak_params
 from dbsope.policy import ActionKind
 
 # ---------------------------------------------------------------------------------------------------- config
@@ -177,6 +178,7 @@ class DQNAgent:
         self.opt = torch.optim.Adam(self.q.parameters(), lr=cfg.alpha_q)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.state_dim, (), np.int64)
         self.n_updates = 0
+        self._q_params, self._q_target_params = list(self.q.parameters()), list(self.q_target.parameters())
 
     def policy(self, form: str = "behaviour", exploration: float | None = None) -> EpsilonGreedyPolicy:
         """ε-greedy for "behaviour" (ε = ``exploration``, default cfg.epsilon), greedy for "target" (mdp.md §5)."""
@@ -211,9 +213,9 @@ class DQNAgent:
         self.opt.zero_grad()
         loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.q.parameters(), cfg.grad_clip)
-        self.opt.step()
-        polyak(self.q_target, self.q, cfg.tau)
+            clip_grad_norm(self._q_params, cfg.grad_clip)
+        foreach_step(self.opt)
+        polyak_params(self._q_target_params, self._q_params, cfg.tau)
         self.n_updates += 1
         return {"q_loss": loss.item()}
 
