@@ -18,13 +18,19 @@ policy / agent, outermost call only), ``agent_learn`` (``observe`` + ``update`` 
 ``dbsope reproduce`` without ``--workers`` (kernel and torch on every core) to show oversubscription;
 ``--cprofile STAGE`` prints that stage's top functions.
 
+The reference measured once after a stage sees another moment's machine load than the stage did. So the paired
+reference (``--pair-every N``, default 3; ``_stage_meters``) also runs the same standalone case at the stage's batch
+size right after every N-th simulator call of the stage, on brains of its own, its CPU left out of the stage:
+``share_of_kernel_paired`` is the stage's throughput over the kernel's at the same moments. The kernel's cost per
+brain-s does not depend on the stimulation (0-180 Hz, patterns, healthy or PD; ``docs/performance.md`` §1), so 130 Hz
+stands in for every stage's own stimuli.
+
     python benchmarks/stage_throughput.py [--quick] [--json] [--stages gt_pattern,alg1] [--cprofile gt_pattern]
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import cProfile
 import dataclasses
 import functools
@@ -36,11 +42,12 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _stage_meters import Meter, instrumented  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 WINDOW_MS = 2000.0
 CATEGORIES = ("kernel", "kernel_stimulus", "sim_wrapper", "env", "policy", "agent_learn", "setup", "other")
@@ -91,122 +98,6 @@ def _kernel_rates(n_brains: int, n_windows: int = 2, repeats: int = 2) -> tuple[
         kernel_module.run = real
     scale = n_brains * n_windows * WINDOW_MS / 1000.0
     return best / scale, best_call / scale
-
-
-# ---------------------------------------------------------------------------------------------------- meters
-class Meter:
-    """CPU seconds per category (outermost call only) and simulated brain-s per batch size."""
-
-    def __init__(self) -> None:
-        self.cpu: dict[str, float] = defaultdict(float)
-        self.brain_s: dict[int, float] = defaultdict(float)
-        self.sim_cpu_by_b: dict[int, float] = defaultdict(float)
-        self.calls: dict[str, int] = defaultdict(int)
-        self._depth: dict[str, int] = defaultdict(int)
-
-    @contextlib.contextmanager
-    def timing(self, category: str) -> Iterator[None]:
-        self._depth[category] += 1
-        t0 = time.process_time()
-        try:
-            yield
-        finally:
-            self._depth[category] -= 1
-            if self._depth[category] == 0:
-                self.cpu[category] += time.process_time() - t0
-                self.calls[category] += 1
-
-
-class TimedSim:
-    """A simulator whose ``run`` calls are timed and counted by batch size."""
-
-    def __init__(self, sim: Any, meter: Meter) -> None:
-        self._sim, self._meter = sim, meter
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._sim, name)
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> TimedSim:
-        import copy
-
-        return TimedSim(copy.deepcopy(self._sim, memo), self._meter)
-
-    def run(self, duration_ms: float, **stimulus: Any) -> Any:
-        B = int(self._sim.n_brains)
-        t0 = time.process_time()
-        try:
-            return self._sim.run(duration_ms, **stimulus)
-        finally:
-            self._meter.sim_cpu_by_b[B] += time.process_time() - t0
-            self._meter.brain_s[B] += B * duration_ms / 1000.0
-
-
-def _wrap_method(cls: type, name: str, meter: Meter, category: str) -> Callable[[], None]:
-    original = cls.__dict__[name]
-
-    @functools.wraps(original)
-    def timed(self: Any, *args: Any, **kwargs: Any) -> Any:
-        with meter.timing(category):
-            return original(self, *args, **kwargs)
-
-    setattr(cls, name, timed)
-    return lambda: setattr(cls, name, original)
-
-
-@contextlib.contextmanager
-def instrumented(meter: Meter) -> Iterator[None]:
-    """Patch the simulator factory, the environment and every policy/agent class for the duration."""
-    from dbsope.agents import actor_critic, dqn, mixture, open_loop
-    from dbsope.bgm import kernel as kernel_module
-    from dbsope.envs import core
-    from dbsope.envs import open_loop as env_open_loop
-    from dbsope.experiments import ope_targets, pattern_search
-
-    real_make = core.make_simulator
-    real_build = ope_targets.build_policy
-
-    def build(*args: Any, **kwargs: Any) -> Any:
-        with meter.timing("setup"):
-            return real_build(*args, **kwargs)
-
-    ope_targets.build_policy = build
-    real_kernel = kernel_module.run
-
-    def kernel_run(**kwargs: Any) -> Any:
-        with meter.timing("kernel_call"):
-            return real_kernel(**kwargs)
-
-    kernel_module.run = kernel_run
-
-    def make(*args: Any, **kwargs: Any) -> TimedSim:
-        return TimedSim(real_make(*args, **kwargs), meter)
-
-    patched = [(core, "make_simulator"), (env_open_loop, "make_simulator"), (pattern_search, "make_simulator")]
-    for mod, name in patched:
-        setattr(mod, name, make)
-    undo = [_wrap_method(core.DBSEnv, "reset", meter, "env"), _wrap_method(core.DBSEnv, "step", meter, "env")]
-    for cls in (
-        actor_critic.ScoresPolicy,
-        actor_critic.ActorCriticAgent,
-        dqn.EpsilonGreedyPolicy,
-        dqn.DQNAgent,
-        mixture.MixturePolicy,
-        open_loop.PeriodicFrequency,
-        open_loop.FixedPattern,
-    ):
-        if "act" in cls.__dict__:
-            undo.append(_wrap_method(cls, "act", meter, "policy"))
-    for cls in (actor_critic.ActorCriticAgent, dqn.DQNAgent):
-        undo += [_wrap_method(cls, "observe", meter, "agent_learn"), _wrap_method(cls, "update", meter, "agent_learn")]
-    try:
-        yield
-    finally:
-        for fn in undo:
-            fn()
-        for mod, name in patched:
-            setattr(mod, name, real_make)
-        ope_targets.build_policy = real_build
-        kernel_module.run = real_kernel
 
 
 # ---------------------------------------------------------------------------------------------------- stages
@@ -368,9 +259,10 @@ STAGES: dict[str, Callable[[Shortening, Path, Meter], str]] = {
 }
 
 
-def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -> dict[str, Any]:
-    """Run one stage under the meters; its CPU split into ``CATEGORIES`` and its share of the kernel's speed."""
-    meter = Meter()
+def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False, pair_every: int = 0) -> dict[str, Any]:
+    """Run one stage under the meters; its CPU split into ``CATEGORIES`` and its share of the kernel's speed
+    (``pair_every`` > 0: also against the paired reference, ``_stage_meters.Meter.paired_reference``)."""
+    meter = Meter(pair_every)
     _kernel_rates.cache_clear()  # the reference is measured right after each stage, under the same machine load
     prof = cProfile.Profile() if profile else None
     with instrumented(meter):
@@ -381,20 +273,25 @@ def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -
         if prof:
             prof.disable()
         cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+    cpu, wall = cpu - meter.excluded["total"], wall - meter.excluded_wall
+
+    def spent(category: str) -> float:
+        return meter.cpu.get(category, 0.0) - meter.excluded.get(category, 0.0)
+
     kernel = sum(bs * kernel_cpu_per_brain_s(B) for B, bs in meter.brain_s.items())
     kernel_call = sum(bs * kernel_call_cpu_per_brain_s(B) for B, bs in meter.brain_s.items())
     sim = sum(meter.sim_cpu_by_b.values())
-    offline = meter.cpu.get("offline_updates", 0.0)
-    learn = meter.cpu.get("agent_learn", 0.0)
-    in_stage_kernel = meter.cpu["kernel_call"]
+    offline = spent("offline_updates")
+    learn = spent("agent_learn")
+    in_stage_kernel = spent("kernel_call")
     split = {
         "kernel": kernel,
         "kernel_stimulus": in_stage_kernel - kernel_call,
         "sim_wrapper": (sim - in_stage_kernel) - (kernel - kernel_call),
-        "env": meter.cpu["env"] - sim if meter.cpu["env"] else 0.0,
-        "policy": meter.cpu["policy"],
+        "env": spent("env") - sim if spent("env") else 0.0,
+        "policy": spent("policy"),
         "agent_learn": learn - offline,
-        "setup": meter.cpu["setup"],
+        "setup": spent("setup"),
         "other": 0.0,
     }
     split["other"] = cpu - offline - sum(v for k, v in split.items() if k != "other")
@@ -415,8 +312,16 @@ def measure_stage(name: str, sh: Shortening, tmp: Path, profile: bool = False) -
         "cpu_split_share": {k: split[k] / stage_cpu for k in CATEGORIES},
         "kernel_ref_cpu_per_brain_s_by_batch": {str(b): kernel_cpu_per_brain_s(b) for b in sorted(meter.brain_s)},
         "policy_calls": meter.calls["policy"],
-        "policy_cpu_ms_per_call": 1e3 * meter.cpu["policy"] / max(meter.calls["policy"], 1),
+        "policy_cpu_ms_per_call": 1e3 * spent("policy") / max(meter.calls["policy"], 1),
     }
+    paired = meter.paired_cpu_per_brain_s()
+    if paired and set(paired) == set(meter.brain_s):
+        paired_kernel = sum(bs * paired[B] for B, bs in meter.brain_s.items())
+        out["paired_kernel_cpu_per_brain_s_by_batch"] = {str(b): v for b, v in paired.items()}
+        out["paired_kernel_cpu_s"] = paired_kernel
+        out["share_of_kernel_paired"] = paired_kernel / stage_cpu
+        out["paired_reference_cpu_s"] = meter.excluded["total"]
+        out["paired_reference_brain_s"] = float(sum(meter.ref_brain_s_by_b.values()))
     if offline:
         out["offline_updates_cpu_s"] = offline
     if learn:
@@ -453,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
         help="one: kernel and torch 1 thread (--workers runs); default: in-process defaults",
     )
     ap.add_argument("--cprofile", default="", help="print this stage's top functions (cProfile, tottime)")
+    ap.add_argument(
+        "--pair-every",
+        type=int,
+        default=3,
+        help="run the paired kernel reference after every N-th simulator call per batch size (0: off)",
+    )
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", default="", help="also write the JSON here")
     args = ap.parse_args(argv)
@@ -460,6 +371,8 @@ def main(argv: list[str] | None = None) -> int:
     bad = [s for s in names if s not in STAGES]
     if bad:
         ap.error(f"--stages: unknown {bad}; stages: {list(STAGES)}")
+    if args.pair_every < 0:
+        ap.error(f"--pair-every must be >= 0 (0: no paired reference), got {args.pair_every}")
     if args.cprofile and args.cprofile not in names:
         ap.error(f"--cprofile must name one of the stages run, got {args.cprofile!r}")
     import torch
@@ -489,10 +402,16 @@ def main(argv: list[str] | None = None) -> int:
     }
     with tempfile.TemporaryDirectory(prefix="stage_throughput_") as tmp:
         for name in names:
-            results["stages"][name] = measure_stage(name, sh, Path(tmp), profile=name == args.cprofile)
+            results["stages"][name] = measure_stage(
+                name, sh, Path(tmp), profile=name == args.cprofile, pair_every=args.pair_every
+            )
             if not args.json:
                 _print_row(name, results["stages"][name])
     results["kernel_cpu_per_brain_s_by_batch"] = median_reference(results["stages"].values())
+    if args.pair_every:
+        results["paired_kernel_cpu_per_brain_s_by_batch"] = median_reference(
+            results["stages"].values(), "paired_kernel_cpu_per_brain_s_by_batch"
+        )
     text = json.dumps(results, indent=1)
     if args.out:
         Path(args.out).write_text(text)
@@ -503,26 +422,32 @@ def main(argv: list[str] | None = None) -> int:
             "kernel CPU s per brain-s by batch size (same run):",
             {b: round(v, 4) for b, v in results["kernel_cpu_per_brain_s_by_batch"].items()},
         )
+        if args.pair_every:
+            print(
+                "paired reference, CPU s per brain-s by batch size (median over stages):",
+                {b: round(v, 4) for b, v in results["paired_kernel_cpu_per_brain_s_by_batch"].items()},
+            )
         for r in results["stages"].values():
             if "cprofile_top" in r:
                 print(r["cprofile_top"])
     return 0
 
 
-def median_reference(stages: Any) -> dict[str, float]:
-    """Per batch size, the median of the kernel references measured after each stage."""
+def median_reference(stages: Any, field: str = "kernel_ref_cpu_per_brain_s_by_batch") -> dict[str, float]:
+    """Per batch size, the median of the kernel references measured after each stage (or of ``field``)."""
     by_b: dict[str, list[float]] = defaultdict(list)
     for r in stages:
-        for b, v in r["kernel_ref_cpu_per_brain_s_by_batch"].items():
+        for b, v in r.get(field, {}).items():
             by_b[b].append(v)
     return {b: float(np.median(v)) for b, v in sorted(by_b.items(), key=lambda kv: int(kv[0]))}
 
 
 def _print_row(name: str, r: dict[str, Any]) -> None:
     split = " ".join(f"{k} {v:5.1%}" for k, v in r["cpu_split_share"].items())
+    paired = f" (paired {r['share_of_kernel_paired']:6.1%})" if "share_of_kernel_paired" in r else ""
     print(
         f"{name:20s} {r['brain_s']:7.0f} brain-s {r['cpu_s']:7.1f} CPU-s  share of kernel {r['share_of_kernel']:6.1%}"
-        f"  | {split} | {r['what']}",
+        f"{paired}  | {split} | {r['what']}",
         flush=True,
     )
 
