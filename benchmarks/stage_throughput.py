@@ -10,8 +10,8 @@ seconds. Its throughput (simulated brain-s per CPU-s) is divided by the kernel's
     share = sum_B brain_s(B) * kernel_cpu_per_brain_s(B) / stage_cpu_s
 
 The rest of the stage's CPU time is split, by timers around the calls, into: ``kernel_stimulus`` (the C kernel
-call inside the stage beyond its standalone time: the stage's own stimulation, e.g. no DBS or other pulse rates,
-costs more or less than 130 Hz), ``sim_wrapper`` (the Python of ``BrainBatch.run`` beyond its standalone share),
+call inside the stage beyond its standalone time after the stage: machine-load noise, since the stimulation itself
+changes the kernel's cost by <= 1 %), ``sim_wrapper`` (the Python of ``BrainBatch.run`` beyond its standalone share),
 ``env`` (``DBSEnv.reset``/``step`` beyond the simulator: biomarkers, state, reward), ``policy`` (``act`` of every
 policy / agent, outermost call only), ``agent_learn`` (``observe`` + ``update`` of learning agents), ``other``
 (logging, saving, deep copies, loading). ``--threads default`` runs with the in-process defaults of
