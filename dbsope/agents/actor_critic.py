@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dbsope.agents.optim_steps import clip_grad_norm, foreach_step, polyak_params
 from dbsope.policy import ActionKind
 
 # ---------------------------------------------------------------------------------------------------- config
@@ -288,6 +289,10 @@ class ActorCriticAgent:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.alpha_c)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.state_dim, (cfg.n_slots,), np.float32)
         self.n_updates = 0
+        self._params = {
+            name: list(getattr(self, name).parameters())
+            for name in ("actor", "critic", "actor_target", "critic_target")
+        }
 
     # -- acting
     def policy(self, form: str = "behaviour", exploration: float | None = None) -> ScoresPolicy:
@@ -326,17 +331,23 @@ class ActorCriticAgent:
         self.critic_opt.zero_grad()
         critic_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
-        self.critic_opt.step()
+            clip_grad_norm(self._params["critic"], cfg.grad_clip)
+        foreach_step(self.critic_opt)
 
-        actor_loss = -self.critic(s, self.actor(s)).mean()
+        for p in self._params["critic"]:  # eq. (10) needs dQ/da only: no critic weight gradients
+            p.requires_grad_(False)
+        try:
+            actor_loss = -self.critic(s, self.actor(s)).mean()
+        finally:
+            for p in self._params["critic"]:
+                p.requires_grad_(True)
         self.actor_opt.zero_grad()
         actor_loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
-        self.actor_opt.step()
-        polyak(self.actor_target, self.actor, cfg.tau)
-        polyak(self.critic_target, self.critic, cfg.tau)
+            clip_grad_norm(self._params["actor"], cfg.grad_clip)
+        foreach_step(self.actor_opt)
+        polyak_params(self._params["actor_target"], self._params["actor"], cfg.tau)
+        polyak_params(self._params["critic_target"], self._params["critic"], cfg.tau)
         self.n_updates += 1
         return {"critic_loss": critic_loss.item(), "actor_objective": -actor_loss.item()}
 
@@ -367,13 +378,6 @@ class ActorCriticAgent:
 
     def load_weights(self, weights: dict[str, Any]) -> None:
         self.actor.load_state_dict(weights["actor"])
-
-
-def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """θ' ← (1 − τ) θ' + τ θ."""
-    with torch.no_grad():
-        for pt, p in zip(target.parameters(), source.parameters()):
-            pt.mul_(1.0 - tau).add_(p, alpha=tau)
 
 
 def make_agent(
