@@ -292,6 +292,36 @@ def test_patience_stops_early_on_the_same_path(discrete_problem: dict) -> None:
         dataclasses.replace(cfg, patience=0)
 
 
+def test_patience_keeps_the_best_model_and_stops_after_exactly_patience_evaluations(discrete_problem: dict) -> None:
+    """The stopping rule of ``train_model`` (``DLMDPConfig.patience``, ``EstimatorSettings.dlmdp_patience``): the run
+    ends at the first evaluation that is ``patience`` evaluations past the best, every evaluation after the best is
+    no better, and the returned parameters are those of the best step (bit-identical to a run of best_step steps)."""
+    traj = discrete_problem["traj"].select(slice(0, 20))
+    cfg = dataclasses.replace(discrete_problem["cfg"], n_steps=2000, eval_every=20, hidden_units=(64, 32))
+    checked = 0
+    for fit_fn, config in ((fit_dlmdp, cfg), (fit_feedforward, FeedForwardConfig(**feedforward_fields(cfg)))):
+        for patience in (1, 3):
+            early = fit_fn(traj, dataclasses.replace(config, patience=patience), progress=False)
+            h, best = early.history, early.best_step
+            after = h.step > best
+            assert int(h.step[-1]) < config.n_steps and int(h.step[-1]) - best == patience * config.eval_every
+            assert after.sum() == patience and np.all(h.heldout_objective[after] <= h.heldout_objective[h.step == best])
+            assert np.all(h.heldout_objective[h.step < best] < h.heldout_objective[h.step == best])
+            if best == 0:
+                continue
+            prefix = fit_fn(traj, dataclasses.replace(config, n_steps=best, patience=None), progress=False)
+            assert prefix.best_step == best
+            for (name, a), b in zip(early.model.state_dict().items(), prefix.model.state_dict().values(), strict=True):
+                assert torch.equal(a, b), name
+            checked += 1
+    assert checked >= 2, "the best was the untrained model in most fits: the parameter check did not run"
+
+
+def feedforward_fields(cfg: DLMDPConfig) -> dict:
+    names = {f.name for f in dataclasses.fields(FeedForwardConfig)}
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k in names} | {"action": cfg.action}
+
+
 def test_checkpoint_roundtrip_is_exact(discrete_problem: dict, tmp_path) -> None:
     fit = discrete_problem["fit"]
     path = save_checkpoint(fit, tmp_path / "dlmdp.pt")

@@ -128,7 +128,11 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
     assert res.values("dlmdp") == [e.value for e in direct]
     assert [e.stderr for e in res.estimates["dlmdp"]] == [e.stderr for e in direct]
     doc = res.to_document()
-    assert set(doc["diagnostics"]) == {"best_step", "steps_run", "fit_s", "rollout_s"} and "dlmdp" in doc["stderr"]
+    assert (
+        set(doc["diagnostics"]) == {"best_step", "steps_run", "fit_s", "rollout_s", "history"}
+        and "dlmdp" in doc["stderr"]
+    )
+    assert doc["diagnostics"]["history"]["step"][-1] == doc["diagnostics"]["steps_run"]
     assert run("feedforward", md).methods == ("feedforward",)
 
 

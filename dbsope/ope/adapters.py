@@ -110,7 +110,8 @@ class LearnedModel:
     """A learned MDP fitted once, then ``model_rollouts`` rollouts per target of ``context.horizon`` steps from
     the logged initial states (paper §4.1, eqs. 16-25; ``dbsope.ope.dlmdp``). ``model`` is "dlmdp" (the paper's
     DL-MDP) or "feedforward" (its no-latent ablation, ``dbsope.ope.feedforward``); the standard error is the
-    rollouts' Monte-Carlo error."""
+    rollouts' Monte-Carlo error. The diagnostics hold the selected and last step and the training history (the
+    held-out objective at every evaluation: the early stopping's selection, ``TrainingHistory``)."""
 
     def __init__(self, params: Mapping[str, int], context: EstimatorContext, model: str) -> None:
         if model not in ("dlmdp", "feedforward"):
@@ -162,6 +163,7 @@ class LearnedModel:
                 "steps_run": int(self._fit.history.step[-1]),
                 "fit_s": self._fit_s,
                 "rollout_s": time.perf_counter() - t0,
+                "history": self._fit.history.to_dict(),
             },
         )
 

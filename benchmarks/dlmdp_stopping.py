@@ -1,0 +1,236 @@
+"""The DL-MDP / feed-forward stopping rule, measured on stored paper-profile Experiment 5.1 cells (issue 21 item 3;
+docs/performance.md §6).
+
+Each fit (family, problem, repetition, data size, training-seed offset) runs ONCE with a held-out evaluation every
+100 steps and a patience of 100 such evaluations, which runs at least as far as the stored rule (eval every 500,
+patience 20) and as far as any candidate rule (eval every 100, 250 or 500; patience 1–20): held-out evaluations
+use fixed noise and no training RNG, so the training trajectory does not depend on the evaluation grid, and every
+candidate rule's run is a prefix of this one. From the recorded held-out objective (eq. 21) the benchmark derives,
+per candidate rule, the selected step, its held-out objective and the steps run; the model at every evaluation is
+kept in memory, and the 20 targets' estimates are rolled out (50 episodes, the cell's rollout seed) at each distinct
+selected step. The seed offset is added to the training seed only (split, init, minibatches); the rollout seed stays
+the cell's, so the seed-to-seed spread is the optimisation noise. Costs: the CPU seconds of one training step and of
+one held-out pass are measured per fit. Nothing here reads ground truth.
+
+One JSON per fit in ``--out`` (skipped when present: resumable). ``--analyse`` prints the summary of what is there.
+Usage: ``python benchmarks/dlmdp_stopping.py --fits dlmdp:pattern:0:3:0 ... [--out DIR]`` then ``--analyse``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+RECORD_EVERY = 100
+RECORD_PATIENCE = 100
+EVAL_GRID = (100, 250, 500)
+PATIENCES = tuple(range(1, 21))
+CURRENT = (500, 20)
+
+
+def select(steps: np.ndarray, objective: np.ndarray, eval_every: int, patience: int) -> dict[str, Any]:
+    """The selected step, its held-out objective and the steps run of the rule (``eval_every``, ``patience``) on a
+    curve recorded every ``RECORD_EVERY`` steps (``dbsope.ope.learned_model.training.train_model``'s loop)."""
+    by_step = dict(zip(steps.tolist(), objective.tolist(), strict=True))
+    best_step, best = 0, by_step[0]
+    step = eval_every
+    while step in by_step:
+        if by_step[step] > best:
+            best_step, best = step, by_step[step]
+        if step - best_step >= patience * eval_every:
+            return {"best_step": best_step, "objective": best, "steps_run": step, "truncated": False}
+        step += eval_every
+    return {"best_step": best_step, "objective": best, "steps_run": step - eval_every, "truncated": True}
+
+
+def run_fit(spec: str, out_dir: Path) -> None:
+    from dbsope import paths
+    from dbsope.experiments import ope_diagnosis as od
+    from dbsope.experiments import ope_estimates as est
+    from dbsope.experiments.ope_targets import build_policy
+    from dbsope.ope import learned_model as lm
+    from dbsope.ope.dlmdp import DLMDP, DLMDPConfig
+    from dbsope.ope.feedforward import FeedForwardConfig, FeedForwardMDP
+
+    path = out_dir / f"{spec.replace(':', '_')}.json"
+    if path.exists():
+        return
+    family, problem, rep, eps, offset = spec.split(":")
+    data = str(paths.repo_root() / "data")
+    task = od.estimate_task(problem, int(rep), int(eps), family, data)
+    traj = est.task_data(task, data)
+    targets = [build_policy(s, data) for s in task.targets]
+    p = task.params
+    seed = task.seed + int(offset)
+    cls, cfg_cls = (DLMDP, DLMDPConfig) if family == "dlmdp" else (FeedForwardMDP, FeedForwardConfig)
+    cfg = cfg_cls(
+        action=est.action_encoding(task.env),
+        n_steps=p["dlmdp_steps"],
+        batch_size=p["dlmdp_batch_size"],
+        eval_every=RECORD_EVERY,
+        seed=seed,
+        patience=RECORD_PATIENCE,
+    )
+    streams = lm.seeded_streams(seed, 4)
+    model = cls(cfg, traj.state_shape, lm.torch_generator(streams[1]))
+    states: dict[int, dict[str, torch.Tensor]] = {}
+
+    def on_eval(step: int, m: lm.LearnedMDP) -> None:
+        states[step] = copy.deepcopy(m.state_dict())
+
+    c0 = time.process_time()
+    fit = lm.train_model(model, traj, streams, progress=False, on_eval=on_eval)
+    fit_cpu = time.process_time() - c0
+    steps, objective = fit.history.step, fit.history.heldout_objective
+    n_run = int(steps[-1])
+
+    _, held = lm.split_episodes(traj.n_episodes, cfg.heldout_fraction, streams[0])
+    s, u, y = lm.transitions(traj.select(held), cfg.action)
+    with torch.no_grad():
+        S, U, Y = (
+            model.state_norm(torch.as_tensor(s)),
+            model.action_norm(torch.as_tensor(u)),
+            model.target_norm(torch.as_tensor(y)),
+        )
+        noise = torch.zeros(len(S), model.noise_dim)
+        c0 = time.process_time()
+        for _ in range(10):
+            model.loss_terms(S, U, Y, noise)
+        eval_cpu = (time.process_time() - c0) / 10
+    c0 = time.process_time()
+    for _ in range(10):
+        copy.deepcopy(model.state_dict())
+    copy_cpu = (time.process_time() - c0) / 10
+    n_evals = len(steps) - 1
+    step_cpu = (fit_cpu - n_evals * (eval_cpu + copy_cpu)) / n_run
+
+    rules = {f"{e}:{k}": select(steps, objective, e, k) for e in EVAL_GRID for k in PATIENCES}
+    rollout = lm.RolloutConfig(n_episodes=p["model_rollouts"], horizon=task.horizon, seed=task.seed)
+    estimates: dict[str, list[float]] = {}
+    for b in sorted({r["best_step"] for r in rules.values()}):
+        if b == 0:
+            fresh = cls(cfg, traj.state_shape, lm.torch_generator(lm.seeded_streams(seed, 4)[1]))
+            buffers = dict(model.named_buffers())
+            fresh.load_state_dict({**fresh.state_dict(), **buffers})
+            m = fresh
+        else:
+            model.load_state_dict(states[b])
+            m = model
+        m.eval()
+        estimates[str(b)] = [e.value for e in lm.evaluate_policies(m, targets, traj, rollout)]
+    doc = {
+        "spec": spec,
+        "seed": seed,
+        "n_tuples": int(traj.n_transitions),
+        "n_heldout": len(S),
+        "steps": steps.tolist(),
+        "heldout_objective": objective.tolist(),
+        "fit_cpu_s": fit_cpu,
+        "step_cpu_s": step_cpu,
+        "eval_cpu_s": eval_cpu,
+        "copy_cpu_s": copy_cpu,
+        "rules": rules,
+        "estimates": estimates,
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+    print(f"{spec}: {n_run} steps, fit {fit_cpu:.0f} CPU-s, best(500,20) {rules['500:20']['best_step']}", flush=True)
+
+
+def rule_cpu(doc: dict[str, Any], rule: str) -> float:
+    """CPU seconds of a fit under ``rule`` (training steps + held-out passes + copies of the best model)."""
+    r, e = doc["rules"][rule], int(rule.split(":")[0])
+    return r["steps_run"] * doc["step_cpu_s"] + (r["steps_run"] // e) * (doc["eval_cpu_s"] + doc["copy_cpu_s"])
+
+
+def analyse(out_dir: Path) -> None:
+    docs = {d["spec"]: d for d in (json.loads(p.read_text()) for p in sorted(out_dir.glob("*.json")))}
+    cells = sorted({s.rsplit(":", 1)[0] for s in docs})
+    cur = f"{CURRENT[0]}:{CURRENT[1]}"
+    print("per fit: current rule (500, 20) — steps run, best step, held-out objective; ms per step, per held-out pass")
+    for s, d in docs.items():
+        r = d["rules"][cur]
+        print(
+            f"  {s:<26} run {r['steps_run']:>6} best {r['best_step']:>6} obj {r['objective']:+.4f}  "
+            f"step {1e3 * d['step_cpu_s']:.2f} ms  eval {1e3 * d['eval_cpu_s']:.2f} ms  ({d['n_heldout']} held-out)"
+        )
+    noise: dict[str, float] = {}
+    for group in sorted({c.rsplit(":", 2)[0] for c in cells}):
+        diffs = [
+            abs(docs[f"{c}:0"]["rules"][cur]["objective"] - docs[f"{c}:1"]["rules"][cur]["objective"])
+            for c in cells
+            if c.startswith(group + ":") and f"{c}:0" in docs and f"{c}:1" in docs
+        ]
+        if diffs:
+            noise[group] = float(np.mean(diffs) * np.sqrt(np.pi) / 2)
+            print(f"held-out objective seed noise σ̂ {group}: {noise[group]:.4f} (from {len(diffs)} cells)")
+    print("\nrules: worst (current − rule) held-out objective / σ̂, CPU of all fits vs current, acceptable")
+    table = []
+    for rule in (f"{e}:{k}" for e in EVAL_GRID for k in PATIENCES):
+        worst, cpu, cpu_cur, trunc = -np.inf, 0.0, 0.0, False
+        for s, d in docs.items():
+            group = s.rsplit(":", 3)[0]
+            if group not in noise:
+                continue
+            gap = (d["rules"][cur]["objective"] - d["rules"][rule]["objective"]) / noise[group]
+            worst = max(worst, gap)
+            cpu += rule_cpu(d, rule)
+            cpu_cur += rule_cpu(d, cur)
+            trunc |= d["rules"][rule]["truncated"]
+        table.append((rule, worst, cpu_cur / cpu, worst <= 1.0 and not trunc))
+        print(f"  {rule:>7} worst gap {worst:6.2f} σ̂  speed-up {cpu_cur / cpu:5.2f}×  {'ok' if worst <= 1 else ''}")
+    ok = [t for t in table if t[3]]
+    if ok:
+        best = max(ok, key=lambda t: t[2])
+        print(f"\ncheapest acceptable rule: {best[0]} ({best[2]:.2f}× fewer CPU-s than {cur})")
+        estimate_changes(docs, cells, best[0])
+
+
+def estimate_changes(docs: dict[str, Any], cells: list[str], rule: str) -> None:
+    cur = f"{CURRENT[0]}:{CURRENT[1]}"
+    print(f"\nestimates (20 targets): rule {rule} vs current; seed spread = current rule seed 0 vs seed 1")
+    for c in cells:
+        line = f"  {c:<24}"
+        for off in ("0", "1"):
+            d = docs.get(f"{c}:{off}")
+            if d is None:
+                continue
+            old = np.asarray(d["estimates"][str(d["rules"][cur]["best_step"])])
+            new = np.asarray(d["estimates"][str(d["rules"][rule]["best_step"])])
+            line += f" seed+{off}: best {d['rules'][cur]['best_step']:>5}→{d['rules'][rule]['best_step']:>5}"
+            line += f" mean|Δ| {np.abs(new - old).mean():.4f} max {np.abs(new - old).max():.4f};"
+        if f"{c}:0" in docs and f"{c}:1" in docs:
+            a, b = (docs[f"{c}:{o}"] for o in "01")
+            va = np.asarray(a["estimates"][str(a["rules"][cur]["best_step"])])
+            vb = np.asarray(b["estimates"][str(b["rules"][cur]["best_step"])])
+            line += f" seed spread mean {np.abs(va - vb).mean():.4f} max {np.abs(va - vb).max():.4f}"
+        print(line)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fits", nargs="*", default=[], help="family:problem:repetition:episodes:seed_offset")
+    ap.add_argument("--out", default="benchmarks/.dlmdp_stopping")
+    ap.add_argument("--analyse", action="store_true")
+    args = ap.parse_args()
+    os.environ.setdefault("DBSOPE_QUIET", "1")
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for spec in args.fits:
+        run_fit(spec, out)
+    if args.analyse:
+        analyse(out)
+
+
+if __name__ == "__main__":
+    main()
