@@ -12,8 +12,19 @@ selected step. The seed offset is added to the training seed only (split, init, 
 the cell's, so the seed-to-seed spread is the optimisation noise. Costs: the CPU seconds of one training step and of
 one held-out pass are measured per fit. Nothing here reads ground truth.
 
+The criterion (behaviour data only, fixed before any estimate was looked at): σ̂ of a family × problem is the seed
+noise of the held-out objective the current rule selects (mean over the measured cells of |seed 0 − seed 1|, × √π/2,
+the standard deviation of one fit for two Gaussian draws). A rule is acceptable if in every measured fit its selected
+held-out objective is at most σ̂ below the current rule's. Among the acceptable rules with ≥ 3× fewer CPU seconds
+than the current rule over all measured fits, one on the current grid (eval every 500: a cell whose best comes early
+keeps its stored model bit for bit) is preferred, then the largest speed-up; one rule for both families (they share
+``EstimatorSettings``). Only then are the estimates compared (new rule against current, against the seed spread).
+
 One JSON per fit in ``--out`` (skipped when present: resumable). ``--analyse`` prints the summary of what is there.
 Usage: ``python benchmarks/dlmdp_stopping.py --fits dlmdp:pattern:0:3:0 ... [--out DIR]`` then ``--analyse``.
+``--side-by-side dlmdp:frequency:0:12 ...``: the old rule and the current defaults on the same cells in one process
+(CPU seconds of the whole estimate, estimate change). ``--recompute dlmdp feedforward``: the paper-profile estimate
+artifacts of those families with the current defaults (resumable).
 """
 
 from __future__ import annotations
@@ -189,9 +200,11 @@ def analyse(out_dir: Path) -> None:
         table.append((rule, worst, cpu_cur / cpu, worst <= 1.0 and not trunc))
         print(f"  {rule:>7} worst gap {worst:6.2f} σ̂  speed-up {cpu_cur / cpu:5.2f}×  {'ok' if worst <= 1 else ''}")
     ok = [t for t in table if t[3]]
+    fast = [t for t in ok if t[2] >= 3.0]
+    on_grid = [t for t in fast if t[0].startswith(f"{CURRENT[0]}:")]
     if ok:
-        best = max(ok, key=lambda t: t[2])
-        print(f"\ncheapest acceptable rule: {best[0]} ({best[2]:.2f}× fewer CPU-s than {cur})")
+        best = max(on_grid or fast or ok, key=lambda t: t[2])
+        print(f"\nchosen rule (criterion in the module docstring): {best[0]} ({best[2]:.2f}× fewer CPU-s than {cur})")
         estimate_changes(docs, cells, best[0])
 
 
@@ -216,11 +229,101 @@ def estimate_changes(docs: dict[str, Any], cells: list[str], rule: str) -> None:
         print(line)
 
 
+def paper_tasks(problem: str, families: tuple[str, ...], settings: Any = None) -> list[Any]:
+    """The paper-profile Experiment 5.1 estimate tasks of ``families`` for ``problem`` (``settings``: an
+    ``EstimatorSettings`` instead of the profile's)."""
+    import dataclasses
+
+    from dbsope import cache, paths
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_targets as tg
+
+    root = str(paths.repo_root() / "data")
+    store = cache.Cache(root)
+    cfg = ob.benchmark_config(problem, "paper")
+    if settings is not None:
+        cfg = dataclasses.replace(cfg, estimators=settings)
+    targets, behaviours = ob.policy_specs(cfg, root)
+    data_tasks = ob.behaviour_data_tasks(cfg, behaviours, root)
+    keys = [store.key(tg.BEHAVIOUR_DATA_KIND, t, tg.simulation_code_version(t.env)) for t in data_tasks]
+    n_b = len(behaviours)
+    tasks = ob.estimate_tasks(cfg, targets, [keys[r * n_b : (r + 1) * n_b] for r in range(cfg.n_repetitions)], root)
+    return [t for t in tasks if t.family in families]
+
+
+def recompute(families: tuple[str, ...]) -> None:
+    """Every paper-profile estimate artifact of ``families`` (both problems) with the current defaults, in this
+    process on one thread; stored ones are loaded, so an interrupted run resumes."""
+    import functools
+
+    from dbsope import parallel, paths
+    from dbsope.experiments import ope_estimates as est
+
+    root = str(paths.repo_root() / "data")
+    ex = parallel.make_executor("inprocess", n_threads=1)
+    try:
+        for family in families:
+            for problem in ("frequency", "pattern"):
+                tasks = paper_tasks(problem, (family,))
+                parallel.map_cached(
+                    ex,
+                    est.ESTIMATES_KIND,
+                    functools.partial(est.produce_estimates, data_dir=root),
+                    tasks,
+                    data_dir=root,
+                    code_version=est.estimator_code_version(family),
+                    desc=f"{problem} {family}",
+                )
+                print(f"{problem} {family}: {len(tasks)} artifacts", flush=True)
+    finally:
+        ex.close()
+
+
+def side_by_side(cells: list[str]) -> None:
+    """Old rule (eval every 500, patience 20) against the current defaults on the same cells, alternating, in this
+    process: CPU seconds of the whole estimate (``produce_estimates``) and the estimates' change."""
+    import dataclasses
+    import tempfile
+
+    from dbsope import paths
+    from dbsope.experiments import ope_estimates as est
+
+    root = str(paths.repo_root() / "data")
+    new = est.EstimatorSettings()
+    old = dataclasses.replace(new, dlmdp_eval_every=CURRENT[0], dlmdp_patience=CURRENT[1])
+    print(f"old rule {CURRENT}, new rule ({new.dlmdp_eval_every}, {new.dlmdp_patience}); CPU s of produce_estimates")
+    for cell in cells:
+        family, problem, rep, eps = cell.split(":")
+        out = {}
+        for name, settings in (("old", old), ("new", new)):
+            task = next(
+                t
+                for t in paper_tasks(problem, (family,), settings)
+                if t.repetition == int(rep) and t.episodes_per_behaviour == int(eps)
+            )
+            with tempfile.TemporaryDirectory() as tmp:
+                c0 = time.process_time()
+                est.produce_estimates(task, Path(tmp), data_dir=root)
+                cpu = time.process_time() - c0
+                doc = json.loads((Path(tmp) / est.ESTIMATES_FILE).read_text())
+            out[name] = (cpu, doc)
+        (c_old, d_old), (c_new, d_new) = out["old"], out["new"]
+        diff = np.abs(np.asarray(d_new["values"][family]) - np.asarray(d_old["values"][family]))
+        print(
+            f"  {cell:<24} steps {d_old['diagnostics']['steps_run']:>6} → {d_new['diagnostics']['steps_run']:>5}  "
+            f"best {d_old['diagnostics']['best_step']:>5} → {d_new['diagnostics']['best_step']:>5}  CPU {c_old:6.1f} → "
+            f"{c_new:5.1f} s ({c_old / c_new:.2f}×)  |Δ estimate| mean {diff.mean():.4f} max {diff.max():.4f}",
+            flush=True,
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fits", nargs="*", default=[], help="family:problem:repetition:episodes:seed_offset")
     ap.add_argument("--out", default="benchmarks/.dlmdp_stopping")
     ap.add_argument("--analyse", action="store_true")
+    ap.add_argument("--recompute", nargs="*", default=[], help="families whose paper artifacts to (re)compute")
+    ap.add_argument("--side-by-side", nargs="*", default=[], help="family:problem:repetition:episodes")
     args = ap.parse_args()
     os.environ.setdefault("DBSOPE_QUIET", "1")
     torch.set_num_threads(1)
@@ -230,6 +333,10 @@ def main() -> None:
         run_fit(spec, out)
     if args.analyse:
         analyse(out)
+    if args.recompute:
+        recompute(tuple(args.recompute))
+    if args.side_by_side:
+        side_by_side(args.side_by_side)
 
 
 if __name__ == "__main__":
