@@ -2,8 +2,10 @@
 docs/performance.md §6).
 
 Each fit (family, problem, repetition, data size, training-seed offset) runs ONCE with a held-out evaluation every
-100 steps and a patience of 100 such evaluations, which runs at least as far as the stored rule (eval every 500,
-patience 20) and as far as any candidate rule (eval every 100, 250 or 500; patience 1–20): held-out evaluations
+100 steps and a patience of 100 such evaluations (10 000 steps past the best on the 100-step grid). That covers any
+candidate rule (eval every 100 or 500; patience 1–20) and the stored rule (eval every 500, patience 20) up to its
+last interval of 500 steps when its best on the 500-step grid comes later (flagged ``truncated``; its steps run are
+then under-counted by at most 500, which only lowers the speed-ups): held-out evaluations
 use fixed noise and no training RNG, so the training trajectory does not depend on the evaluation grid, and every
 candidate rule's run is a prefix of this one. From the recorded held-out objective (eq. 21) the benchmark derives,
 per candidate rule, the selected step, its held-out objective and the steps run; the model at every evaluation is
@@ -42,7 +44,8 @@ import torch
 
 RECORD_EVERY = 100
 RECORD_PATIENCE = 100
-EVAL_GRID = (100, 250, 500)
+EVAL_GRID = (100, 500)
+"""Candidate evaluation intervals: multiples of ``RECORD_EVERY``, so every candidate is read off the one curve."""
 PATIENCES = tuple(range(1, 21))
 CURRENT = (500, 20)
 
@@ -165,6 +168,9 @@ def rule_cpu(doc: dict[str, Any], rule: str) -> float:
 
 def analyse(out_dir: Path) -> None:
     docs = {d["spec"]: d for d in (json.loads(p.read_text()) for p in sorted(out_dir.glob("*.json")))}
+    for d in docs.values():
+        steps, objective = np.asarray(d["steps"]), np.asarray(d["heldout_objective"])
+        d["rules"] = {f"{e}:{k}": select(steps, objective, e, k) for e in EVAL_GRID for k in PATIENCES}
     cells = sorted({s.rsplit(":", 1)[0] for s in docs})
     cur = f"{CURRENT[0]}:{CURRENT[1]}"
     print("per fit: current rule (500, 20) — steps run, best step, held-out objective; ms per step, per held-out pass")
