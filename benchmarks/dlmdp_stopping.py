@@ -26,7 +26,8 @@ One JSON per fit in ``--out`` (skipped when present: resumable). ``--analyse`` p
 Usage: ``python benchmarks/dlmdp_stopping.py --fits dlmdp:pattern:0:3:0 ... [--out DIR]`` then ``--analyse``.
 ``--side-by-side dlmdp:frequency:0:12 ...``: the old rule and the current defaults on the same cells in one process
 (CPU seconds of the whole estimate, estimate change). ``--recompute dlmdp feedforward``: the paper-profile estimate
-artifacts of those families with the current defaults (resumable).
+artifacts of those families with the current defaults (resumable). ``--against REV``: those artifacts against the
+old rule's as committed at git revision REV.
 """
 
 from __future__ import annotations
@@ -323,6 +324,43 @@ def side_by_side(cells: list[str]) -> None:
         )
 
 
+def against(rev: str) -> None:
+    """The stored paper-profile artifacts of the current defaults against those of the old rule as committed at git
+    revision ``rev`` (before the orphans were deleted): steps, fit seconds, estimate changes, per family × problem."""
+    import dataclasses
+    import subprocess
+
+    from dbsope import cache, paths
+    from dbsope.experiments import ope_estimates as est
+
+    root = paths.repo_root()
+    store = cache.Cache(root / "data")
+    new_settings = est.EstimatorSettings()
+    old_settings = dataclasses.replace(new_settings, dlmdp_eval_every=CURRENT[0], dlmdp_patience=CURRENT[1])
+    print(f"{'':<22} {'steps old':>9} {'new':>7} {'fit s old':>9} {'new':>6} {'ratio':>6}  same best  |Δ| mean  max")
+    for family in ("dlmdp", "feedforward"):
+        version = est.estimator_code_version(family)
+        for problem in ("frequency", "pattern"):
+            olds = paper_tasks(problem, (family,), old_settings)
+            news = paper_tasks(problem, (family,), new_settings)
+            steps, fit_s, diffs, same = np.zeros(2), np.zeros(2), [], 0
+            for o, n in zip(olds, news, strict=True):
+                key = store.key(est.ESTIMATES_KIND, o, version)
+                show = ["git", "show", f"{rev}:data/{est.ESTIMATES_KIND}/{key}/{est.ESTIMATES_FILE}"]
+                d_old = json.loads(subprocess.run(show, cwd=root, capture_output=True, check=True, text=True).stdout)
+                d_new = store.load(est.ESTIMATES_KIND, n, version).json(est.ESTIMATES_FILE)
+                g_old, g_new = d_old["diagnostics"], d_new["diagnostics"]
+                steps += [g_old["steps_run"], g_new["steps_run"]]
+                fit_s += [g_old["fit_s"], g_new["fit_s"]]
+                same += g_old["best_step"] == g_new["best_step"]
+                diffs.append(np.abs(np.asarray(d_new["values"][family]) - np.asarray(d_old["values"][family])))
+            dd = np.concatenate(diffs)
+            print(
+                f"{family + ' ' + problem:<22} {steps[0]:>9.0f} {steps[1]:>7.0f} {fit_s[0]:>9.0f} {fit_s[1]:>6.0f} "
+                f"{fit_s[0] / fit_s[1]:>6.2f}  {same:>4}/{len(olds)}  {dd.mean():.4f}  {dd.max():.4f}"
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fits", nargs="*", default=[], help="family:problem:repetition:episodes:seed_offset")
@@ -330,6 +368,7 @@ def main() -> None:
     ap.add_argument("--analyse", action="store_true")
     ap.add_argument("--recompute", nargs="*", default=[], help="families whose paper artifacts to (re)compute")
     ap.add_argument("--side-by-side", nargs="*", default=[], help="family:problem:repetition:episodes")
+    ap.add_argument("--against", help="git revision holding the old rule's artifacts: compare the stored ones")
     args = ap.parse_args()
     os.environ.setdefault("DBSOPE_QUIET", "1")
     torch.set_num_threads(1)
@@ -343,6 +382,8 @@ def main() -> None:
         recompute(tuple(args.recompute))
     if args.side_by_side:
         side_by_side(args.side_by_side)
+    if args.against:
+        against(args.against)
 
 
 if __name__ == "__main__":

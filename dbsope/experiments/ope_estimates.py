@@ -64,11 +64,14 @@ class EstimatorSettings:
     dlmdp_steps: int = 80_000
     dlmdp_batch_size: int = 256
     dlmdp_eval_every: int = 500
-    dlmdp_patience: int = 20
+    dlmdp_patience: int = 2
     """Stop a DL-MDP / feed-forward fit after this many held-out evaluations (× ``dlmdp_eval_every`` steps) without
     improvement; the best held-out model is kept either way (``DLMDPConfig.patience``). The paper runs all 80 000
-    steps; the held-out objective peaks within a few thousand (pattern actions overfit within hundreds), so the
-    remaining steps would only be discarded by the selection. Never tuned on ground truth."""
+    steps; the held-out objective (eq. 21) peaks within a few thousand (pattern actions overfit within hundreds), so
+    the remaining steps would only be discarded by the selection. *Deviation*, measured (docs/performance.md §6,
+    ``benchmarks/dlmdp_stopping.py``): 2 evaluations (1 000 steps) instead of 20 (10 000) selects, on 20 recorded
+    paper-cell fits, a held-out objective within its own seed-to-seed noise of the 20-evaluation rule's and runs 4×
+    fewer steps; chosen on held-out behaviour data only, never on ground truth."""
     model_rollouts: int = 50
     deis_steps: int = 1500
     deis_batch_size: int = 256
