@@ -63,15 +63,16 @@ class EstimatorSettings:
 
     dlmdp_steps: int = 80_000
     dlmdp_batch_size: int = 256
-    dlmdp_eval_every: int = 500
-    dlmdp_patience: int = 2
-    """Stop a DL-MDP / feed-forward fit after this many held-out evaluations (× ``dlmdp_eval_every`` steps) without
-    improvement; the best held-out model is kept either way (``DLMDPConfig.patience``). The paper runs all 80 000
-    steps; the held-out objective (eq. 21) peaks within a few thousand (pattern actions overfit within hundreds), so
-    the remaining steps would only be discarded by the selection. *Deviation*, measured (docs/performance.md §6,
-    ``benchmarks/dlmdp_stopping.py``): 2 evaluations (1 000 steps) instead of 20 (10 000) selects, on 20 recorded
-    paper-cell fits, a held-out objective within its own seed-to-seed noise of the 20-evaluation rule's and runs 4×
-    fewer steps; chosen on held-out behaviour data only, never on ground truth."""
+    dlmdp_eval_every: int = 100
+    dlmdp_patience: int = 7
+    """Evaluate the held-out objective (eq. 21) of a DL-MDP / feed-forward fit every ``dlmdp_eval_every`` steps and
+    stop after ``dlmdp_patience`` evaluations without improvement; the best held-out model is kept either way
+    (``DLMDPConfig.patience``). The paper runs all 80 000 steps; the held-out objective peaks within a few thousand
+    (pattern actions overfit within hundreds), so the remaining steps would only be discarded by the selection.
+    *Deviation*, measured (docs/performance.md §6, ``benchmarks/dlmdp_stopping.py``): every 100 steps with patience
+    7 (stop 700 steps past the best) instead of every 500 with patience 20 (10 000 steps) selects, on 21 recorded
+    paper-cell fits, a held-out objective within its own seed-to-seed noise of the old rule's and costs 6.8× fewer
+    CPU-s; chosen on held-out behaviour data only, never on ground truth."""
     model_rollouts: int = 50
     deis_steps: int = 1500
     deis_batch_size: int = 256
