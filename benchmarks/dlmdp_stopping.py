@@ -364,7 +364,7 @@ def against(rev: str) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fits", nargs="*", default=[], help="family:problem:repetition:episodes:seed_offset")
-    ap.add_argument("--out", default="benchmarks/.dlmdp_stopping")
+    ap.add_argument("--out", default="benchmarks/dlmdp_stopping_fits")
     ap.add_argument("--analyse", action="store_true")
     ap.add_argument("--recompute", nargs="*", default=[], help="families whose paper artifacts to (re)compute")
     ap.add_argument("--side-by-side", nargs="*", default=[], help="family:problem:repetition:episodes")
