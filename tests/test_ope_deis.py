@@ -140,3 +140,27 @@ def test_deis_bad_inputs() -> None:
     forced = dataclasses.replace(traj, behavior_logp=np.full(traj.rewards.shape, np.log(1e-40)))
     with pytest.raises(ValueError, match="log_ratio_clip"):
         deis(forced, pi, DEISConfig(n_steps=1))
+
+
+def test_deis_many_target_does_not_depend_on_the_other_targets() -> None:
+    """Random MDP seed 0, 100 episodes (data seed 0), 50 steps of batch 64, seed 5: target j's ratio fitted in a
+    batch of 5 targets equals its fit in a batch of 2 or 3 other ones (same j), bit for bit; ``deis`` of one target
+    equals its fit as j = 0 of a batch to 1e-6 (a batch of one may take other matrix kernels: float rounding only);
+    the targets share the bandwidth."""
+    from dbsope.ope.deis import deis_many
+
+    mdp = tb.random_mdp(10, 3, seed=0)
+    traj = tb.sample_trajectories(mdp, [tb.random_policy(10, 3, seed=1)], 100, seed=0)
+    pis = [tb.random_policy(10, 3, seed=s) for s in (2, 3, 4, 5, 6)]
+    cfg = DEISConfig(n_steps=50, batch_size=64, n_initial=16)
+    five = deis_many(traj, pis, cfg, seed=5)
+    two = deis_many(traj, pis[:2], cfg, seed=5)
+    other = deis_many(traj, [pis[4], pis[3], pis[2]], cfg, seed=5)
+    for a, b in ((five[0], two[0]), (five[1], two[1]), (five[2], other[2])):
+        assert a.value == b.value
+        np.testing.assert_array_equal(a.w_logged, b.w_logged)
+        np.testing.assert_array_equal(a.loss_history, b.loss_history)
+    assert deis(traj, pis[0], cfg, seed=5).value == pytest.approx(five[0].value, rel=1e-6)
+    assert len({r.bandwidth for r in five}) == 1 and len({r.value for r in five}) == 5
+    with pytest.raises(ValueError, match="targets"):
+        deis_many(traj, [], cfg)

@@ -228,3 +228,64 @@ def test_top_k_equals_project_scores() -> None:
     assert np.array_equal(top_k(x, 90), project_scores(x, 90))
     x[3, 5] = np.nan
     assert np.array_equal(top_k(x, 90), project_scores(x, 90))
+
+
+def test_fqe_many_fits_each_target_as_fqe_does() -> None:
+    """Random MDP seed 0, 100 episodes (data seed 0), 4 backups × 30 steps, 5 targets with seeds 5..9: target j's
+    fit in the batch of 5 equals ``fqe`` of target j alone with seed 5 + j and its fit in a batch of 2 or 3 other
+    targets, bit for bit (value, Q and V on the logged data, loss history): same seed, same result, whatever the
+    batch (issue 21)."""
+    from dbsope.ope.fqe import fqe_many
+
+    mdp = tb.random_mdp(10, 3, seed=0)
+    traj = tb.sample_trajectories(mdp, [tb.random_policy(10, 3, seed=1)], 100, seed=0)
+    pis = [tb.random_policy(10, 3, seed=s) for s in (2, 3, 4, 5, 6)]
+    cfg = FQEConfig(n_iterations=4, steps_per_iteration=30)
+    five = fqe_many(traj, pis, cfg, seeds=[5, 6, 7, 8, 9])
+    two = fqe_many(traj, pis[:2], cfg, seeds=[5, 6])
+    other = fqe_many(traj, [pis[4], pis[3], pis[2]], cfg, seeds=[9, 8, 7])
+    pairs = [(five[0], two[0]), (five[1], two[1]), (five[2], other[2]), (five[4], other[0])]
+    pairs += [(five[j], fqe(traj, pis[j], cfg, seed=5 + j)) for j in range(5)]
+    for a, b in pairs:
+        assert a.value == b.value
+        np.testing.assert_array_equal(a.q_logged, b.q_logged)
+        np.testing.assert_array_equal(a.v_logged, b.v_logged)
+        np.testing.assert_array_equal(a.loss_history, b.loss_history)
+    assert len({f.value for f in five}) == 5
+    with pytest.raises(ValueError, match="seeds"):
+        fqe_many(traj, pis, cfg, seeds=[1, 2])
+    with pytest.raises(ValueError, match="targets"):
+        fqe_many(traj, [], cfg, seeds=[])
+
+
+def test_fqe_many_score_actions_fit_each_target_as_fqe_does() -> None:
+    """Score actions (R^6 scores of 3 Gaussian score policies, top-3 executed; 40 episodes × T = 5, γ = 0.5, data
+    seed 0; 3 backups × 10 steps, 3 action samples): each target's fit in a batch of 3 (seeds 3, 4, 5) equals
+    ``fqe`` of that target alone with its seed, bit for bit."""
+    from dbsope.ope.fqe import fqe_many
+
+    rng = np.random.default_rng(0)
+    mu, *pis = (GaussianScores(rng.normal(size=(4, 6)) * 0.5, 0.3) for _ in range(4))
+    n, T = 40, 5
+    s = rng.normal(size=(n, T + 1, 2, 2)).astype(np.float32)
+    a, lp = mu.act(s[:, :T].reshape(n * T, 2, 2), rng)
+    traj = Trajectories(
+        states=s[:, :T],
+        actions=a.reshape(n, T, 6).astype(np.float32),
+        rewards=rng.normal(size=(n, T)),
+        next_states=s[:, 1:],
+        behavior_logp=lp.reshape(n, T),
+        policy_ids=np.zeros(n, np.int64),
+        seeds=np.arange(n),
+        gamma=0.5,
+        kind="scores",
+        env_actions=project_scores(a, 3).reshape(n, T, 6),
+    )
+    cfg = FQEConfig(n_iterations=3, steps_per_iteration=10, batch_size=32, n_action_samples=3)
+    many = fqe_many(traj, pis, cfg, seeds=[3, 4, 5])
+    for j, pi in enumerate(pis):
+        one = fqe(traj, pi, cfg, seed=3 + j)
+        assert many[j].value == one.value
+        np.testing.assert_array_equal(many[j].v_logged, one.v_logged)
+        np.testing.assert_array_equal(many[j].q_logged, one.q_logged)
+    assert len({f.value for f in many}) == 3

@@ -88,7 +88,7 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
     """Through the protocol, each family reproduces its direct calls bit for bit (small sizes; the frequency-like
     linear-Gaussian MDP, 2 behaviours × 10 episodes × T = 10, two targets)."""
     from dbsope.ope import linear_gaussian as lg
-    from dbsope.ope.deis import DEISConfig, deis
+    from dbsope.ope.deis import DEISConfig, deis_many
     from dbsope.ope.dlmdp import DLMDPConfig, RolloutConfig, evaluate_policies, fit_dlmdp
     from dbsope.ope.dr import DRConfig, dr, wdr
     from dbsope.ope.fqe import FQEConfig, fqe
@@ -110,7 +110,7 @@ def test_every_family_gives_the_numbers_of_the_functions_it_wraps() -> None:
             assert res.values(m)[k] == imp.importance_sampling(traj.rewards, traj.behavior_logp, lp, 0.5, m).value
     res = run("deis", {"deis_steps": 5, "deis_batch_size": 32})
     assert res.values("deis") == [
-        deis(traj, pi, DEISConfig(n_steps=5, batch_size=32), seed=11 + k).value for k, pi in enumerate(targets)
+        r.value for r in deis_many(traj, targets, DEISConfig(n_steps=5, batch_size=32), seed=11)
     ]
     fq = {"fqe_iterations": 2, "fqe_steps_per_iteration": 3, "fqe_batch_size": 32, "fqe_action_samples": 2}
     res = run("fqe", fq)

@@ -250,10 +250,11 @@ def fqe_horizon_gap(
     targets: tuple[int, ...] = (0, 1, 2, 3, 4),
     data_dir: str | Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Per target: the stored (infinite-horizon) FQE value, the T_gt-step FQE (``fqe(horizon=T_gt)``, same
-    seed and sizes) and, as the scale of fit noise, the infinite-horizon FQE refitted with another seed. The tail
-    bound γ^T_gt·max|Q| is what the horizon alone can account for."""
-    from dbsope.ope.fqe import FQEConfig, fqe
+    """Per target: the stored (infinite-horizon) FQE value, the T_gt-step FQE (``fqe_many(horizon=T_gt)``, same
+    seed and sizes; target k's fit is that of ``fqe`` with seed + k whatever the batch) and, as the scale of fit
+    noise, the infinite-horizon FQE refitted with another seed. The tail bound γ^T_gt·max|Q| is what the horizon
+    alone can account for."""
+    from dbsope.ope.fqe import FQEConfig, fqe_many
 
     root = str(paths.data_dir(data_dir))
     task, traj, policies = _cell_inputs(problem, repetition, episodes_per_behaviour, "fqe", root)
@@ -269,10 +270,12 @@ def fqe_horizon_gap(
         n_action_samples=p["fqe_action_samples"],
     )
     rows = []
+    chosen = [policies[k] for k in targets]
     with tg.task_threads():
-        for k in targets:
-            truncated = fqe(traj, policies[k], cfg, seed=task.seed + k, horizon=task.horizon).value
-            reseeded = fqe(traj, policies[k], cfg, seed=task.seed + k + 10_000).value
+        truncated_fits = fqe_many(traj, chosen, cfg, seeds=[task.seed + k for k in targets], horizon=task.horizon)
+        reseeded_fits = fqe_many(traj, chosen, cfg, seeds=[task.seed + k + 10_000 for k in targets])
+        for k, truncated_fit, reseeded_fit in zip(targets, truncated_fits, reseeded_fits, strict=True):
+            truncated, reseeded = truncated_fit.value, reseeded_fit.value
             rows.append(
                 {
                     "target": task.targets[k].name,

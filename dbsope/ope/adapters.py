@@ -63,31 +63,30 @@ class ImportanceSampling(LoggedData):
 
 
 class DensityRatioIS(LoggedData):
-    """DEIS, the state density-ratio estimator of Liu et al. [32] (paper eqs. 46-48, ``dbsope.ope.deis``); target
-    k's ratio is fitted with seed ``context.seed + k``."""
+    """DEIS, the state density-ratio estimator of Liu et al. [32] (paper eqs. 46-48, ``dbsope.ope.deis``): the
+    targets' ratios are fitted side by side with seed ``context.seed`` (``deis_many``: shared bandwidth sample and
+    minibatches, target k's network initialised from its own key k)."""
 
     methods = ("deis",)
 
     def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
-        from dbsope.ope.deis import DEISConfig, deis
+        from dbsope.ope.deis import DEISConfig, deis_many
 
         cfg = DEISConfig(n_steps=self.params["deis_steps"], batch_size=self.params["deis_batch_size"])
-        ests = []
-        for k, pi in enumerate(policies):
-            res = deis(self.trajectories, pi, cfg, seed=self.context.seed + k)
-            ests.append(TargetEstimate(res.value, diagnostics={"bandwidth": res.bandwidth}))
+        fits = deis_many(self.trajectories, list(policies), cfg, seed=self.context.seed)
+        ests = [TargetEstimate(res.value, diagnostics={"bandwidth": res.bandwidth}) for res in fits]
         return EstimateResult({"deis": tuple(ests)})
 
 
 class FittedQ(LoggedData):
     """FQE and DR / WDR on that one Q fit (``dbsope.ope.fqe``, ``dbsope.ope.dr``); target k's Q is fitted with
-    seed ``context.seed + k``."""
+    seed ``context.seed + k``, all targets side by side (``fqe_many``)."""
 
     methods = ("fqe", "dr", "wdr")
 
     def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
         from dbsope.ope.dr import DRConfig, dr, wdr
-        from dbsope.ope.fqe import FQEConfig, fqe
+        from dbsope.ope.fqe import FQEConfig, fqe_many
 
         p = self.params
         cfg = FQEConfig(
@@ -98,8 +97,8 @@ class FittedQ(LoggedData):
         )
         dr_cfg, traj = DRConfig(fqe=cfg), self.trajectories
         out: dict[str, list[TargetEstimate]] = {m: [] for m in self.methods}
-        for k, pi in enumerate(policies):
-            fit = fqe(traj, pi, cfg, seed=self.context.seed + k)
+        seeds = [self.context.seed + k for k in range(len(policies))]
+        for pi, fit in zip(policies, fqe_many(traj, list(policies), cfg, seeds=seeds), strict=True):
             out["fqe"].append(TargetEstimate(fit.value, diagnostics={"fqe_final_td_loss": float(fit.loss_history[-1])}))
             out["dr"].append(TargetEstimate(dr(traj, pi, dr_cfg, fqe_result=fit).value))
             out["wdr"].append(TargetEstimate(wdr(traj, pi, dr_cfg, fqe_result=fit).value))

@@ -29,8 +29,9 @@ import torch
 from torch import nn
 
 from dbsope.data import Trajectories
-from dbsope.ope.fqe import Standardizer, _check_positive, make_mlp, seed_streams
+from dbsope.ope.fqe import Standardizer, _check_positive
 from dbsope.ope.importance import flat_states, target_logp
+from dbsope.ope.stacked import StackedMLP, seed_streams, target_streams
 from dbsope.policy import Policy
 
 __all__ = [
@@ -38,7 +39,9 @@ __all__ = [
     "DEISResult",
     "DensityRatio",
     "deis",
+    "deis_many",
     "fit_density_ratio",
+    "fit_density_ratios",
     "kernel_loss",
     "median_bandwidth",
     "weight_diagnosis",
@@ -132,6 +135,89 @@ def kernel_loss(
     return v @ K @ v
 
 
+def _log_betas(
+    traj: Trajectories, targets: list[Policy], cfg: DEISConfig, log_betas: list[np.ndarray] | None
+) -> list[np.ndarray]:
+    """log π_j − log μ per target (given or computed), capped at ``cfg.log_ratio_clip``, checked for float32."""
+    n, T = traj.n_episodes, traj.horizon
+    if log_betas is None:
+        log_betas = [target_logp(traj, pi) - traj.behavior_logp for pi in targets]
+    if len(log_betas) != len(targets):
+        raise ValueError(f"log_betas must hold one array per target ({len(targets)}), got {len(log_betas)}")
+    out = []
+    for lb in log_betas:
+        if lb.shape != (n, T):
+            raise ValueError(f"log_beta must have shape {(n, T)}, got {lb.shape}")
+        lb = np.minimum(lb, cfg.log_ratio_clip) if cfg.log_ratio_clip is not None else lb
+        if lb.max() > 80.0:
+            raise ValueError(
+                f"log π/μ reaches {lb.max():.1f} > 80 (β overflows float32); set DEISConfig.log_ratio_clip"
+            )
+        out.append(lb)
+    return out
+
+
+def fit_density_ratios(
+    traj: Trajectories,
+    targets: list[Policy],
+    cfg: DEISConfig = DEISConfig(),
+    *,
+    seed: int = 0,
+    log_betas: list[np.ndarray] | None = None,
+) -> tuple[list[DensityRatio], float, np.ndarray]:
+    """Train w_j(s) for every target j at once (module docstring); returns (ratios, bandwidth, loss per step and
+    target, shape (n_steps, J)). ``log_betas``: the (n, T) log π_j − log μ, reused if given.
+
+    The targets share the data, so they share one random stream (``seed_streams(seed)``) for the bandwidth sample
+    and the minibatches: one kernel matrix per step serves all J (eq. 47). Target j's network is initialised from
+    :func:`~dbsope.ope.stacked.target_streams` ``(seed, j)``; its gradient is that of its own loss and Adam is per
+    element, so target j's fit does not depend on the other targets (up to float rounding of the batched products).
+    """
+    if not targets:
+        raise ValueError("targets must hold at least one policy")
+    gen, _ = seed_streams(seed)
+    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
+    log_betas = _log_betas(traj, targets, cfg, log_betas)
+    J = len(targets)
+    s = flat_states(traj.states).reshape(n * T, -1)
+    std = Standardizer.fit(s)
+    x, x_next = std(s), std(flat_states(traj.next_states).reshape(n * T, -1))
+    x0 = std(traj.states[:, 0].reshape(n, -1))
+    beta = torch.as_tensor(np.exp(np.stack(log_betas).reshape(J, -1)), dtype=torch.float32)  # (J, N)
+    if cfg.bandwidth is not None:
+        h = float(cfg.bandwidth)
+    else:
+        sub = torch.randint(n * T, (min(cfg.bandwidth_sample, n * T),), generator=gen)
+        h = median_bandwidth(x[sub])
+    p = torch.as_tensor(np.tile(g ** np.arange(T), n), dtype=torch.float64)
+    net = StackedMLP(x.shape[1], cfg.hidden, 1, [target_streams(seed, j)[0] for j in range(J)])
+    opt = torch.optim.Adam(net.parameters, lr=cfg.lr)
+    decay = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(cfg.n_steps - 1, 1)
+    )
+    B, M = cfg.batch_size, cfg.n_initial
+    v0 = torch.full((J, M), (1.0 - g) / M)
+    losses = torch.empty(cfg.n_steps, J)
+    for step in range(cfg.n_steps):
+        idx = torch.multinomial(p, B, replacement=True, generator=gen)
+        idx0 = torch.randint(n, (M,), generator=gen)
+        xi = x[idx]
+        pts = torch.cat([x_next[idx], xi, x0[idx0]])
+        with torch.no_grad():
+            K = torch.exp(-torch.cdist(pts, pts).square() / (2.0 * h**2))
+        w = nn.functional.softplus(net(xi)[..., 0])  # (J, B)
+        v = torch.cat([g * w * beta[:, idx] / B, -w / B, v0], 1)
+        loss = ((v @ K) * v).sum(1)  # kernel_loss of every target on the one K
+        total = (loss + cfg.penalty * (w.mean(1) - 1.0) ** 2).sum()
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+        decay.step()
+        losses[step] = loss.detach()
+    ratios = [DensityRatio(net.module(j), std) for j in range(J)]
+    return ratios, h, losses.double().numpy()
+
+
 def fit_density_ratio(
     traj: Trajectories,
     target: Policy,
@@ -140,67 +226,43 @@ def fit_density_ratio(
     seed: int = 0,
     log_beta: np.ndarray | None = None,
 ) -> tuple[DensityRatio, float, np.ndarray]:
-    """Train w(s) (module docstring); returns (ratio, bandwidth, loss per step). ``log_beta`` (n, T) may be passed
-    to reuse log π − log μ; otherwise it is computed from ``target``."""
-    gen, _ = seed_streams(seed)
-    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
-    if log_beta is None:
-        log_beta = target_logp(traj, target) - traj.behavior_logp
-    if log_beta.shape != (n, T):
-        raise ValueError(f"log_beta must have shape {(n, T)}, got {log_beta.shape}")
-    if cfg.log_ratio_clip is not None:
-        log_beta = np.minimum(log_beta, cfg.log_ratio_clip)
-    if log_beta.max() > 80.0:
-        raise ValueError(
-            f"log π/μ reaches {log_beta.max():.1f} > 80 (β overflows float32); set DEISConfig.log_ratio_clip"
-        )
-    s = flat_states(traj.states).reshape(n * T, -1)
-    std = Standardizer.fit(s)
-    x, x_next = std(s), std(flat_states(traj.next_states).reshape(n * T, -1))
-    x0 = std(traj.states[:, 0].reshape(n, -1))
-    beta = torch.as_tensor(np.exp(log_beta).reshape(-1), dtype=torch.float32)
-    if cfg.bandwidth is not None:
-        h = float(cfg.bandwidth)
-    else:
-        sub = torch.randint(n * T, (min(cfg.bandwidth_sample, n * T),), generator=gen)
-        h = median_bandwidth(x[sub])
-    p = torch.as_tensor(np.tile(g ** np.arange(T), n), dtype=torch.float64)
-    net = make_mlp(x.shape[1], cfg.hidden, 1, gen)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    decay = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(cfg.n_steps - 1, 1)
-    )
-    losses = np.empty(cfg.n_steps)
-    for step in range(cfg.n_steps):
-        idx = torch.multinomial(p, cfg.batch_size, replacement=True, generator=gen)
-        idx0 = torch.randint(n, (cfg.n_initial,), generator=gen)
-        w = nn.functional.softplus(net(x[idx])[:, 0])
-        loss = kernel_loss(w, w * beta[idx], x[idx], x_next[idx], x0[idx0], g, h)
-        total = loss + cfg.penalty * (w.mean() - 1.0) ** 2
-        opt.zero_grad()
-        total.backward()
-        opt.step()
-        decay.step()
-        losses[step] = float(loss.detach())
-    return DensityRatio(net, std), h, losses
+    """:func:`fit_density_ratios` for one target: (ratio, bandwidth, loss per step)."""
+    log_betas = None if log_beta is None else [log_beta]
+    ratios, h, losses = fit_density_ratios(traj, [target], cfg, seed=seed, log_betas=log_betas)
+    return ratios[0], h, losses[:, 0]
 
 
-def deis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0) -> DEISResult:
-    """DEIS estimate of V_π (eq. 48) from ``traj``; deterministic under ``seed``."""
-    n, T, g = traj.n_episodes, traj.horizon, float(traj.gamma)
-    log_beta = target_logp(traj, target) - traj.behavior_logp
-    ratio, h, losses = fit_density_ratio(traj, target, cfg, seed=seed, log_beta=log_beta)
-    if cfg.log_ratio_clip is not None:
-        log_beta = np.minimum(log_beta, cfg.log_ratio_clip)
-    w = ratio(flat_states(traj.states)).reshape(n, T)
-    # p_i w_i β_i in log space: γ^t · w · exp(log β), normalised over all transitions
+def _value(traj: Trajectories, w: np.ndarray, log_beta: np.ndarray) -> float:
+    """Eq. 48 with p_i w_i β_i in log space: γ^t · w · exp(log β), normalised over all transitions."""
+    T, g = traj.horizon, float(traj.gamma)
     with np.errstate(divide="ignore"):
         log_q = np.log(w) + log_beta + np.arange(T) * np.log(g if g > 0 else 1e-300)
     m = log_q.max()
     q = np.exp(log_q - m) if np.isfinite(m) else np.zeros_like(log_q)
     z_T = (1 - g**T) / (1 - g) if g < 1 else float(T)
-    value = float(z_T * (q * traj.rewards).sum() / q.sum()) if q.sum() > 0 else 0.0
-    return DEISResult(value=value, ratio=ratio, w_logged=w, bandwidth=h, loss_history=losses)
+    return float(z_T * (q * traj.rewards).sum() / q.sum()) if q.sum() > 0 else 0.0
+
+
+def deis_many(
+    traj: Trajectories, targets: list[Policy], cfg: DEISConfig = DEISConfig(), *, seed: int = 0
+) -> list[DEISResult]:
+    """DEIS estimates of every target's V_π (eq. 48) from one joint fit (:func:`fit_density_ratios`);
+    deterministic under ``seed``."""
+    n, T = traj.n_episodes, traj.horizon
+    log_betas = _log_betas(traj, targets, cfg, None)
+    ratios, h, losses = fit_density_ratios(traj, targets, cfg, seed=seed, log_betas=log_betas)
+    states = flat_states(traj.states)
+    out = []
+    for j, (ratio, lb) in enumerate(zip(ratios, log_betas, strict=True)):
+        w = ratio(states).reshape(n, T)
+        out.append(DEISResult(_value(traj, w, lb), ratio, w, h, losses[:, j]))
+    return out
+
+
+def deis(traj: Trajectories, target: Policy, cfg: DEISConfig = DEISConfig(), *, seed: int = 0) -> DEISResult:
+    """DEIS estimate of V_π (eq. 48) from ``traj``: :func:`deis_many` of the one target; deterministic under
+    ``seed``."""
+    return deis_many(traj, [target], cfg, seed=seed)[0]
 
 
 def weight_diagnosis(

@@ -23,38 +23,16 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from dbsope.data import Trajectories
 from dbsope.ope.importance import flat_states
+from dbsope.ope.stacked import StackedMLP, make_mlp, seed_streams
 from dbsope.policy import Policy, action_sampler, top_k
 
-__all__ = ["FQEConfig", "FQEResult", "fqe", "Standardizer", "make_mlp", "seed_streams"]
+__all__ = ["FQEConfig", "FQEResult", "fqe", "fqe_many", "Standardizer", "make_mlp", "seed_streams"]
 
 
 # ------------------------------------------------------------------ shared torch helpers
-
-
-def seed_streams(seed: int | np.random.SeedSequence) -> tuple[torch.Generator, np.random.Generator]:
-    """One seeded torch.Generator (init, minibatches) and one numpy Generator (policy sampling) from ``seed``."""
-    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
-    torch_ss, np_ss = ss.spawn(2)
-    g = torch.Generator().manual_seed(int(torch_ss.generate_state(1, np.uint64)[0] >> np.uint64(1)))
-    return g, np.random.default_rng(np_ss)
-
-
-def make_mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generator) -> nn.Sequential:
-    """ReLU MLP whose weights are drawn from ``generator`` (PyTorch's default U(±1/√fan_in) scheme)."""
-    layers: list[nn.Module] = []
-    sizes = (n_in, *hidden, n_out)
-    for a, b in zip(sizes[:-1], sizes[1:]):
-        lin = nn.Linear(a, b)
-        bound = 1.0 / np.sqrt(a)
-        with torch.no_grad():
-            nn.init.uniform_(lin.weight, -bound, bound, generator=generator)
-            nn.init.uniform_(lin.bias, -bound, bound, generator=generator)
-        layers += [lin, nn.ReLU()]
-    return nn.Sequential(*layers[:-1])
 
 
 @dataclass(frozen=True)
@@ -121,106 +99,142 @@ class FQEResult:
     loss_history: np.ndarray
 
 
-class _QModel:
-    """Q(s, ·) for discrete actions, or Q(s, a) on action features for score actions."""
+class _QModels:
+    """Q_j(s, ·) for discrete actions, or Q_j(s, a) on action features for score actions, for every target j; target
+    j's network and π_j's action samples come from ``seed_streams(seeds[j])``, which then draws j's minibatches."""
 
-    def __init__(
-        self, traj: Trajectories, policy: Policy, cfg: FQEConfig, gen: torch.Generator, rng: np.random.Generator
-    ) -> None:
+    def __init__(self, traj: Trajectories, policies: list[Policy], cfg: FQEConfig, seeds: list[int]) -> None:
         self.discrete = traj.kind == "discrete"
         n, T = traj.n_episodes, traj.horizon
         s, s_next = flat_states(traj.states), flat_states(traj.next_states)
         self.std = Standardizer.fit(s)
         self.x, self.x_next = self.std(s), self.std(s_next)
+        streams = [seed_streams(sd) for sd in seeds]
+        self.generators = [g for g, _ in streams]
         if self.discrete:
-            self.n_actions = int(getattr(policy, "n_actions", 0) or np.asarray(policy.probs(s[:1])).shape[1])
+            sizes = {int(getattr(pi, "n_actions", 0) or np.asarray(pi.probs(s[:1])).shape[1]) for pi in policies}
+            if len(sizes) != 1:
+                raise ValueError(f"every target must have the same number of actions, got {sorted(sizes)}")
+            self.n_actions = sizes.pop()
             if traj.actions.max() >= self.n_actions or traj.actions.min() < 0:
                 raise ValueError(f"logged actions must lie in [0, {self.n_actions}) for this policy")
             self.a = torch.as_tensor(traj.actions.reshape(-1), dtype=torch.int64)
-            self.pi = torch.as_tensor(policy.probs(s), dtype=torch.float32)
-            self.pi_next = torch.as_tensor(policy.probs(s_next), dtype=torch.float32)
-            self.net = make_mlp(self.x.shape[1], cfg.hidden, self.n_actions, gen)
+            self.pi = torch.stack([torch.as_tensor(pi.probs(s), dtype=torch.float32) for pi in policies])
+            self.pi_next = torch.stack([torch.as_tensor(pi.probs(s_next), dtype=torch.float32) for pi in policies])
+            self.inputs = self.x
+            self.net = StackedMLP(self.x.shape[1], cfg.hidden, self.n_actions, self.generators)
         else:
             executed = traj.executed_actions.reshape(n * T, -1).astype(np.float32)
             k = int(traj.env_actions.reshape(n * T, -1)[0].sum()) if traj.env_actions is not None else None
-            self.a_feat = torch.as_tensor(executed)
-            self.samples = self._sample(policy, s, cfg.n_action_samples, k, rng)
-            self.samples_next = self._sample(policy, s_next, cfg.n_action_samples, k, rng)
-            self.net = make_mlp(self.x.shape[1] + executed.shape[1], cfg.hidden, 1, gen)
+            self.inputs = torch.cat([self.x, torch.as_tensor(executed)], 1)
+            self.samples = [
+                self._sample(pi, s, cfg.n_action_samples, k, rng) for pi, (_, rng) in zip(policies, streams)
+            ]
+            self.samples_next = [
+                self._sample(pi, s_next, cfg.n_action_samples, k, rng) for pi, (_, rng) in zip(policies, streams)
+            ]
+            self.net = StackedMLP(self.inputs.shape[1], cfg.hidden, 1, self.generators)
 
     @staticmethod
-    def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> torch.Tensor:
+    def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> np.ndarray:
+        """(N, K, D) actions of π: top-k slot vectors as int8 when ``k`` is given, else float32 scores."""
         draw = action_sampler(policy, states)
-        draws = []
-        for _ in range(K):
-            a = draw(rng)
-            draws.append(top_k(a, k) if k is not None else a)
-        return torch.as_tensor(np.stack(draws, 1).astype(np.float32))  # (N, K, D)
+        return np.stack([top_k(draw(rng), k) if k is not None else draw(rng).astype(np.float32) for _ in range(K)], 1)
 
     def q_taken(self, idx: torch.Tensor) -> torch.Tensor:
+        """Q_j(s_i, u_i) at the logged transitions ``idx``, one row of indices per target (J, B) or shared (B,):
+        (J, B)."""
+        out = self.net(self.inputs[idx])
         if self.discrete:
-            return self.net(self.x[idx]).gather(1, self.a[idx, None])[:, 0]
-        return self.net(torch.cat([self.x[idx], self.a_feat[idx]], 1))[:, 0]
+            a = self.a[idx]
+            return out.gather(2, (a if a.ndim == 2 else a.expand(len(out), -1))[..., None])[..., 0]
+        return out[..., 0]
 
     @torch.no_grad()
     def v(self, nxt: bool) -> torch.Tensor:
-        """Σ_u π(u|s) Q(s, u) at every logged state (``nxt=False``) or next state, in chunks."""
+        """Σ_u π_j(u|s) Q_j(s, u) at every logged state (``nxt=False``) or next state: (J, N), in chunks."""
         x = self.x_next if nxt else self.x
         out = []
         for lo in range(0, len(x), 4096):
             xs = x[lo : lo + 4096]
             if self.discrete:
-                pi = (self.pi_next if nxt else self.pi)[lo : lo + 4096]
-                out.append((self.net(xs) * pi).sum(1))
-            else:
-                smp = (self.samples_next if nxt else self.samples)[lo : lo + 4096]
-                # first layer split into state and action parts: the state part is computed once, not K times
-                first, d_s = self.net[0], xs.shape[1]
-                h = (xs @ first.weight[:, :d_s].T + first.bias)[:, None] + smp @ first.weight[:, d_s:].T
-                out.append(self.net[1:](h)[..., 0].mean(1))
-        return torch.cat(out)
+                pi = (self.pi_next if nxt else self.pi)[:, lo : lo + 4096]
+                out.append((self.net(xs) * pi).sum(2))
+                continue
+            # first layer split into state and action parts: the state part is computed once, not K times
+            w, b, d_s = self.net.weights[0], self.net.biases[0], xs.shape[1]
+            vs = []
+            for j, smp in enumerate(self.samples_next if nxt else self.samples):
+                a = torch.from_numpy(smp[lo : lo + 4096]).to(torch.float32)
+                h = (xs @ w[j, :, :d_s].T + b[j])[:, None] + a @ w[j, :, d_s:].T
+                for wl, bl in zip(self.net.weights[1:], self.net.biases[1:], strict=True):
+                    h = torch.relu(h) @ wl[j].T + bl[j]
+                vs.append(h[..., 0].mean(1))
+            out.append(torch.stack(vs))
+        return torch.cat(out, 1)
+
+
+def fqe_many(
+    traj: Trajectories,
+    targets: list[Policy],
+    cfg: FQEConfig = FQEConfig(),
+    *,
+    seeds: list[int],
+    horizon: int | None = None,
+) -> list[FQEResult]:
+    """Fitted Q evaluation of every target on ``traj`` at once (ope.md §5), target j with seed ``seeds[j]``.
+
+    Target j's network, π_j's action samples and j's minibatches come from ``seed_streams(seeds[j])``, drawn in
+    the order :func:`fqe` of one target draws them; the J networks are trained side by side (one batched product
+    per layer, :class:`~dbsope.ope.stacked.StackedMLP`), each on the gradient of its own TD loss with Adam per
+    element, so target j's fit is that of ``fqe(traj, targets[j], cfg, seed=seeds[j])`` whatever the other targets
+    (up to float rounding of the batched products). ``horizon=None``: the γ-discounted (infinite-horizon) value,
+    every transition bootstrapping. ``horizon=H`` (a diagnosis, docs/dlmdp_plus.md §FQE): the H-step value the IS
+    family and the ground truth estimate — Q_0 ≡ 0 and exactly H backups (``cfg.n_iterations`` is ignored), so
+    Q_H(s, u) = E[Σ_{j<H} γ^j r_j]."""
+    if not targets:
+        raise ValueError("targets must hold at least one policy")
+    if len(seeds) != len(targets):
+        raise ValueError(f"seeds must hold one seed per target ({len(targets)}), got {len(seeds)}")
+    n_iterations = cfg.n_iterations if horizon is None else int(horizon)
+    if n_iterations < 1:
+        raise ValueError(f"horizon must be None or >= 1, got {horizon}")
+    model = _QModels(traj, list(targets), cfg, [int(sd) for sd in seeds])
+    r = torch.as_tensor(traj.rewards.reshape(-1), dtype=torch.float32)
+    N, J, B = len(r), len(targets), min(cfg.batch_size, len(r))
+    opt = torch.optim.Adam(model.net.parameters, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    total_steps = n_iterations * cfg.steps_per_iteration
+    decay = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(total_steps - 1, 1)
+    )
+    losses = torch.empty(n_iterations, cfg.steps_per_iteration, J)
+    rows = torch.arange(J)[:, None]
+    for it in range(n_iterations):
+        y = r.expand(J, N) if horizon is not None and it == 0 else r + float(traj.gamma) * model.v(nxt=True)
+        for step in range(cfg.steps_per_iteration):
+            idx = torch.stack([torch.randint(N, (B,), generator=g) for g in model.generators])
+            loss = torch.mean((model.q_taken(idx) - y[rows, idx]) ** 2, dim=1)
+            opt.zero_grad()
+            loss.sum().backward()
+            opt.step()
+            decay.step()
+            losses[it, step] = loss.detach()
+    n, T = traj.n_episodes, traj.horizon
+    with torch.no_grad():
+        q = torch.cat([model.q_taken(torch.arange(lo, min(lo + 4096, N))) for lo in range(0, N, 4096)], 1)
+    v = model.v(nxt=False).numpy().astype(np.float64).reshape(J, n, T)
+    q_logged = q.numpy().astype(np.float64).reshape(J, n, T)
+    # the mean TD loss per iteration, summed step by step in float64 as fqe always has
+    history = np.cumsum(losses.numpy().astype(np.float64), axis=1)[:, -1] / cfg.steps_per_iteration
+    return [
+        FQEResult(value=float(v[j, :, 0].mean()), q_logged=q_logged[j], v_logged=v[j], loss_history=history[:, j])
+        for j in range(J)
+    ]
 
 
 def fqe(
     traj: Trajectories, target: Policy, cfg: FQEConfig = FQEConfig(), *, seed: int = 0, horizon: int | None = None
 ) -> FQEResult:
-    """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5); deterministic under ``seed``.
-
-    ``horizon=None``: the γ-discounted (infinite-horizon) value, every transition bootstrapping. ``horizon=H`` (a
-    diagnosis, docs/dlmdp_plus.md §FQE): the H-step value the IS family and the ground truth estimate — Q_0 ≡ 0 and
-    exactly H backups (``cfg.n_iterations`` is ignored), so Q_H(s, u) = E[Σ_{j<H} γ^j r_j]."""
-    gen, rng = seed_streams(seed)
-    model = _QModel(traj, target, cfg, gen, rng)
-    r = torch.as_tensor(traj.rewards.reshape(-1), dtype=torch.float32)
-    N = len(r)
-    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    n_iterations = cfg.n_iterations if horizon is None else int(horizon)
-    if n_iterations < 1:
-        raise ValueError(f"horizon must be None or >= 1, got {horizon}")
-    total_steps = n_iterations * cfg.steps_per_iteration
-    decay = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(total_steps - 1, 1)
-    )
-    losses = []
-    for it in range(n_iterations):
-        y = r if horizon is not None and it == 0 else r + float(traj.gamma) * model.v(nxt=True)
-        acc = 0.0
-        for _ in range(cfg.steps_per_iteration):
-            idx = torch.randint(N, (min(cfg.batch_size, N),), generator=gen)
-            loss = torch.mean((model.q_taken(idx) - y[idx]) ** 2)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            decay.step()
-            acc += float(loss.detach())
-        losses.append(acc / cfg.steps_per_iteration)
-    n, T = traj.n_episodes, traj.horizon
-    with torch.no_grad():
-        q = torch.cat([model.q_taken(torch.arange(lo, min(lo + 4096, N))) for lo in range(0, N, 4096)])
-    v = model.v(nxt=False).numpy().astype(np.float64).reshape(n, T)
-    return FQEResult(
-        value=float(v[:, 0].mean()),
-        q_logged=q.numpy().astype(np.float64).reshape(n, T),
-        v_logged=v,
-        loss_history=np.array(losses),
-    )
+    """Fitted Q evaluation of ``target`` on ``traj`` (ope.md §5): :func:`fqe_many` of the one target; deterministic
+    under ``seed``."""
+    return fqe_many(traj, [target], cfg, seeds=[seed], horizon=horizon)[0]
