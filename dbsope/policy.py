@@ -93,5 +93,10 @@ def top_k(scores: np.ndarray, k: int) -> np.ndarray:
     kth = np.partition(neg, k - 1, axis=1)[:, k - 1 : k]
     above = neg < kth
     ties = neg == kth
-    chosen = above | (ties & (np.cumsum(ties, axis=1) <= k - above.sum(1, keepdims=True)))
+    need = k - above.sum(1)
+    chosen = above | ties
+    rows = np.flatnonzero(ties.sum(1) > need)  # more ties at the k-th score than slots left: the lower slots win
+    if len(rows):
+        t = ties[rows]
+        chosen[rows] = above[rows] | (t & (np.cumsum(t, axis=1) <= need[rows, None]))
     return chosen.astype(np.int8)

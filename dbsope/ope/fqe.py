@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from torch import nn
 
 from dbsope.data import Trajectories
 from dbsope.ope.importance import flat_states
@@ -99,18 +100,40 @@ class FQEResult:
     loss_history: np.ndarray
 
 
+def _evaluation_states(traj: Trajectories) -> tuple[np.ndarray, np.ndarray]:
+    """The states V̂ is evaluated at, (N + E, *S): every logged state, then the E next states that are not the
+    episode's following logged state (the last step's, for data logged as episodes); and the row of each next state
+    among them, (N,). V̂(s') then reuses the estimate (and, for score actions, π's samples) at the logged state s'."""
+    n, T = traj.n_episodes, traj.horizon
+    s, s_next = flat_states(traj.states), flat_states(traj.next_states)
+    follows = np.zeros((n, T), dtype=bool)
+    follows[:, :-1] = np.all(s_next.reshape(n, T, -1)[:, :-1] == s.reshape(n, T, -1)[:, 1:], axis=-1)
+    extra = ~follows.reshape(-1)
+    row = np.arange(n * T) + 1
+    row[extra] = n * T + np.arange(int(extra.sum()))
+    return np.concatenate([s, s_next[extra]]), row
+
+
 class _QModels:
     """Q_j(s, ·) for discrete actions, or Q_j(s, a) on action features for score actions, for every target j; target
-    j's network and π_j's action samples come from ``seed_streams(seeds[j])``, which then draws j's minibatches."""
+    j's network and π_j's action samples come from ``seed_streams(seeds[j])``, which then draws j's minibatches.
+
+    V̂_j is evaluated once per backup at the logged states and the next states that are none of them
+    (:func:`_evaluation_states`), with π_j's ``n_action_samples`` draws at each such state made once. Top-k slot
+    actions enter the first layer as the sum of the weight columns of their k slots (``embedding_bag``), the
+    product with the 0/1 vector without its D − k zeros."""
 
     def __init__(self, traj: Trajectories, policies: list[Policy], cfg: FQEConfig, seeds: list[int]) -> None:
         self.discrete = traj.kind == "discrete"
         n, T = traj.n_episodes, traj.horizon
-        s, s_next = flat_states(traj.states), flat_states(traj.next_states)
+        s = flat_states(traj.states)
         self.std = Standardizer.fit(s)
-        self.x, self.x_next = self.std(s), self.std(s_next)
+        states, self.next_row = _evaluation_states(traj)
+        self.n_logged = n * T
+        self.x, self.x_eval = self.std(s), self.std(states)
         streams = [seed_streams(sd) for sd in seeds]
         self.generators = [g for g, _ in streams]
+        self.k: int | None = None
         if self.discrete:
             sizes = {int(getattr(pi, "n_actions", 0) or np.asarray(pi.probs(s[:1])).shape[1]) for pi in policies}
             if len(sizes) != 1:
@@ -119,32 +142,37 @@ class _QModels:
             if traj.actions.max() >= self.n_actions or traj.actions.min() < 0:
                 raise ValueError(f"logged actions must lie in [0, {self.n_actions}) for this policy")
             self.a = torch.as_tensor(traj.actions.reshape(-1), dtype=torch.int64)
-            self.pi = torch.stack([torch.as_tensor(pi.probs(s), dtype=torch.float32) for pi in policies])
-            self.pi_next = torch.stack([torch.as_tensor(pi.probs(s_next), dtype=torch.float32) for pi in policies])
+            self.pi = torch.stack([torch.as_tensor(pi.probs(states), dtype=torch.float32) for pi in policies])
             self.inputs = self.x
             self.net = StackedMLP(self.x.shape[1], cfg.hidden, self.n_actions, self.generators)
         else:
             executed = traj.executed_actions.reshape(n * T, -1).astype(np.float32)
-            k = int(traj.env_actions.reshape(n * T, -1)[0].sum()) if traj.env_actions is not None else None
+            if traj.env_actions is not None:
+                self.k = int(traj.env_actions.reshape(n * T, -1)[0].sum())
             self.inputs = torch.cat([self.x, torch.as_tensor(executed)], 1)
-            self.samples = [
-                self._sample(pi, s, cfg.n_action_samples, k, rng) for pi, (_, rng) in zip(policies, streams)
-            ]
-            self.samples_next = [
-                self._sample(pi, s_next, cfg.n_action_samples, k, rng) for pi, (_, rng) in zip(policies, streams)
-            ]
+            K = cfg.n_action_samples
+            self.samples = [self._sample(pi, states, K, self.k, rng) for pi, (_, rng) in zip(policies, streams)]
             self.net = StackedMLP(self.inputs.shape[1], cfg.hidden, 1, self.generators)
 
     @staticmethod
-    def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> np.ndarray:
-        """(N, K, D) actions of π: top-k slot vectors as int8 when ``k`` is given, else float32 scores."""
+    def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> torch.Tensor:
+        """π's K actions at each state: the slots of the k executed pulses (R, K, k) int32 when ``k`` is given
+        (:func:`~dbsope.policy.top_k`, slots in increasing order), else the score vectors (R, K, D) float32."""
         draw = action_sampler(policy, states)
-        return np.stack([top_k(draw(rng), k) if k is not None else draw(rng).astype(np.float32) for _ in range(K)], 1)
+        if k is None:
+            return torch.as_tensor(np.stack([draw(rng).astype(np.float32) for _ in range(K)], 1))
+        slots = []
+        for _ in range(K):
+            chosen = top_k(draw(rng), k)
+            R, D = chosen.shape
+            slots.append((np.flatnonzero(chosen).reshape(R, k) - (np.arange(R) * D)[:, None]).astype(np.int32))
+        return torch.as_tensor(np.stack(slots, 1))
 
     def q_taken(self, idx: torch.Tensor) -> torch.Tensor:
         """Q_j(s_i, u_i) at the logged transitions ``idx``, one row of indices per target (J, B) or shared (B,):
         (J, B)."""
-        out = self.net(self.inputs[idx])
+        rows = self.inputs.index_select(0, idx.reshape(-1)).reshape(*idx.shape, -1)
+        out = self.net(rows)
         if self.discrete:
             a = self.a[idx]
             return out.gather(2, (a if a.ndim == 2 else a.expand(len(out), -1))[..., None])[..., 0]
@@ -152,21 +180,30 @@ class _QModels:
 
     @torch.no_grad()
     def v(self, nxt: bool) -> torch.Tensor:
-        """Σ_u π_j(u|s) Q_j(s, u) at every logged state (``nxt=False``) or next state: (J, N), in chunks."""
-        x = self.x_next if nxt else self.x
+        """Σ_u π_j(u|s) Q_j(s, u) at every logged state (``nxt=False``) or next state: (J, N)."""
+        v = self._v_eval()
+        return v[:, self.next_row] if nxt else v[:, : self.n_logged]
+
+    def _v_eval(self) -> torch.Tensor:
+        """V̂_j at the evaluation states (J, N + E), in chunks."""
+        x = self.x_eval
         out = []
         for lo in range(0, len(x), 4096):
             xs = x[lo : lo + 4096]
             if self.discrete:
-                pi = (self.pi_next if nxt else self.pi)[:, lo : lo + 4096]
-                out.append((self.net(xs) * pi).sum(2))
+                out.append((self.net(xs) * self.pi[:, lo : lo + 4096]).sum(2))
                 continue
             # first layer split into state and action parts: the state part is computed once, not K times
             w, b, d_s = self.net.weights[0], self.net.biases[0], xs.shape[1]
             vs = []
-            for j, smp in enumerate(self.samples_next if nxt else self.samples):
-                a = torch.from_numpy(smp[lo : lo + 4096]).to(torch.float32)
-                h = (xs @ w[j, :, :d_s].T + b[j])[:, None] + a @ w[j, :, d_s:].T
+            for j, smp in enumerate(self.samples):
+                a = smp[lo : lo + 4096]
+                if self.k is None:
+                    act = a @ w[j, :, d_s:].T
+                else:
+                    cols = w[j, :, d_s:].T.contiguous()
+                    act = nn.functional.embedding_bag(a.reshape(-1, self.k), cols, mode="sum").reshape(*a.shape[:2], -1)
+                h = (xs @ w[j, :, :d_s].T + b[j])[:, None] + act
                 for wl, bl in zip(self.net.weights[1:], self.net.biases[1:], strict=True):
                     h = torch.relu(h) @ wl[j].T + bl[j]
                 vs.append(h[..., 0].mean(1))
@@ -208,12 +245,11 @@ def fqe_many(
         opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(total_steps - 1, 1)
     )
     losses = torch.empty(n_iterations, cfg.steps_per_iteration, J)
-    rows = torch.arange(J)[:, None]
     for it in range(n_iterations):
         y = r.expand(J, N) if horizon is not None and it == 0 else r + float(traj.gamma) * model.v(nxt=True)
         for step in range(cfg.steps_per_iteration):
             idx = torch.stack([torch.randint(N, (B,), generator=g) for g in model.generators])
-            loss = torch.mean((model.q_taken(idx) - y[rows, idx]) ** 2, dim=1)
+            loss = torch.mean((model.q_taken(idx) - y.gather(1, idx)) ** 2, dim=1)
             opt.zero_grad()
             loss.sum().backward()
             opt.step()
