@@ -9,12 +9,14 @@ Iterates Q_{k+1} = argmin_Q Σ_j (Q(s_j, u_j) − r_j − γ Σ_{u'} π(u'|s'_j)
 - ``kind == "scores"`` (pattern control): the network takes the state concatenated with the *executed* action, i.e.
   ``traj.env_actions`` (the top-k binary slot vector) when logged, else the score vector itself; the expectation over π
   is a Monte-Carlo mean over ``n_action_samples`` actions drawn once from π at every state (projected with
-  :func:`dbsope.policy.project_scores` and the logged k when ``env_actions`` exists).
+  :func:`dbsope.policy.project_scores` and the logged k when ``env_actions`` exists); a next state that is the
+  episode's following logged state shares that state's draws.
 
 Every transition bootstraps, including the last logged step (episodes are truncated, not terminated), so FQE
 estimates the γ-discounted value; it differs from the T-step value by at most γ^T·max|Q| (≈ 1e-6 at γ = 0.5, T = 20).
 Training is deterministic under ``seed``: network initialisation and minibatches come from one seeded
 ``torch.Generator``, π's action samples from a numpy Generator spawned from the same SeedSequence.
+:func:`fqe_many` fits many targets side by side, each with its own seed, each as :func:`fqe` fits it alone.
 """
 
 from __future__ import annotations
