@@ -289,3 +289,24 @@ def test_fqe_many_score_actions_fit_each_target_as_fqe_does() -> None:
         np.testing.assert_array_equal(many[j].v_logged, one.v_logged)
         np.testing.assert_array_equal(many[j].q_logged, one.q_logged)
     assert len({f.value for f in many}) == 3
+
+
+def test_evaluation_states_cover_every_next_state() -> None:
+    """V̂ is evaluated at the logged states and the next states that are none of them: every next state is found
+    at its row, a next state equal to the episode's following logged state reuses that row, and the others (the
+    last step of each episode, plus a next state perturbed at (1, 2)) get rows of their own."""
+    from dbsope.ope.fqe import _evaluation_states
+
+    mdp = tb.random_mdp(10, 3, seed=0)
+    traj = tb.sample_trajectories(mdp, [tb.random_policy(10, 3, seed=1)], 6, seed=0)
+    next_states = traj.next_states.copy()
+    next_states[1, 2] = next_states[1, 2] + 0.5
+    traj = dataclasses.replace(traj, next_states=next_states)
+    n, T = traj.n_episodes, traj.horizon
+    states, row = _evaluation_states(traj)
+    flat_next = traj.next_states.reshape(n * T, -1)
+    np.testing.assert_array_equal(states.reshape(len(states), -1)[row], flat_next)
+    np.testing.assert_array_equal(states[: n * T], traj.states.reshape(n * T, *traj.states.shape[2:]))
+    follows = row.reshape(n, T) == np.arange(n * T).reshape(n, T) + 1
+    assert follows[:, :-1].sum() == n * (T - 1) - 1 and not follows[1, 2] and not follows[:, -1].any()
+    assert len(states) == n * T + n + 1
