@@ -85,7 +85,7 @@ class FittedQ(LoggedData):
     methods = ("fqe", "dr", "wdr")
 
     def estimate(self, policies: Sequence[Policy]) -> EstimateResult:
-        from dbsope.ope.dr import doubly_robust
+        from dbsope.ope.dr import DRConfig, dr, wdr
         from dbsope.ope.fqe import FQEConfig, fqe_many
         from dbsope.ope.importance import target_logp
 
@@ -96,24 +96,14 @@ class FittedQ(LoggedData):
             batch_size=p["fqe_batch_size"],
             n_action_samples=p["fqe_action_samples"],
         )
-        traj = self.trajectories
+        dr_cfg, traj = DRConfig(fqe=cfg), self.trajectories
         out: dict[str, list[TargetEstimate]] = {m: [] for m in self.methods}
         seeds = [self.context.seed + k for k in range(len(policies))]
         for pi, fit in zip(policies, fqe_many(traj, list(policies), cfg, seeds=seeds), strict=True):
             out["fqe"].append(TargetEstimate(fit.value, diagnostics={"fqe_final_td_loss": float(fit.loss_history[-1])}))
-            lp = target_logp(traj, pi)  # dbsope.ope.dr's dr / wdr on this fit, sharing log π
-            for m, weighted in (("dr", False), ("wdr", True)):
-                value = doubly_robust(
-                    traj.rewards,
-                    traj.behavior_logp,
-                    lp,
-                    fit.q_logged,
-                    fit.v_logged,
-                    traj.gamma,
-                    weighted=weighted,
-                    log_density=traj.kind == "scores",
-                )
-                out[m].append(TargetEstimate(value))
+            lp = target_logp(traj, pi)
+            out["dr"].append(TargetEstimate(dr(traj, pi, dr_cfg, fqe_result=fit, log_pi=lp).value))
+            out["wdr"].append(TargetEstimate(wdr(traj, pi, dr_cfg, fqe_result=fit, log_pi=lp).value))
         return EstimateResult({m: tuple(v) for m, v in out.items()})
 
 

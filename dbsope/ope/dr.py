@@ -66,7 +66,13 @@ def doubly_robust(
 
 
 def _estimate(
-    traj: Trajectories, target: Policy, cfg: DRConfig, seed: int, fqe_result: FQEResult | None, weighted: bool
+    traj: Trajectories,
+    target: Policy,
+    cfg: DRConfig,
+    seed: int,
+    fqe_result: FQEResult | None,
+    log_pi: np.ndarray | None,
+    weighted: bool,
 ) -> DRResult:
     fit = fqe(traj, target, cfg.fqe, seed=seed) if fqe_result is None else fqe_result
     if fit.q_logged.shape != traj.rewards.shape:
@@ -74,7 +80,7 @@ def _estimate(
     value = doubly_robust(
         traj.rewards,
         traj.behavior_logp,
-        target_logp(traj, target),
+        target_logp(traj, target) if log_pi is None else log_pi,
         fit.q_logged,
         fit.v_logged,
         traj.gamma,
@@ -92,9 +98,11 @@ def dr(
     *,
     seed: int = 0,
     fqe_result: FQEResult | None = None,
+    log_pi: np.ndarray | None = None,
 ) -> DRResult:
-    """Doubly robust estimate of V_π with an FQE model (fitted with ``seed`` unless ``fqe_result`` is given)."""
-    return _estimate(traj, target, cfg, seed, fqe_result, weighted=False)
+    """Doubly robust estimate of V_π with an FQE model (fitted with ``seed`` unless ``fqe_result`` is given);
+    ``log_pi``: ``target_logp(traj, target)``, reused if given."""
+    return _estimate(traj, target, cfg, seed, fqe_result, log_pi, weighted=False)
 
 
 def wdr(
@@ -104,6 +112,7 @@ def wdr(
     *,
     seed: int = 0,
     fqe_result: FQEResult | None = None,
+    log_pi: np.ndarray | None = None,
 ) -> DRResult:
-    """Weighted doubly robust estimate (PDWIS weights) with an FQE model."""
-    return _estimate(traj, target, cfg, seed, fqe_result, weighted=True)
+    """Weighted doubly robust estimate (PDWIS weights) with an FQE model (``log_pi`` as for :func:`dr`)."""
+    return _estimate(traj, target, cfg, seed, fqe_result, log_pi, weighted=True)
