@@ -83,6 +83,25 @@ def action_sampler(policy: Policy, states: np.ndarray) -> ActionDraw:
     return lambda rng: policy.act(states, rng)[0]
 
 
+RowDraw = Callable[[np.random.Generator, np.ndarray | None], np.ndarray]
+"""One draw of a policy's actions at some rows of a fixed batch of states (``None``: every row), in row order."""
+
+
+def distribution_sampler(policy: Policy, states: np.ndarray) -> RowDraw:
+    """Draws of π(·|s) for rows of one fixed batch of states, from ``act``'s distribution but not ``act``'s numbers
+    (FQE's Monte-Carlo expectation over π, ope.md §5, where only the distribution matters).
+
+    A policy may offer ``distribution_sampler(states) -> RowDraw | None``: Gaussian noise drawn in float32 (the
+    precision of the score vectors it is added to) and, for a mixture, each component drawn only at the rows that
+    take it; None when it cannot promise ``act``'s distribution (a subclass that overrides ``act``). Otherwise each
+    draw calls ``act`` on the rows."""
+    fast = getattr(policy, "distribution_sampler", None)
+    draw = fast(states) if callable(fast) else None
+    if draw is not None:
+        return draw
+    return lambda rng, rows: policy.act(states if rows is None else states[rows], rng)[0]
+
+
 def top_k(scores: np.ndarray, k: int) -> np.ndarray:
     """:func:`project_scores` of a (B, D) array (top-k slots, ties to the lower slot index), equal to it element for
     element, by a partition instead of a full stable sort; rows with NaN go to ``project_scores`` itself."""

@@ -83,14 +83,15 @@ ESTIMATORS: dict[str, str] = {
     "dlmdp": "src.8703a427f705",
     "is": "src.d0b9250f28a5",
     "deis": "batched1",
-    "fqe": "batched1",
+    "fqe": "batched2",
     "feedforward": "src.4182279b4cb0",
     "tpdis": "tpdis.1",
     "dlmdp_plus": "plus2",
 }
 """Experiment 5.1 estimator families (``dbsope.experiments.ope_estimates``). The stored values are the sha256
 prefixes of the sources as they were when the paper-profile estimates were made; from now on they are bumped by
-hand ("deis", "fqe": "batched1", the 20 targets fitted side by side, issue 21)."""
+hand ("deis", "fqe": "batched1", the 20 targets fitted side by side, issue 21; "fqe": "batched2", π's actions drawn
+from its distribution with float32 noise, not act's draws, issue 21)."""
 
 
 DLMDP_DIAGNOSIS = "diag1"

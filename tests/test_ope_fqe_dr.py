@@ -211,6 +211,45 @@ def test_action_sampler_draws_what_act_draws() -> None:
         assert r1.random() == r2.random(), pi
 
 
+def test_distribution_sampler_draws_acts_distribution() -> None:
+    """For every pattern policy shape, ``policy.distribution_sampler`` on 40 states: 4 000 draws (seed 3) per state
+    and slot have the mean and std of 4 000 ``act`` draws (seed 4) within 5 standard errors (per-slot mean: 5·σ/√n
+    with σ the larger sample std; std: 5·σ/√(2n)), and the top-k projection's per-slot frequencies within 0.05; a
+    draw at rows r equals the rows' own distribution (a row subset of a mixture keeps its component fraction); the
+    same seed gives the same draws; a subclass overriding ``act`` falls back to ``act`` on the rows."""
+    from dbsope.agents.actor_critic import ScoresPolicy
+    from dbsope.policy import distribution_sampler, top_k
+
+    n = 4000
+    states = np.random.default_rng(1).normal(size=(40, 2, 4)).astype(np.float32)
+    rows = np.arange(0, 40, 3)
+    for pi in _pattern_policies():
+        draw = distribution_sampler(pi, states)
+        r = np.random.default_rng(3)
+        got = np.stack([draw(r, rows) for _ in range(n)])
+        assert got.dtype == np.float32 and got.shape == (n, len(rows), 30), pi
+        got = got.astype(np.float64)
+        r = np.random.default_rng(4)
+        ref = np.stack([pi.act(states[rows], r)[0] for _ in range(n)]).astype(np.float64)
+        sd = np.maximum(got.std(0), ref.std(0))
+        assert np.all(np.abs(got.mean(0) - ref.mean(0)) <= 5 * sd / np.sqrt(n) + 1e-6), pi
+        assert np.all(np.abs(got.std(0) - ref.std(0)) <= 5 * sd / np.sqrt(2 * n) + 1e-6), pi
+        freq = lambda a: top_k(a.reshape(-1, 30), 9).reshape(a.shape).mean(0)  # noqa: E731
+        assert np.abs(freq(got) - freq(ref)).max() <= 0.05, pi
+        a, b = draw(np.random.default_rng(7), None), draw(np.random.default_rng(7), None)
+        assert a.shape == (40, 30) and np.array_equal(a, b), pi
+
+    class Shifted(ScoresPolicy):
+        def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+            a, lp = super().act(states, rng)
+            return a + 1, lp
+
+    actor = _pattern_policies()[0]
+    shifted = Shifted(actor.actor, actor.state_scale, actor.sigma)
+    got = distribution_sampler(shifted, states)(np.random.default_rng(5), rows)
+    assert np.array_equal(got, shifted.act(states[rows], np.random.default_rng(5))[0])
+
+
 def test_top_k_equals_project_scores() -> None:
     """top_k = project_scores on 300 random (B, D, k) with many ties (integer scores, signed zeros, float32 and
     float64), on continuous scores, and on rows with NaN (handed to project_scores)."""

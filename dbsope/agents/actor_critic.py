@@ -249,6 +249,25 @@ class ScoresPolicy:
 
         return draw
 
+    def distribution_sampler(
+        self, states: np.ndarray
+    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+        """``act``'s distribution with float32 noise, the mean computed once (``policy.distribution_sampler``)."""
+        if type(self).act is not ScoresPolicy.act:
+            return None
+        mean, sigma = self.mean_scores(states).astype(np.float32), np.float32(self.sigma)
+
+        def draw(rng: np.random.Generator, rows: np.ndarray | None) -> np.ndarray:
+            m = mean if rows is None else mean[rows]
+            if self.sigma == 0:
+                return m.copy()
+            z = rng.standard_normal(m.shape, dtype=np.float32)
+            z *= sigma
+            z += m
+            return z
+
+        return draw
+
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         mean = self.mean_scores(states)
         scores = mean + self.sigma * rng.standard_normal(mean.shape) if self.sigma > 0 else mean

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from dbsope.policy import ActionKind, Policy, action_sampler
+from dbsope.policy import ActionKind, Policy, action_sampler, distribution_sampler
 
 MIXTURE_WEIGHTS: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
 """c of eq. (26) in the paper's experiments."""
@@ -55,6 +55,26 @@ class MixturePolicy:
             a_t, a_b = target(rng), behaviour(rng)
             mask = from_target.reshape((-1,) + (1,) * (np.ndim(a_t) - 1))
             return np.where(mask, a_t, a_b).astype(np.asarray(a_t).dtype)
+
+        return draw
+
+    def distribution_sampler(
+        self, states: np.ndarray
+    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+        """``act``'s distribution (``policy.distribution_sampler``): per row π with probability c, else μ, each
+        component drawn only at the rows that take it (its own distribution sampler)."""
+        if type(self).act is not MixturePolicy.act:
+            return None
+        n = np.shape(states)[0]
+        target, behaviour = distribution_sampler(self.target, states), distribution_sampler(self.behaviour, states)
+
+        def draw(rng: np.random.Generator, rows: np.ndarray | None) -> np.ndarray:
+            r = np.arange(n) if rows is None else np.asarray(rows)
+            from_target = rng.random(len(r)) < self.c
+            a_t, a_b = target(rng, r[from_target]), behaviour(rng, r[~from_target])
+            out = np.empty((len(r), *np.shape(a_t)[1:]), dtype=np.result_type(a_t, a_b))
+            out[from_target], out[~from_target] = a_t, a_b
+            return out
 
         return draw
 

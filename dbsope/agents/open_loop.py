@@ -105,6 +105,25 @@ class FixedPattern:
 
         return draw
 
+    def distribution_sampler(
+        self, states: np.ndarray
+    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+        """``act``'s distribution with float32 noise (``policy.distribution_sampler``)."""
+        if type(self).act is not FixedPattern.act:
+            return None
+        n, pattern, sigma = check_states(states).shape[0], self.pattern, np.float32(self.sigma)
+
+        def draw(rng: np.random.Generator, rows: np.ndarray | None) -> np.ndarray:
+            shape = (n if rows is None else len(rows), self.action_dim)
+            if self.sigma == 0:
+                return np.broadcast_to(pattern, shape).copy()
+            z = rng.standard_normal(shape, dtype=np.float32)
+            z *= sigma
+            z += pattern
+            return z
+
+        return draw
+
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         B = check_states(states).shape[0]
         scores = np.broadcast_to(self.pattern, (B, self.action_dim)).astype(np.float32)

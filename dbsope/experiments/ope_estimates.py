@@ -76,7 +76,11 @@ class EstimatorSettings:
     model_rollouts: int = 50
     deis_steps: int = 1500
     deis_batch_size: int = 256
-    fqe_iterations: int = 25
+    fqe_iterations: int = 15
+    """FQE's Bellman backups (ope.md §5). The truncation error of 15 contracts by γ^15 ≈ 3e-5 at γ = 0.5, far
+    below FQE's own seed-to-seed noise; 25 (3e-8) until issue 21, whose 3× for FQE this 40 % cut of steps and V̂
+    passes provides. *Measured* (docs/performance.md §5): the estimates move within the estimator's seed spread;
+    chosen without ground truth (the contraction bound)."""
     fqe_steps_per_iteration: int = 100
     fqe_batch_size: int = 256
     fqe_action_samples: int = 8

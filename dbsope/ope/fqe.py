@@ -8,7 +8,8 @@ Iterates Q_{k+1} = argmin_Q Σ_j (Q(s_j, u_j) − r_j − γ Σ_{u'} π(u'|s'_j)
   expectation uses ``policy.probs``.
 - ``kind == "scores"`` (pattern control): the network takes the state concatenated with the *executed* action, i.e.
   ``traj.env_actions`` (the top-k binary slot vector) when logged, else the score vector itself; the expectation over π
-  is a Monte-Carlo mean over ``n_action_samples`` actions drawn once from π at every state (projected with
+  is a Monte-Carlo mean over ``n_action_samples`` actions drawn once from π at every state by
+  :func:`dbsope.policy.distribution_sampler` (π's distribution, float32 noise; projected with
   :func:`dbsope.policy.project_scores` and the logged k when ``env_actions`` exists); a next state that is the
   episode's following logged state shares that state's draws.
 
@@ -30,7 +31,7 @@ from torch import nn
 from dbsope.data import Trajectories
 from dbsope.ope.importance import flat_states
 from dbsope.ope.stacked import StackedMLP, make_mlp, seed_streams
-from dbsope.policy import Policy, action_sampler, top_k
+from dbsope.policy import Policy, distribution_sampler, top_k
 
 __all__ = ["FQEConfig", "FQEResult", "fqe", "fqe_many", "Standardizer", "make_mlp", "seed_streams"]
 
@@ -69,13 +70,13 @@ def _check_positive(cfg: object, names: tuple[str, ...]) -> None:
 class FQEConfig:
     """FQE hyperparameters, sized for the paper's data (12 000 transitions, 40-number states).
 
-    ``n_iterations`` Bellman backups (the error of a backup contracts by γ, so 25 leave 0.5^25 ≈ 3e-8 at γ = 0.5),
+    ``n_iterations`` Bellman backups (the error of a backup contracts by γ, so 15 leave 0.5^15 ≈ 3e-5 at γ = 0.5),
     each followed by ``steps_per_iteration`` Adam steps on minibatches of ``batch_size`` transitions; the learning
     rate decays linearly from ``lr`` to ``lr · lr_final_fraction`` over all steps (less SGD noise in the final Q).
     """
 
     hidden: tuple[int, ...] = (64, 64)
-    n_iterations: int = 25
+    n_iterations: int = 15
     steps_per_iteration: int = 100
     batch_size: int = 256
     lr: float = 1e-3
@@ -160,15 +161,15 @@ class _QModels:
     def _sample(policy: Policy, states: np.ndarray, K: int, k: int | None, rng: np.random.Generator) -> torch.Tensor:
         """π's K actions at each state: the slots of the k executed pulses (R, K, k) int32 when ``k`` is given
         (:func:`~dbsope.policy.top_k`, slots in increasing order), else the score vectors (R, K, D) float32."""
-        draw = action_sampler(policy, states)
+        draw = distribution_sampler(policy, states)
         if k is None:
-            return torch.as_tensor(np.stack([draw(rng).astype(np.float32) for _ in range(K)], 1))
-        slots = []
-        for _ in range(K):
-            chosen = top_k(draw(rng), k)
-            R, D = chosen.shape
-            slots.append((np.flatnonzero(chosen).reshape(R, k) - (np.arange(R) * D)[:, None]).astype(np.int32))
-        return torch.as_tensor(np.stack(slots, 1))
+            return torch.as_tensor(np.stack([draw(rng, None).astype(np.float32) for _ in range(K)], 1))
+        R = len(states)
+        slots = np.empty((R, K, k), dtype=np.int32)
+        for i in range(K):
+            chosen = top_k(draw(rng, None), k)
+            slots[:, i] = np.flatnonzero(chosen).reshape(R, k) - (np.arange(R) * chosen.shape[1])[:, None]
+        return torch.from_numpy(slots)
 
     def q_taken(self, idx: torch.Tensor) -> torch.Tensor:
         """Q_j(s_i, u_i) at the logged transitions ``idx``, one row of indices per target (J, B) or shared (B,):
@@ -207,7 +208,7 @@ class _QModels:
                     act = nn.functional.embedding_bag(a.reshape(-1, self.k), cols, mode="sum").reshape(*a.shape[:2], -1)
                 h = (xs @ w[j, :, :d_s].T + b[j])[:, None] + act
                 for wl, bl in zip(self.net.weights[1:], self.net.biases[1:], strict=True):
-                    h = torch.relu(h) @ wl[j].T + bl[j]
+                    h = torch.addmm(bl[j], h.relu_().reshape(-1, h.shape[-1]), wl[j].T).reshape(*h.shape[:-1], -1)
                 vs.append(h[..., 0].mean(1))
             out.append(torch.stack(vs))
         return torch.cat(out, 1)
