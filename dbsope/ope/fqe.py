@@ -242,7 +242,7 @@ def fqe_many(
     model = _QModels(traj, list(targets), cfg, [int(sd) for sd in seeds])
     r = torch.as_tensor(traj.rewards.reshape(-1), dtype=torch.float32)
     N, J, B = len(r), len(targets), min(cfg.batch_size, len(r))
-    opt = torch.optim.Adam(model.net.parameters, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.Adam(model.net.parameters, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     total_steps = n_iterations * cfg.steps_per_iteration
     decay = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: 1.0 - (1.0 - cfg.lr_final_fraction) * k / max(total_steps - 1, 1)
