@@ -65,24 +65,6 @@ def project_scores(scores: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-ActionDraw = Callable[[np.random.Generator], np.ndarray]
-"""One draw of a policy's actions for a fixed batch of states, from the generator it is given."""
-
-
-def action_sampler(policy: Policy, states: np.ndarray) -> ActionDraw:
-    """Repeated draws of ``policy.act(states, rng)[0]`` for one fixed batch of states (FQE's Monte-Carlo expectation
-    over π, ope.md §5): the same actions from the same ``rng`` draws, bit for bit and dtype for dtype.
-
-    A policy may offer a faster path as ``fast_sampler(states) -> ActionDraw | None``: no log-probabilities, and
-    the deterministic part (e.g. an actor's mean scores) computed once for all draws; it returns None when it cannot
-    promise ``act``'s draws (a subclass that overrides ``act``). Otherwise each draw calls ``act``."""
-    fast = getattr(policy, "fast_sampler", None)
-    draw = fast(states) if callable(fast) else None
-    if draw is not None:
-        return draw
-    return lambda rng: policy.act(states, rng)[0]
-
-
 RowDraw = Callable[[np.random.Generator, np.ndarray | None], np.ndarray]
 """One draw of a policy's actions at some rows of a fixed batch of states (``None``: every row), in row order."""
 

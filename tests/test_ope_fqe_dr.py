@@ -194,23 +194,6 @@ def _pattern_policies() -> list:
     return [actor, deterministic, periodic, MixturePolicy(actor, other, 0.4), MixturePolicy(actor, behaviour, 0.6)]
 
 
-def test_action_sampler_draws_what_act_draws() -> None:
-    """For every pattern policy shape, 5 successive ``policy.action_sampler`` draws on 50 states (seed 3) equal 5
-    successive
-    ``act`` draws from an equal generator, bit for bit and dtype for dtype, and leave the generator in the same
-    state."""
-    from dbsope.policy import action_sampler
-
-    states = np.random.default_rng(1).normal(size=(50, 2, 4)).astype(np.float32)
-    for pi in _pattern_policies():
-        r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
-        draw = action_sampler(pi, states)
-        for _ in range(5):
-            a, b = pi.act(states, r1)[0], draw(r2)
-            assert a.dtype == b.dtype and np.array_equal(a, b), pi
-        assert r1.random() == r2.random(), pi
-
-
 def test_distribution_sampler_draws_acts_distribution() -> None:
     """For every pattern policy shape, ``policy.distribution_sampler`` on 40 states: 4 000 draws (seed 3) per state
     and slot have the mean and std of 4 000 ``act`` draws (seed 4) within 5 standard errors (per-slot mean: 5·σ/√n

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +30,7 @@ import torch
 from torch import nn
 
 from dbsope.agents.optim_steps import clip_grad_norm, foreach_step, polyak_params
-from dbsope.policy import ActionKind
+from dbsope.policy import ActionKind, RowDraw
 
 # ---------------------------------------------------------------------------------------------------- config
 
@@ -238,20 +237,7 @@ class ScoresPolicy:
         with torch.no_grad():
             return self.actor(x).numpy().astype(np.float64)
 
-    def fast_sampler(self, states: np.ndarray) -> Callable[[np.random.Generator], np.ndarray] | None:
-        """``act``'s scores without their log-density, the actor's mean computed once (``policy.action_sampler``)."""
-        if type(self).act is not ScoresPolicy.act:
-            return None
-        mean, sigma = self.mean_scores(states), self.sigma
-
-        def draw(rng: np.random.Generator) -> np.ndarray:
-            return (mean + sigma * rng.standard_normal(mean.shape) if sigma > 0 else mean).astype(np.float32)
-
-        return draw
-
-    def distribution_sampler(
-        self, states: np.ndarray
-    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+    def distribution_sampler(self, states: np.ndarray) -> RowDraw | None:
         """``act``'s distribution with float32 noise, the mean computed once (``policy.distribution_sampler``)."""
         if type(self).act is not ScoresPolicy.act:
             return None

@@ -9,11 +9,11 @@ the same mixture of the two Gaussian densities on the score vector; log-probabil
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from dbsope.policy import ActionKind, Policy, action_sampler, distribution_sampler
+from dbsope.policy import ActionKind, Policy, RowDraw, distribution_sampler
 
 MIXTURE_WEIGHTS: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8)
 """c of eq. (26) in the paper's experiments."""
@@ -42,25 +42,7 @@ class MixturePolicy:
     def __repr__(self) -> str:
         return f"MixturePolicy(c={self.c:g}, target={self.target!r}, behaviour={self.behaviour!r})"
 
-    def fast_sampler(self, states: np.ndarray) -> Callable[[np.random.Generator], np.ndarray] | None:
-        """``act``'s actions without their log-probabilities, from the components' own samplers
-        (``policy.action_sampler``): the same uniform, then π's draw, then μ's, as ``act`` draws them."""
-        if type(self).act is not MixturePolicy.act:
-            return None
-        n = np.shape(states)[0]
-        target, behaviour = action_sampler(self.target, states), action_sampler(self.behaviour, states)
-
-        def draw(rng: np.random.Generator) -> np.ndarray:
-            from_target = rng.random(n) < self.c
-            a_t, a_b = target(rng), behaviour(rng)
-            mask = from_target.reshape((-1,) + (1,) * (np.ndim(a_t) - 1))
-            return np.where(mask, a_t, a_b).astype(np.asarray(a_t).dtype)
-
-        return draw
-
-    def distribution_sampler(
-        self, states: np.ndarray
-    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+    def distribution_sampler(self, states: np.ndarray) -> RowDraw | None:
         """``act``'s distribution (``policy.distribution_sampler``): per row π with probability c, else μ, each
         component drawn only at the rows that take it (its own distribution sampler)."""
         if type(self).act is not MixturePolicy.act:

@@ -10,12 +10,12 @@ A deterministic policy's log-probability is 0 at its action and -inf elsewhere (
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from dbsope.envs.core import FREQUENCIES_HZ, frequency_action
-from dbsope.policy import ActionKind
+from dbsope.policy import ActionKind, RowDraw
 
 
 def check_states(states: np.ndarray) -> np.ndarray:
@@ -93,21 +93,7 @@ class FixedPattern:
     def __repr__(self) -> str:
         return f"FixedPattern(n_pulses={int(self.pattern.sum())}, n_slots={self.action_dim}, sigma={self.sigma:g})"
 
-    def fast_sampler(self, states: np.ndarray) -> Callable[[np.random.Generator], np.ndarray] | None:
-        """``act``'s scores without their log-density (``policy.action_sampler``)."""
-        if type(self).act is not FixedPattern.act:
-            return None
-        base = np.broadcast_to(self.pattern, (check_states(states).shape[0], self.action_dim)).astype(np.float32)
-        sigma = self.sigma
-
-        def draw(rng: np.random.Generator) -> np.ndarray:
-            return (base + sigma * rng.standard_normal(base.shape)).astype(np.float32) if sigma > 0 else base
-
-        return draw
-
-    def distribution_sampler(
-        self, states: np.ndarray
-    ) -> Callable[[np.random.Generator, np.ndarray | None], np.ndarray] | None:
+    def distribution_sampler(self, states: np.ndarray) -> RowDraw | None:
         """``act``'s distribution with float32 noise (``policy.distribution_sampler``)."""
         if type(self).act is not FixedPattern.act:
             return None
