@@ -166,13 +166,16 @@ def copy_controllers(problem: str, scratch: str, stored: str) -> list[str]:
     calibration their loading resolves into ``scratch``, so that ``produce_estimates(data_dir=scratch)`` builds
     the same 20 targets as the stored cells; returns what was copied (the MANIFEST is rebuilt after a copy)."""
     from dbsope import cache
+    from dbsope.agents import training as tr
     from dbsope.envs import calibration as cal
     from dbsope.experiments import ope_benchmark as ob
 
     targets, behaviours = ob.policy_specs(paper_config(problem), stored)
-    ccfg = cal.CalibrationConfig(precision="float64")
-    wanted = {("rl_checkpoint", k) for s in [*targets, *behaviours] for k in (s.target_key, s.behaviour_key)}
-    wanted.add((cal.ARTIFACT_KIND, cache.Cache(stored).key(cal.ARTIFACT_KIND, ccfg, cal.code_version(ccfg))))
+    specs = [*targets, *behaviours]
+    wanted = {("rl_checkpoint", k) for s in specs for k in (s.target_key, s.behaviour_key)}
+    for s in specs:
+        ccfg = cal.CalibrationConfig.for_env(tr.env_config(s.problem, s.training))
+        wanted.add((cal.ARTIFACT_KIND, cache.Cache(stored).key(cal.ARTIFACT_KIND, ccfg, cal.code_version(ccfg))))
     copied = []
     for kind, key in sorted(wanted):
         src, dst = Path(stored) / kind / key, Path(scratch) / kind / key
@@ -327,7 +330,7 @@ def report(rows: Sequence[dict[str, Any]]) -> str:
     ]
     for r in order:
         e = r["estimates"]
-        cols = [f"{_f(d['mean'])} / {_f(d['max'])}" for d in (e["d32"], *e["rep_spread"])]
+        cols = [f"{d['mean']:.3g} / {d['max']:.3g}" for d in (e["d32"], *e["rep_spread"])]
         verdict = (
             "yes" if e["pass"] else f"**no** ({'mean' if not e['mean_ok'] else ''}{' max' if not e['max_ok'] else ''})"
         )
@@ -356,9 +359,8 @@ def report(rows: Sequence[dict[str, Any]]) -> str:
             mark = "" if m["pass"] else "*"
             cells.append(f"{_f(m['float32'], 2)}{mark} ({' / '.join(_f(v, 2) for v in m['float64'])})")
         lines.append(f"| {r['problem']} | {r['method']} | {r['k']} | {' | '.join(cells)} |")
-    for name in METRICS:
-        ok = sum(r["metrics"][name]["pass"] for r in rows)
-        lines.append(f"\n{name}: {ok} of {len(rows)} within the float64 rep-to-rep spread.")
+    counts = ", ".join(f"{name} {sum(r['metrics'][name]['pass'] for r in rows)}" for name in METRICS)
+    lines += ["", f"Metrics within the float64 rep-to-rep spread, of {len(rows)}: {counts}."]
     lines += [
         "",
         "| problem | family | cells | float32 CPU-s (sum) | float64 wall s of the stored rep-0 producers (sum) |",
