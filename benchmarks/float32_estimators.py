@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import float32_estimators_report as rp  # noqa: E402
 import float32_stages as fs  # noqa: E402
 
 PROBLEMS: tuple[str, ...] = ("frequency", "pattern")
@@ -46,6 +47,11 @@ REPETITION = 0
 YARDSTICK_REPETITIONS: tuple[int, ...] = (1, 2)
 METRICS: tuple[str, ...] = ("rmse", "spearman", "regret_at_1")
 """The metrics Figs. 9-10 draw (``dbsope.ope.metrics``)."""
+SEED_OFFSET = 10_000
+"""A failing cell is refitted on float64 repetition 0 with the estimator seed + this: the estimator's own seed noise
+on the same data (into the scratch directory), reported beside the failure."""
+OVERLAP: dict[str, dict[str, float]] = {}
+"""``data_overlap`` of each problem of the last ``run_cells``."""
 
 
 # ---------------------------------------------------------------------------------------------------- comparison
@@ -236,6 +242,25 @@ def float64_estimates(problem: str, k: int, family: str, stored: str) -> tuple[l
     return [a.json(est.ESTIMATES_FILE) for a in arts], fs._producer(arts[0].meta)
 
 
+def float64_seed_noise(problem: str, k: int, family: str, scratch: str, stored: str) -> dict[str, dict[str, Any]]:
+    """Per method: ``abs_diff`` between the stored float64 repetition-0 estimates and a refit of the same cell with
+    seed + ``SEED_OFFSET`` (stored data read, the refit stored in ``scratch``)."""
+    from dbsope import cache
+    from dbsope.experiments import ope_diagnosis as od
+    from dbsope.experiments import ope_estimates as est
+
+    t64 = od.estimate_task(problem, REPETITION, k, family, stored)
+    task = dataclasses.replace(t64, seed=t64.seed + SEED_OFFSET)
+    art = cache.Cache(scratch).get_or_compute(
+        est.ESTIMATES_KIND,
+        task,
+        fs._timed(functools.partial(est.produce_estimates, task, data_dir=stored)),
+        code_version=est.estimator_code_version(family),
+    )
+    ref = float64_estimates(problem, k, family, stored)[0][0]["values"]
+    return {m: abs_diff(v, ref[m]) for m, v in art.json(est.ESTIMATES_FILE)["values"].items()}
+
+
 def stored_truths(problem: str, stored: str) -> list[float]:
     """The 20 targets' float64 ground truth J(π) (``summary.json`` value, the figures' truth)."""
     from dbsope import cache
@@ -250,6 +275,34 @@ def stored_truths(problem: str, stored: str) -> list[float]:
         float(store.load(tg.GROUND_TRUTH_KIND, t, tg.simulation_code_version(t.env)).json("summary.json")["value"])
         for t in tasks
     ]
+
+
+def data_overlap(problem: str, data_keys: Sequence[str], scratch: str, stored: str) -> dict[str, float]:
+    """How alike the float32 data are to float64 repetition 0 (same seeds) and, for scale, repetition 1 to
+    repetition 0: the share of windows with the same action, and mean |Δ reward| per window, over all behaviours."""
+    from dbsope import cache
+    from dbsope.experiments import ope_benchmark as ob
+    from dbsope.experiments import ope_targets as tg
+
+    cfg, store = paper_config(problem), cache.Cache(stored)
+    tasks = ob.behaviour_data_tasks(cfg, _behaviours(problem, stored), stored)
+    n_b = len(data_keys)
+
+    def load(root: str, key: str) -> Any:
+        return tg.load_behaviour_data(cache.Cache(root).load_key(tg.BEHAVIOUR_DATA_KIND, key))
+
+    def key64(i: int) -> str:
+        return store.key(tg.BEHAVIOUR_DATA_KIND, tasks[i], tg.simulation_code_version(tasks[i].env))
+
+    out: dict[str, list[float]] = {}
+    for i in range(n_b):
+        ref = load(stored, key64(REPETITION * n_b + i))
+        for name, other in (("float32", load(scratch, data_keys[i])), ("rep1", load(stored, key64(n_b + i)))):
+            a, b = np.asarray(other.actions), np.asarray(ref.actions)
+            same = (a == b).reshape(*a.shape[:2], -1).all(-1)
+            out.setdefault(f"{name}_same_action", []).append(float(same.mean()))
+            out.setdefault(f"{name}_abs_reward_diff", []).append(float(np.abs(other.rewards - ref.rewards).mean()))
+    return {k: float(np.mean(v)) for k, v in out.items()}
 
 
 # ---------------------------------------------------------------------------------------------------- run
@@ -273,6 +326,9 @@ def run_cells(
         keys[p] = float32_data_keys(p, scratch, stored)
         copy_controllers(p, scratch, stored)
         truths[p] = stored_truths(p, stored)
+        overlap = data_overlap(p, keys[p], scratch, stored)
+        print(f"{p} data, float32 vs float64 rep 0 (rep 1 vs rep 0): {overlap}", file=sys.stderr, flush=True)
+        OVERLAP[p] = overlap
     rows = []
     for k in ks:
         for p in problems:
@@ -298,84 +354,17 @@ def run_cells(
                             "float64_producer": p64,
                         }
                     )
+                cell = rows[-len(doc32["values"]) :]
+                if not all(r["estimates"]["pass"] for r in cell):
+                    noise = float64_seed_noise(p, k, f, scratch, stored)
+                    for r in cell:
+                        r["seed_noise"] = noise[r["method"]]
                 print(
-                    f"{p} k={k} {f}: {_line(rows[-len(doc32['values']) :])} ({time.perf_counter() - w0:.1f} s)",
+                    f"{p} k={k} {f}: {rp.line(cell)} ({time.perf_counter() - w0:.1f} s)",
                     file=sys.stderr,
                     flush=True,
                 )
     return rows
-
-
-def _line(rows: Sequence[dict[str, Any]]) -> str:
-    parts = []
-    for r in rows:
-        e = r["estimates"]
-        spread = max(s["mean"] for s in e["rep_spread"])
-        parts.append(f"{r['method']} {e['d32']['mean']:.3g} vs {spread:.3g} {'ok' if e['pass'] else 'FAIL'}")
-    return "; ".join(parts) + f"; float32 producer {rows[0]['float32_producer']}"
-
-
-def _f(x: float, digits: int = 3) -> str:
-    return "nan" if not math.isfinite(x) else f"{x:.{digits}f}"
-
-
-def report(rows: Sequence[dict[str, Any]]) -> str:
-    order = sorted(rows, key=lambda r: (r["problem"], r["family"], r["method"], r["k"]))
-    lines = [
-        "Estimates: mean / max over the 20 targets of |V̂_32(rep 0) − V̂_64(rep 0)| against |V̂_64(rep r) − "
-        "V̂_64(rep 0)|, r = 1, 2 (pass: both mean and max within the larger rep-to-rep spread)",
-        "",
-        "| problem | family | method | k | tuples | float32 vs rep 0 | rep 1 vs rep 0 | rep 2 vs rep 0 | pass |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in order:
-        e = r["estimates"]
-        cols = [f"{d['mean']:.3g} / {d['max']:.3g}" for d in (e["d32"], *e["rep_spread"])]
-        verdict = (
-            "yes" if e["pass"] else f"**no** ({'mean' if not e['mean_ok'] else ''}{' max' if not e['max_ok'] else ''})"
-        )
-        lines.append(
-            f"| {r['problem']} | {r['family']} | {r['method']} | {r['k']} | {r['n_tuples']:,} | {' | '.join(cols)} "
-            f"| {verdict} |"
-        )
-    n_pass = sum(r["estimates"]["pass"] for r in rows)
-    n_mean = sum(r["estimates"]["mean_ok"] for r in rows)
-    n_max = sum(r["estimates"]["max_ok"] for r in rows)
-    lines += [
-        "",
-        f"{n_pass} of {len(rows)} (problem, method, k) estimate sets pass "
-        f"(mean within: {n_mean}, max within: {n_max}).",
-        "",
-        "Metrics against the stored float64 ground truth: float32 rep 0 (float64 reps 0 / 1 / 2); a value marked * is "
-        "further from float64 rep 0 than both float64 reps 1 and 2)",
-        "",
-        "| problem | method | k | RMSE | Spearman ρ | regret@1 |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in order:
-        cells = []
-        for name in METRICS:
-            m = r["metrics"][name]
-            mark = "" if m["pass"] else "*"
-            cells.append(f"{_f(m['float32'], 2)}{mark} ({' / '.join(_f(v, 2) for v in m['float64'])})")
-        lines.append(f"| {r['problem']} | {r['method']} | {r['k']} | {' | '.join(cells)} |")
-    counts = ", ".join(f"{name} {sum(r['metrics'][name]['pass'] for r in rows)}" for name in METRICS)
-    lines += ["", f"Metrics within the float64 rep-to-rep spread, of {len(rows)}: {counts}."]
-    lines += [
-        "",
-        "| problem | family | cells | float32 CPU-s (sum) | float64 wall s of the stored rep-0 producers (sum) |",
-    ]
-    lines.append("|---|---|---|---|---|")
-    seen: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for r in rows:
-        cell = seen.setdefault((r["problem"], r["family"]), [])
-        if all(c["k"] != r["k"] for c in cell):
-            cell.append(r)
-    for (p, f), cell in sorted(seen.items()):
-        c32 = sum(c["float32_producer"].get("cpu_s", math.nan) for c in cell)
-        w64 = sum(c["float64_producer"].get("wall_s", math.nan) for c in cell)
-        lines.append(f"| {p} | {f} | {len(cell)} | {c32:.1f} | {w64:.1f} |")
-    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -398,9 +387,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir)
-    print(report(rows))
+    print(rp.report(rows, OVERLAP))
     if args.out:
-        doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "cells": rows}
+        doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "data": OVERLAP}
+        doc |= {"seed_offset": SEED_OFFSET, "summary": rp.summary(rows), "cells": rows}
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     return 0 if all(r["estimates"]["pass"] for r in rows) else 1
