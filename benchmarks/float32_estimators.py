@@ -50,6 +50,7 @@ METRICS: tuple[str, ...] = ("rmse", "spearman", "regret_at_1")
 SEED_OFFSET = 10_000
 """A failing cell is refitted on float64 repetition 0 with the estimator seed + this: the estimator's own seed noise
 on the same data (into the scratch directory), reported beside the failure."""
+SEED_NOISE: tuple[str, ...] = ("failures", "all")
 OVERLAP: dict[str, dict[str, float]] = {}
 """``data_overlap`` of each problem of the last ``run_cells``."""
 
@@ -307,10 +308,18 @@ def data_overlap(problem: str, data_keys: Sequence[str], scratch: str, stored: s
 
 # ---------------------------------------------------------------------------------------------------- run
 def run_cells(
-    problems: Sequence[str], ks: Sequence[int], families: Sequence[str], scratch: str, stored: str | None = None
+    problems: Sequence[str],
+    ks: Sequence[int],
+    families: Sequence[str],
+    scratch: str,
+    stored: str | None = None,
+    seed_noise: str = "failures",
 ) -> list[dict[str, Any]]:
     """Every (k, problem, family) cell in that order: float32 estimate (computed once) against the stored float64
-    repetitions; one row per method."""
+    repetitions; one row per method. ``seed_noise``: refit float64 repetition 0 with another seed
+    (``float64_seed_noise``) for the cells with a failing method ("failures") or for every cell ("all")."""
+    if seed_noise not in SEED_NOISE:
+        raise ValueError(f"--seed-noise must be one of {list(SEED_NOISE)}, got {seed_noise!r}")
     import os
 
     from dbsope import paths
@@ -355,7 +364,7 @@ def run_cells(
                         }
                     )
                 cell = rows[-len(doc32["values"]) :]
-                if not all(r["estimates"]["pass"] for r in cell):
+                if seed_noise == "all" or not all(r["estimates"]["pass"] for r in cell):
                     noise = float64_seed_noise(p, k, f, scratch, stored)
                     for r in cell:
                         r["seed_noise"] = noise[r["method"]]
@@ -376,6 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--families", nargs="+", default=None, help="estimator families (default: the paper profile's)")
     ap.add_argument("--scratch", default=fs.DEFAULT_SCRATCH, help="data directory of the float32 artifacts")
     ap.add_argument("--data-dir", default=None, help="the stored float64 artifacts (default: dbsope.paths.data_dir)")
+    ap.add_argument("--seed-noise", default="failures", choices=SEED_NOISE, help="cells refitted with another seed")
     ap.add_argument("--out", default="", help="also write the JSON here")
     args = ap.parse_args(argv)
     families = args.families or list(paper_config(PROBLEMS[0]).families)
@@ -386,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir)
+    rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir, args.seed_noise)
     print(rp.report(rows, OVERLAP))
     if args.out:
         doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "data": OVERLAP}

@@ -56,6 +56,22 @@ def flagged_metrics(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def seed_ratios(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per problem/method with a nonzero seed refit on every k: median and max over k of mean |Δ32| / mean |Δ seed|."""
+    by: dict[str, list[float]] = {}
+    for r in rows:
+        noise = r.get("seed_noise")
+        if noise is not None:
+            by.setdefault(f"{r['problem']}/{r['method']}", []).append(
+                r["estimates"]["d32"]["mean"] / noise["mean"] if noise["mean"] > 0 else math.nan
+            )
+    return {
+        m: {"median": float(np.median(v)), "max": float(np.max(v)), "cells": len(v)}
+        for m, v in by.items()
+        if v and all(math.isfinite(x) for x in v)
+    }
+
+
 def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Pass counts, the ratio mean |Δ32| / larger rep-to-rep mean |Δ| per problem (median, max), the failures."""
     ratios: dict[str, list[float]] = {}
@@ -76,6 +92,7 @@ def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "metrics_flagged_float32_better": {
             n: sum(f["float32_better"] for f in flagged if f["metric"] == n) for n in names
         },
+        "ratio_mean_d32_to_seed_noise": seed_ratios(rows),
         "estimate_failures": [
             {k: r[k] for k in ("problem", "family", "method", "k", "n_tuples", "estimates")}
             | ({"seed_noise": r["seed_noise"]} if "seed_noise" in r else {})
@@ -132,6 +149,17 @@ def report(rows: Sequence[dict[str, Any]], overlap: Mapping[str, Mapping[str, fl
             f"- failure: {f['problem']} {f['method']} k = {f['k']} ({f['n_tuples']:,} tuples): float32 "
             f"{e['d32']['mean']:.3g} / {e['d32']['max']:.3g} (mean / max) against reps 1, 2: {spreads}{seed}"
         )
+    if s["ratio_mean_d32_to_seed_noise"]:
+        lines += [
+            "",
+            "Learned estimators: mean |Δ32| / mean |Δ| of a float64 rep-0 refit with seed + offset (the "
+            "estimator's own seed noise on the same data), over k",
+            "",
+            "| problem/method | k cells | median | max |",
+            "|---|---|---|---|",
+        ]
+        for m, v in sorted(s["ratio_mean_d32_to_seed_noise"].items()):
+            lines.append(f"| {m} | {v['cells']} | {v['median']:.2f} | {v['max']:.2f} |")
     lines += [
         "",
         "Metrics against the stored float64 ground truth: float32 rep 0 (float64 reps 0 / 1 / 2); a value marked * is "

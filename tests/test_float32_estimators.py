@@ -79,3 +79,32 @@ def test_arguments_name_the_parameter_and_the_allowed_values() -> None:
         fe.check_args([], [3], ["is"])
     with pytest.raises(SystemExit):
         fe.main(["--ks", "16"])
+    with pytest.raises(ValueError, match=r"--seed-noise must be one of \['failures', 'all'\]"):
+        fe.run_cells(["pattern"], [3], ["is"], "/tmp/unused", seed_noise="some")
+
+
+def test_summary_counts_failures_and_the_direction_of_flagged_metrics() -> None:
+    import float32_estimators_report as rp
+
+    def row(est32: np.ndarray, k: int) -> dict:
+        return {
+            "problem": "pattern",
+            "family": "is",
+            "method": "pdis",
+            "k": k,
+            "n_tuples": 800 * k,
+            "estimates": fe.compare_estimates(est32, [REP0, REP1, REP2]),
+            "metrics": fe.compare_metrics(est32, [REP0, REP1, REP2], TRUTHS),
+            "float32_producer": {"cpu_s": 1.0},
+            "float64_producer": {"wall_s": 2.0},
+        }
+
+    rows = [row(REP0, 3), row(-REP0, 6), row(TRUTHS.copy(), 9)]  # identical, reversed, perfect
+    s = rp.summary(rows)
+    assert (s["rows"], s["estimates_pass"]) == (3, 2)
+    assert [f["k"] for f in s["estimate_failures"]] == [6]
+    flagged = {(f["k"], f["metric"]): f["float32_better"] for f in rp.flagged_metrics(rows)}
+    assert flagged[(6, "spearman")] is False and flagged[(6, "rmse")] is False
+    assert all(better for (k, _), better in flagged.items() if k == 9)  # the perfect estimate is only ever better
+    text = rp.report(rows, {})
+    assert "2 of 3 (problem, method, k) estimate sets pass" in text and "failure: pattern pdis k = 6" in text
