@@ -54,6 +54,8 @@ SEED_OFFSET = 10_000
 """A failing cell is refitted on float64 repetition 0 with the estimator seed + this: the estimator's own seed noise
 on the same data (into the scratch directory), reported beside the failure."""
 SEED_NOISE: tuple[str, ...] = ("failures", "all")
+TRUTHS32: dict[str, list[float]] = {}
+"""``float32_truths`` of each problem of the last ``run_cells(float32_truth=True)``."""
 OVERLAP: dict[str, dict[str, float]] = {}
 """``data_overlap`` of each problem of the last ``run_cells``."""
 
@@ -111,11 +113,15 @@ def cell_metrics(estimates: Sequence[float], truths: Sequence[float]) -> dict[st
 
 
 def compare_metrics(
-    est32: Sequence[float], est64: Sequence[Sequence[float]], truths: Sequence[float]
+    est32: Sequence[float],
+    est64: Sequence[Sequence[float]],
+    truths: Sequence[float],
+    truths32: Sequence[float] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Per metric: its float32 value, the float64 values of every repetition, and whether |m_32 − m_64(rep 0)| ≤
-    max_r |m_64(rep r) − m_64(rep 0)| (two NaNs count as equal)."""
-    m32 = cell_metrics(est32, truths)
+    max_r |m_64(rep r) − m_64(rep 0)| (two NaNs count as equal). The float32 estimates are scored against
+    ``truths32`` when given (a float32 replicate's own ground truth), the float64 ones always against ``truths``."""
+    m32 = cell_metrics(est32, truths if truths32 is None else truths32)
     m64 = [cell_metrics(e, truths) for e in est64]
     out = {}
     for name in METRICS:
@@ -246,6 +252,21 @@ def float64_estimates(problem: str, k: int, family: str, stored: str) -> tuple[l
     return [a.json(est.ESTIMATES_FILE) for a in arts], fs._producer(arts[0].meta)
 
 
+def float32_truths(problem: str, scratch: str, stored: str) -> list[float]:
+    """The 20 targets' ground truth J(π) on the float32 kernel (``float32_stages``' ground-truth task, the same
+    brains; ≈ 24 CPU-s each), computed into ``scratch`` when missing."""
+    from dbsope import cache
+    from dbsope.experiments import ope_targets as tg
+
+    values = []
+    for i in range(len(stored_truths(problem, stored))):
+        fs.run_benchmark_task(problem, "gt", i)("float32", scratch, stored)
+        task, version = fs._benchmark_task(problem, "gt", i, "float32", scratch, stored)
+        art = cache.Cache(scratch).load(tg.GROUND_TRUTH_KIND, task, version)
+        values.append(float(art.json("summary.json")["value"]))
+    return values
+
+
 def float64_seed_noise(problem: str, k: int, family: str, scratch: str, stored: str) -> dict[str, dict[str, Any]]:
     """Per method: ``abs_diff`` between the stored float64 repetition-0 estimates and a refit of the same cell with
     seed + ``SEED_OFFSET`` (stored data read, the refit stored in ``scratch``)."""
@@ -317,10 +338,13 @@ def run_cells(
     scratch: str,
     stored: str | None = None,
     seed_noise: str = "failures",
+    float32_truth: bool = False,
 ) -> list[dict[str, Any]]:
     """Every (k, problem, family) cell in that order: float32 estimate (computed once) against the stored float64
     repetitions; one row per method. ``seed_noise``: refit float64 repetition 0 with another seed
-    (``float64_seed_noise``) for the cells with a failing method ("failures") or for every cell ("all")."""
+    (``float64_seed_noise``) for the cells with a failing method ("failures") or for every cell ("all").
+    ``float32_truth``: also the metrics of the float32 estimates against the float32 ground truth
+    (``float32_truths``), what a float32 replicate reports, beside the float64 repetitions' against theirs."""
     if seed_noise not in SEED_NOISE:
         raise ValueError(f"--seed-noise must be one of {list(SEED_NOISE)}, got {seed_noise!r}")
     import os
@@ -338,6 +362,8 @@ def run_cells(
         keys[p] = float32_data_keys(p, scratch, stored)
         copy_controllers(p, scratch, stored)
         truths[p] = stored_truths(p, stored)
+        if float32_truth:
+            TRUTHS32[p] = float32_truths(p, scratch, stored)
         overlap = data_overlap(p, keys[p], scratch, stored)
         print(f"{p} data, float32 vs float64 rep 0 (rep 1 vs rep 0): {overlap}", file=sys.stderr, flush=True)
         OVERLAP[p] = overlap
@@ -362,6 +388,11 @@ def run_cells(
                             "float64": v64,
                             "estimates": compare_estimates(v32, v64),
                             "metrics": compare_metrics(v32, v64, truths[p]),
+                            **(
+                                {"metrics_float32_truth": compare_metrics(v32, v64, truths[p], TRUTHS32[p])}
+                                if p in TRUTHS32
+                                else {}
+                            ),
                             "float32_producer": p32,
                             "float64_producer": p64,
                         }
@@ -389,6 +420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scratch", default=fs.DEFAULT_SCRATCH, help="data directory of the float32 artifacts")
     ap.add_argument("--data-dir", default=None, help="the stored float64 artifacts (default: dbsope.paths.data_dir)")
     ap.add_argument("--seed-noise", default="failures", choices=SEED_NOISE, help="cells refitted with another seed")
+    ap.add_argument("--float32-truth", action="store_true", help="also score against float32 ground truth")
     ap.add_argument("--out", default="", help="also write the JSON here")
     args = ap.parse_args(argv)
     families = args.families or list(paper_config(PROBLEMS[0]).families)
@@ -399,11 +431,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir, args.seed_noise)
-    print(rp.report(rows, OVERLAP))
+    rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir, args.seed_noise, args.float32_truth)
+    print(rp.report(rows, OVERLAP, {p: (stored_truths(p, args.data_dir), t) for p, t in TRUTHS32.items()}))
     if args.out:
         doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "data": OVERLAP}
-        doc |= {"seed_offset": SEED_OFFSET, "summary": rp.summary(rows), "cells": rows}
+        doc |= {"seed_offset": SEED_OFFSET, "float32_truths": TRUTHS32, "summary": rp.summary(rows), "cells": rows}
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     return 0 if all(r["estimates"]["pass"] for r in rows) else 1

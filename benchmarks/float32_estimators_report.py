@@ -102,8 +102,52 @@ def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def report(rows: Sequence[dict[str, Any]], overlap: Mapping[str, Mapping[str, float]]) -> str:
-    """The markdown tables: data overlap, estimates, failures, metrics, cost."""
+def truth_section(
+    rows: Sequence[dict[str, Any]], truths: Mapping[str, tuple[Sequence[float], Sequence[float]]]
+) -> list[str]:
+    """The float32 − float64 ground-truth shift per problem, and per method the metrics averaged over k: float32
+    estimates against the float32 truth (a float32 replicate's numbers) and the float64 truth, float64 reps 0-2."""
+    lines = ["", "Ground truth J(π) of the 20 targets, float32 − float64 (same brains): "]
+    for p, (t64, t32) in truths.items():
+        d = np.asarray(t32) - np.asarray(t64)
+        lines[-1] += f"{p} mean {d.mean():+.3f}, min {d.min():+.3f}, max {d.max():+.3f}; "
+    lines += [
+        "",
+        "Means over k: float32 estimates vs float32 truth ; vs float64 truth ; float64 reps 0 / 1 / 2 vs "
+        "float64 truth; rules passed against the float32 truth (of k cells)",
+        "",
+        "| problem | method | RMSE | Spearman ρ | regret@1 | within spread (RMSE, ρ, regret) |",
+        "|---|---|---|---|---|---|",
+    ]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        if "metrics_float32_truth" in r:
+            groups.setdefault((r["problem"], r["method"]), []).append(r)
+    for (p, m), rs in sorted(groups.items()):
+        cells, passes = [], []
+        for name in BETTER:
+            own = np.mean([r["metrics_float32_truth"][name]["float32"] for r in rs])
+            f64t = np.mean([r["metrics"][name]["float32"] for r in rs])
+            reps = np.mean([r["metrics"][name]["float64"] for r in rs], axis=0)
+            cells.append(f"{_f(own)} ; {_f(f64t)} ; {' / '.join(_f(v) for v in reps)}")
+            passes.append(str(sum(r["metrics_float32_truth"][name]["pass"] for r in rs)))
+        lines.append(f"| {p} | {m} | {' | '.join(cells)} | {', '.join(passes)} of {len(rs)} |")
+    n = sum(len(rs) for rs in groups.values())
+    counts = ", ".join(
+        f"{name} {sum(r['metrics_float32_truth'][name]['pass'] for rs in groups.values() for r in rs)}"
+        for name in BETTER
+    )
+    lines += ["", f"Against the float32 truth, within the float64 rep-to-rep spread, of {n}: {counts}."]
+    return lines
+
+
+def report(
+    rows: Sequence[dict[str, Any]],
+    overlap: Mapping[str, Mapping[str, float]],
+    truths: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+) -> str:
+    """The markdown tables: data overlap, estimates, failures, metrics, (float32 truth), cost; ``truths[p]``:
+    (float64, float32) ground truth of the targets."""
     s = summary(rows)
     order = sorted(rows, key=lambda r: (r["problem"], r["family"], r["method"], r["k"]))
     lines = [
@@ -179,6 +223,8 @@ def report(rows: Sequence[dict[str, Any]], overlap: Mapping[str, Mapping[str, fl
         for n, ok in s["metrics_pass"].items()
     )
     lines += ["", f"Metrics within the float64 rep-to-rep spread, of {s['rows']}: {counts}."]
+    if truths:
+        lines += truth_section(rows, truths)
     lines += [
         "",
         "| problem | family | cells | float32 CPU-s (sum) | float64 wall s of the stored rep-0 producers (sum) |",

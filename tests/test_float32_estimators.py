@@ -108,3 +108,12 @@ def test_summary_counts_failures_and_the_direction_of_flagged_metrics() -> None:
     assert all(better for (k, _), better in flagged.items() if k == 9)  # the perfect estimate is only ever better
     text = rp.report(rows, {})
     assert "2 of 3 (problem, method, k) estimate sets pass" in text and "failure: pattern pdis k = 6" in text
+
+
+def test_float32_estimates_can_be_scored_against_their_own_truth() -> None:
+    truths32 = TRUTHS + 0.3  # a level shift of every target's value (e.g. another ξ_β)
+    shifted = REP0 + 0.3
+    against64 = fe.compare_metrics(shifted, [REP0, REP1, REP2], TRUTHS)
+    against32 = fe.compare_metrics(shifted, [REP0, REP1, REP2], TRUTHS, truths32)
+    assert not against64["rmse"]["pass"] and against64["spearman"]["pass"]
+    assert against32["rmse"]["float32"] == pytest.approx(against32["rmse"]["float64"][0]) and against32["rmse"]["pass"]
