@@ -15,10 +15,11 @@ d_r (r = 1, 2). The figures' metrics (RMSE, Spearman ρ, regret@1 against the st
 ``dbsope.ope.metrics``) pass when |m_32 − m_64(rep 0)| ≤ max_r |m_64(rep r) − m_64(rep 0)|.
 
     python benchmarks/float32_estimators.py [--problems frequency pattern] [--ks 15 3 6 9 12]
-        [--families is deis ...] [--seed-noise failures|all] [--scratch DIR] [--out results.json]
+        [--families is deis ...] [--seed-noise failures|all] [--float32-truth] [--scratch DIR] [--out results.json]
 
-``benchmarks/results/float32_estimators.{json,txt}``: ``--seed-noise all --out ...`` (the whole grid; ≈ 10 CPU-min
-of float32 behaviour data, ≈ 12 CPU-min of float32 estimates and ≈ 12 of float64 seed refits, one thread).
+``benchmarks/results/float32_estimators.{json,txt}``: ``--seed-noise all --float32-truth --out ...`` (the whole grid;
+one thread: ≈ 10 CPU-min of float32 behaviour data, ≈ 12 of float32 estimates, ≈ 12 of float64 seed refits, ≈ 16 of
+float32 ground truth).
 
 Each float32 data set and estimate is a cache artifact in the scratch directory (the estimate keyed by the family's
 code version, ``estimator_code_version``: a changed estimator is recomputed, and compared with the stored float64
