@@ -55,10 +55,17 @@ SEED_OFFSET = 10_000
 """A failing cell is refitted on float64 repetition 0 with the estimator seed + this: the estimator's own seed noise
 on the same data (into the scratch directory), reported beside the failure."""
 SEED_NOISE: tuple[str, ...] = ("failures", "all")
-TRUTHS32: dict[str, list[float]] = {}
-"""``float32_truths`` of each problem of the last ``run_cells(float32_truth=True)``."""
-OVERLAP: dict[str, dict[str, float]] = {}
-"""``data_overlap`` of each problem of the last ``run_cells``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CellRun:
+    """What ``run_cells`` measured: one row per (k, problem, family, method), and per problem the ``data_overlap``,
+    the stored float64 truths and (``float32_truth=True`` only) the ``float32_truths``."""
+
+    rows: list[dict[str, Any]]
+    overlap: dict[str, dict[str, float]]
+    truths: dict[str, list[float]]
+    truths32: dict[str, list[float]]
 
 
 # ---------------------------------------------------------------------------------------------------- comparison
@@ -340,7 +347,7 @@ def run_cells(
     stored: str | None = None,
     seed_noise: str = "failures",
     float32_truth: bool = False,
-) -> list[dict[str, Any]]:
+) -> CellRun:
     """Every (k, problem, family) cell in that order: float32 estimate (computed once) against the stored float64
     repetitions; one row per method. ``seed_noise``: refit float64 repetition 0 with another seed
     (``float64_seed_noise``) for the cells with a failing method ("failures") or for every cell ("all").
@@ -358,16 +365,18 @@ def run_cells(
     check_args(problems, ks, families)
     os.environ["DBSOPE_THREADS"] = "1"
     Path(scratch).mkdir(parents=True, exist_ok=True)
-    keys, truths = {}, {}
+    keys: dict[str, tuple[str, ...]] = {}
+    truths: dict[str, list[float]] = {}
+    truths32: dict[str, list[float]] = {}
+    overlaps: dict[str, dict[str, float]] = {}
     for p in problems:
         keys[p] = float32_data_keys(p, scratch, stored)
         copy_controllers(p, scratch, stored)
         truths[p] = stored_truths(p, stored)
         if float32_truth:
-            TRUTHS32[p] = float32_truths(p, scratch, stored)
-        overlap = data_overlap(p, keys[p], scratch, stored)
-        print(f"{p} data, float32 vs float64 rep 0 (rep 1 vs rep 0): {overlap}", file=sys.stderr, flush=True)
-        OVERLAP[p] = overlap
+            truths32[p] = float32_truths(p, scratch, stored)
+        overlaps[p] = data_overlap(p, keys[p], scratch, stored)
+        print(f"{p} data, float32 vs float64 rep 0 (rep 1 vs rep 0): {overlaps[p]}", file=sys.stderr, flush=True)
     rows = []
     for k in ks:
         for p in problems:
@@ -390,8 +399,8 @@ def run_cells(
                             "estimates": compare_estimates(v32, v64),
                             "metrics": compare_metrics(v32, v64, truths[p]),
                             **(
-                                {"metrics_float32_truth": compare_metrics(v32, v64, truths[p], TRUTHS32[p])}
-                                if p in TRUTHS32
+                                {"metrics_float32_truth": compare_metrics(v32, v64, truths[p], truths32[p])}
+                                if p in truths32
                                 else {}
                             ),
                             "float32_producer": p32,
@@ -408,7 +417,7 @@ def run_cells(
                     file=sys.stderr,
                     flush=True,
                 )
-    return rows
+    return CellRun(rows, overlaps, truths, truths32)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -432,11 +441,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    rows = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir, args.seed_noise, args.float32_truth)
-    print(rp.report(rows, OVERLAP, {p: (stored_truths(p, args.data_dir), t) for p, t in TRUTHS32.items()}))
+    run = run_cells(args.problems, args.ks, families, args.scratch, args.data_dir, args.seed_noise, args.float32_truth)
+    rows = run.rows
+    print(rp.report(rows, run.overlap, {p: (run.truths[p], t) for p, t in run.truths32.items()}))
     if args.out:
-        doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "data": OVERLAP}
-        doc |= {"seed_offset": SEED_OFFSET, "float32_truths": TRUTHS32, "summary": rp.summary(rows), "cells": rows}
+        doc = {"repetition": REPETITION, "yardstick_repetitions": list(YARDSTICK_REPETITIONS), "data": run.overlap}
+        doc |= {"seed_offset": SEED_OFFSET, "float32_truths": run.truths32, "summary": rp.summary(rows), "cells": rows}
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     return 0 if all(r["estimates"]["pass"] for r in rows) else 1
