@@ -32,9 +32,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-_STAGE = re.compile(r"^\s*stage (\w+): ([\d.]+) s wall")
-_NOTEBOOK = re.compile(r"^\s*(fig\w+): (ok in ([\d.]+) s|FAILED)")
-_TOTAL = re.compile(r"^dbsope reproduce: (\d+)/(\d+) notebooks ok in (\d+) s")
+_STAGE = re.compile(r"(?:^|\s)stage (\w+): ([\d.]+) s wall")
+_NOTEBOOK = re.compile(r"(?:^|\s)(fig\w+): (ok in ([\d.]+) s|FAILED)")
+_TOTAL = re.compile(r"dbsope reproduce: (\d+)/(\d+) notebooks ok in (\d+) s")
 MODEL_STAGE_OF = {"calibration": "controllers"}
 """Cost-model stages that run inside another stage of ``dbsope reproduce`` (the first ξ_β calibration runs in the
 controllers stage, which needs it first)."""
@@ -53,17 +53,17 @@ class RunLog:
 
 def parse_log(text: str) -> RunLog:
     """The stage and notebook lines of a ``dbsope reproduce`` log (progress bars, written with carriage returns,
-    are skipped)."""
+    are skipped, also where a bar's last state shares the line with a report)."""
     log = RunLog()
     for line in re.split(r"[\r\n]+", text):
-        if m := _STAGE.match(line):
+        if m := _STAGE.search(line):
             log.stage_wall_s[m.group(1)] = float(m.group(2))
-        elif m := _NOTEBOOK.match(line):
+        elif m := _NOTEBOOK.search(line):
             if m.group(3) is None:
                 log.failed_notebooks.append(m.group(1))
             else:
                 log.notebook_wall_s[m.group(1)] = float(m.group(3))
-        elif m := _TOTAL.match(line):
+        elif m := _TOTAL.search(line):
             log.notebooks_ok = (int(m.group(1)), int(m.group(2)))
             log.total_wall_s = float(m.group(3))
     return log

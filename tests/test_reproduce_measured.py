@@ -16,6 +16,7 @@ import reproduce_measured as rm  # noqa: E402
 LOG = (
     "dbsope reproduce: profile paper, precision float32, data /tmp/d, backend processes; stages [...]\n"
     "stages:   0%|          | 0/429840.0 [00:00<?, ?brain-s/s]\rstages:  10%| | 1/2 [00:01<00:01]\n"
+    "stages:  37%|███▋      | 160800.0/429840.0 [30:44<51:26, 87.17brain-s/s, controllers]"
     "  stage controllers: 2148.5 s wall (≤ 165,440 brain-s planned); ETA of the remaining stages ≤ 90.0 min\n"
     "tasks:  50%|█ | 1/2 [00:02<00:02]\r  stage ope_pattern: 2300.0 s wall (≤ 110,760 brain-s planned); ETA ≤ 1 min\n"
     "  fig02_neuron_activity: ok in 20.5 s\n"
