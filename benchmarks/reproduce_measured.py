@@ -130,22 +130,41 @@ class VerdictPair:
     run_this_run: str
 
 
+def verdict_rows(sidecar: Mapping[str, Any]) -> list[dict[str, str]]:
+    """A sidecar's verdict rows as ``claim`` / ``status`` / ``this_run``: under ``verdict`` (``VerdictTable``; the
+    pattern search writes ``this run`` / ``verdict``) or, for Fig. 8, under ``claims``."""
+    rows = sidecar.get("verdict") or sidecar.get("claims") or []
+    return [
+        {
+            "claim": r["claim"],
+            "status": r.get("status", r.get("verdict", "")),
+            "this_run": r.get("this_run", r.get("this run", "")),
+        }
+        for r in rows
+    ]
+
+
+def claim_key(claim: str) -> str:
+    """A claim with its numbers masked: a claim may quote the run's own calibrated threshold (ξ_β)."""
+    return re.sub(r"\d[\d.,]*", "#", claim)
+
+
 def compare_verdicts(reference_dir: Path, run_dir: Path) -> tuple[list[VerdictPair], list[str]]:
-    """Every verdict row of the reference sidecars paired with the run's row of the same figure and claim; also
-    the reference figures the run has no sidecar (or no row) for."""
+    """Every verdict row of the reference sidecars paired with the run's row of the same figure and claim (numbers
+    masked, ``claim_key``); also the reference figures the run has no sidecar (or no row) for."""
     pairs: list[VerdictPair] = []
     missing: list[str] = []
     for ref_file in sorted(reference_dir.glob("*.json")):
-        ref = json.loads(ref_file.read_text()).get("verdict")
+        ref = verdict_rows(json.loads(ref_file.read_text()))
         if not ref:
             continue
         run_file = run_dir / ref_file.name
         if not run_file.is_file():
             missing.append(ref_file.stem)
             continue
-        run_rows = {r["claim"]: r for r in json.loads(run_file.read_text()).get("verdict", [])}
+        run_rows = {claim_key(r["claim"]): r for r in verdict_rows(json.loads(run_file.read_text()))}
         for row in ref:
-            other = run_rows.get(row["claim"])
+            other = run_rows.get(claim_key(row["claim"]))
             if other is None:
                 missing.append(f"{ref_file.stem}: {row['claim']}")
                 continue

@@ -90,10 +90,24 @@ def test_compare_verdicts_pairs_rows_by_claim_and_lists_missing(tmp_path: Path) 
     _sidecar(run / "fig02.json", [("b", "holds"), ("a", "holds")])
     _sidecar(ref / "fig09.json", [("c", "holds")])
     (ref / "fig07_learning_curves.json").write_text(json.dumps({"panels": []}))  # no verdict: not compared
+    fig08 = {"claims": [{"claim": "d", "this_run": "x", "verdict": "holds"}]}  # Fig. 8's shape
+    (ref / "fig08.json").write_text(json.dumps(fig08))
+    (run / "fig08.json").write_text(json.dumps(fig08))
+    # the pattern search's shape, its claim quoting the run's own threshold
+    search = {"verdict": [{"claim": "e below 9.89 mV²", "this run": "y", "verdict": "partly"}]}
+    (ref / "fig05s.json").write_text(json.dumps(search))
+    other = {"verdict": [{"claim": "e below 10.07 mV²", "this run": "z", "verdict": "holds"}]}
+    (run / "fig05s.json").write_text(json.dumps(other))
     pairs, missing = rm.compare_verdicts(ref, run)
-    assert [(p.claim, p.reference, p.run) for p in pairs] == [("a", "holds", "holds"), ("b", "partly", "holds")]
+    assert [(p.figure, p.claim, p.reference, p.run) for p in pairs] == [
+        ("fig02", "a", "holds", "holds"),
+        ("fig02", "b", "partly", "holds"),
+        ("fig05s", "e below 9.89 mV²", "partly", "holds"),
+        ("fig08", "d", "holds", "holds"),
+    ]
+    assert pairs[2].run_this_run == "z"
     assert missing == ["fig09"]
     text = rm.report(rm.parse_log(LOG), rm.parse_gnu_time(GNU_TIME), None, pairs, missing, 2)
-    assert "verdicts as in the reference figures: 1 of 2" in text
+    assert "verdicts as in the reference figures: 2 of 4" in text
     assert "'b': reference partly" in text
     assert "3-h goal MET" in text
