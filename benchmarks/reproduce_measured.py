@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reproduce_cost import GOAL_WALL_S  # noqa: E402
 
 _STAGE = re.compile(r"(?:^|\s)stage (\w+): ([\d.]+) s wall")
 _NOTEBOOK = re.compile(r"(?:^|\s)(fig\w+): (ok in ([\d.]+) s|FAILED)")
@@ -122,6 +123,8 @@ def model_prediction(rates_file: str, speedups: Sequence[str], workers: int) -> 
 
 @dataclass(frozen=True)
 class VerdictPair:
+    """One claim's status (and numbers) in the reference figures and in the run."""
+
     figure: str
     claim: str
     reference: str
@@ -190,8 +193,7 @@ def report(
     measured["notebooks"] = sum(log.notebook_wall_s.values())
     for stage, wall in measured.items():
         p = predicted.get(stage)
-        ratio = f"{wall / p:.3f}" if p else "—"
-        lines.append(f"| {stage} | {wall:,.0f} | {p:,.0f} | {ratio} |" if p else f"| {stage} | {wall:,.0f} | — | — |")
+        lines.append(f"| {stage} | {wall:,.0f} | " + (f"{p:,.0f} | {wall / p:.3f} |" if p else "— | — |"))
     wall = gnu_time["wall_s"]
     cpu = gnu_time["user_cpu_s"] + gnu_time["system_cpu_s"]
     lines.append(
@@ -207,7 +209,7 @@ def report(
         f"whole command: {wall / 3600:.2f} h wall on {workers} workers, {cpu / 3600:.2f} CPU-h "
         f"({cpu / wall:.2f} cores busy on average), largest resident set "
         f"{gnu_time.get('max_rss_gib', float('nan')):.1f} GiB; "
-        f"3-h goal {'MET' if wall <= 3 * 3600 else 'missed'}"
+        f"3-h goal {'MET' if wall <= GOAL_WALL_S else 'missed'}"
     )
     if log.notebooks_ok:
         lines.append(
